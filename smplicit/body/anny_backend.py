@@ -1,0 +1,124 @@
+"""Anny body backend (Apache-2.0, MakeHuman CC0 assets inside the ``anny`` wheel).
+
+Shape: Anny's six phenotype parameters in [0, 1] (gender, age, muscle, weight, height,
+proportions; 0.5 is average). Pose: the 24-joint SMPL layout, mapped onto groups of Anny's
+104 bones (``joints.ANNY_BONE_GROUPS``): each group moves rigidly with its SMPL joint, and the
+skinning weights of a group's bones are summed into that joint's weight.
+
+Anny's own rest pose has the arms down at about 45 degrees. SMPL's zero pose is a T-pose, so
+for every shape we first rotate shoulders, elbows and wrists until the arm bones are
+horizontal; that T-posed mesh is this backend's rest mesh, and pose parameters are applied on
+top of it exactly as in SMPL.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import torch
+
+from smplicit.body.base import BodyModel, RestBody
+from smplicit.body.joints import ANNY_BONE_GROUPS, JOINT, NUM_JOINTS, SMPL_JOINT_NAMES
+from smplicit.body.lbs import linear_blend_skinning, rotation_between
+
+log = logging.getLogger(__name__)
+
+PHENOTYPES = ("gender", "age", "muscle", "weight", "height", "proportions")
+PELVIS_CANONICAL = (0.0, -0.22, 0.0)
+# Anny is Z-up facing -Y; the canonical frame is Y-up facing +Z: (x, y, z) -> (x, z, -y).
+_ANNY_TO_CANONICAL = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+_ANNY_CACHE: dict[str, object] = {}
+
+
+def load_anny(**kwargs):
+    """Build (or reuse, within this process) the Anny model; the first build ever takes ~60 s
+    while Anny writes its ~0.8 GB cache, later builds ~1 s."""
+    key = repr(sorted(kwargs.items()))
+    if key not in _ANNY_CACHE:
+        import anny
+
+        log.info("building the Anny model (the first build on a machine takes about a minute)")
+        _ANNY_CACHE[key] = anny.Anny(**kwargs).to(dtype=torch.float32).eval()
+    return _ANNY_CACHE[key]
+
+
+class AnnyBody(BodyModel):
+    """Anny behind the :class:`BodyModel` interface. Shape: (B, 6) phenotypes in [0, 1]."""
+
+    name = "anny"
+    num_shape_params = len(PHENOTYPES)
+    phenotype_names = PHENOTYPES
+
+    def __init__(self):
+        super().__init__()
+        model = load_anny()
+        if list(model.phenotype_labels) != list(PHENOTYPES):
+            raise RuntimeError(f"unexpected Anny phenotypes {model.phenotype_labels}")
+        self._anny = [model]  # a list keeps it out of this module's parameters and state_dict
+        labels = list(model.bone_labels)
+        group = torch.zeros(len(labels), NUM_JOINTS)  # (104, 24) bone -> joint
+        head_bone = []
+        for j, joint_name in enumerate(SMPL_JOINT_NAMES):
+            bones, head = ANNY_BONE_GROUPS[joint_name]
+            for bone in bones:
+                group[labels.index(bone), j] = 1.0
+            head_bone.append(labels.index(head))
+        if not torch.all(group.sum(1) == 1):
+            missing = [b for b, s in zip(labels, group.sum(1)) if s != 1]
+            raise RuntimeError(f"Anny bones not mapped to exactly one joint: {missing}")
+        dense = torch.zeros(model.template_vertices.shape[0], len(labels))
+        dense.scatter_add_(1, model.vertex_bone_indices.long(), model.vertex_bone_weights.float())
+        self.register_buffer("weights", dense @ group, persistent=False)  # (V, 24)
+        self.register_buffer("faces", model.get_triangular_faces().long(), persistent=False)
+        self.register_buffer("_head_bone", torch.tensor(head_bone), persistent=False)
+        self.register_buffer("_to_canonical", _ANNY_TO_CANONICAL.clone(), persistent=False)
+
+    def default_shape(self, batch_size: int = 1) -> torch.Tensor:
+        return torch.full((batch_size, self.num_shape_params), 0.5)
+
+    def _anny_rest(self, shape: torch.Tensor) -> RestBody:
+        """Anny's own rest pose (arms down), in the canonical frame, pelvis at PELVIS_CANONICAL."""
+        from anny.skinning import skinning as anny_skinning
+
+        model = self._anny[0]
+        B = shape.shape[0]
+        empty = shape.new_zeros(B, 0)
+        coeffs = model._get_phenotype_blendshape_coefficients(shape, empty, empty)
+        verts = model.get_rest_vertices(coeffs)  # (B, V, 3) Anny frame
+        heads = anny_skinning.apply_linear_blendshape(
+            model.template_bone_heads, model.bone_heads_blendshapes, coeffs
+        )  # (B, 104, 3)
+        verts = verts @ self._to_canonical.T
+        joints = heads[:, self._head_bone] @ self._to_canonical.T  # (B, 24, 3)
+        offset = joints.new_tensor(PELVIS_CANONICAL) - joints[:, :1]
+        return RestBody(verts + offset, joints + offset)
+
+    def t_pose_rotations(self, rest: RestBody) -> torch.Tensor:
+        """Local rotations (B, 24, 3, 3) that bring Anny's arms-down rest pose to a T-pose."""
+        B = rest.joints.shape[0]
+        J = rest.joints
+        rot = torch.eye(3, dtype=J.dtype, device=J.device).repeat(B, NUM_JOINTS, 1, 1)
+        for side, sign in (("left", 1.0), ("right", -1.0)):
+            target = J.new_tensor([sign, 0.0, 0.0]).expand(B, 3)
+            chain = [f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist", f"{side}_hand"]
+            world = torch.eye(3, dtype=J.dtype, device=J.device).expand(B, 3, 3)
+            for joint, child in zip(chain[:-1], chain[1:]):
+                bone = J[:, JOINT[child]] - J[:, JOINT[joint]]
+                posed_bone = (world @ bone[..., None])[..., 0]
+                new_world = rotation_between(posed_bone, target) @ world
+                rot[:, JOINT[joint]] = world.transpose(1, 2) @ new_world  # local = parent^T world
+                world = new_world
+        return rot
+
+    def rest(self, shape: torch.Tensor) -> RestBody:
+        shape = self.check_shape(shape).to(self.weights.dtype)
+        anny_rest = self._anny_rest(shape)
+        verts, joints, _ = linear_blend_skinning(
+            anny_rest.vertices,
+            anny_rest.joints,
+            self.weights,
+            self.t_pose_rotations(anny_rest),
+            list(self.parents),
+        )
+        return RestBody(verts, joints)
