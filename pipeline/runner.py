@@ -1,0 +1,229 @@
+"""The Runner: runs a graph over items, with caching, selection, logging and parallel items.
+
+On-disk layout under ``OUT``::
+
+    OUT/config.resolved.yaml                 the stage configs of the latest run
+    OUT/logs/run-<timestamp>.log             one log per run (config, every stage, errors)
+    OUT/<item>/manifest.json                 per-stage status, cache key, output hashes
+    OUT/<item>/<stage>/<artifact>.<ext>      stage outputs
+    OUT/<item>/<stage>/debug/<artifact>.<ext>  debug outputs (--debug only)
+
+Two runs on the same ``OUT`` at the same time are not supported (they would race on the
+manifests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tqdm import tqdm
+
+from .artifacts import atomic_write_bytes
+from .config import to_dict
+from .executors import make_executor
+from .graph import Graph, check_name
+from .item_job import Item, ItemJob, run_item
+from .results import RunSummary, StageResult, StageStatus
+
+__all__ = ["RESOLVED_CONFIG_NAME", "Item", "RunOptions", "Runner"]
+
+log = logging.getLogger("pipeline.runner")
+
+RESOLVED_CONFIG_NAME = "config.resolved.yaml"
+_RESERVED_ITEM_NAMES = {"logs"}
+# Loggers whose INFO lines belong in the run log: the runner's and the stages'.
+_LOGGED = ("pipeline", "stages")
+_LOG_FORMAT = "%(asctime)s %(levelname)s [%(processName)s] %(name)s: %(message)s"
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run; none of these change what a stage computes, so none enter cache keys.
+
+    Attributes:
+        stage: run only this stage; its upstream must be cached.
+        from_stage: run this stage and everything downstream; upstream must be cached.
+        until: run this stage and everything upstream, nothing downstream.
+        force: rerun the selected stages even when cached.
+        only: run only these items (by name); None = all.
+        debug: also write the stages' debug outputs (and rerun stages that lack them).
+        workers: item-level parallelism; 1 runs in this process.
+        executor: "local" (serial or process pool) or "ray".
+        progress: tqdm bars; None = only when stderr is a terminal.
+    """
+
+    stage: str | None = None
+    from_stage: str | None = None
+    until: str | None = None
+    force: bool = False
+    only: tuple[str, ...] | None = None
+    debug: bool = False
+    workers: int = 1
+    executor: str = "local"
+    progress: bool | None = None
+
+
+class Runner:
+    """Runs ``graph`` over ``items``, writing under ``out_dir``.
+
+    Args:
+        graph: the validated stage graph.
+        out_dir: the output folder (created if needed).
+        items: the items, as found by discovery; names must be unique folder names.
+        configs: stage name -> config instance; stages left out get ``config_cls()``.
+        options: selection, force, debug, parallelism.
+
+    Raises:
+        ValueError: bad item names, ``only`` naming unknown items, configs of the wrong type.
+        GraphError: ``stage``/``from_stage``/``until`` naming unknown stages.
+    """
+
+    def __init__(self, graph: Graph, out_dir: Path, items: Sequence[Item],
+                 configs: Mapping[str, Any] | None = None, options: RunOptions | None = None):
+        self.graph = graph
+        self.out_dir = Path(out_dir)
+        self.options = options or RunOptions()
+        if self.options.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.options.workers}")
+        self.configs = self._resolve_configs(configs or {})
+        self.items = self._select_items(items)
+        self.selected = graph.select(self.options.stage, self.options.from_stage,
+                                     self.options.until)
+        self.plan = graph.required(self.selected)
+
+    def _resolve_configs(self, configs: Mapping[str, Any]) -> dict[str, Any]:
+        unknown = sorted(set(configs) - set(self.graph.names))
+        if unknown:
+            raise ValueError(f"configs given for unknown stages {unknown}; "
+                             f"stages: {list(self.graph.names)}")
+        resolved = {}
+        for stage in self.graph.stages:
+            cfg = configs.get(stage.name)
+            if cfg is None:
+                cfg = stage.config_cls()
+            elif not isinstance(cfg, stage.config_cls):
+                raise ValueError(f"config of stage {stage.name!r} must be a "
+                                 f"{stage.config_cls.__name__}, got {type(cfg).__name__}")
+            resolved[stage.name] = cfg
+        return resolved
+
+    def _select_items(self, items: Sequence[Item]) -> list[Item]:
+        names = [item.name for item in items]
+        for name in names:
+            check_name("item name", name, dots=True)
+            if name in _RESERVED_ITEM_NAMES:
+                raise ValueError(f"item name {name!r} is reserved (it is a folder of OUT)")
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"item names must be unique; repeated: {duplicates}")
+        for item in items:
+            extra = sorted(set(item.inputs) - set(self.graph.item_inputs))
+            if extra:
+                log.warning("item %r provides inputs %s that no stage declares", item.name,
+                            extra)
+        if self.options.only is None:
+            return list(items)
+        unknown = sorted(set(self.options.only) - set(names))
+        if unknown:
+            raise ValueError(f"--only names unknown items {unknown}; items: {names}")
+        return [item for item in items if item.name in self.options.only]
+
+    # -- running -----------------------------------------------------------------------------
+
+    def run(self) -> RunSummary:
+        """Run the plan for every item; never raises for a stage failure (see the summary)."""
+        t0 = time.perf_counter()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        log_file = self._new_log_file()
+        handler, saved_levels = _attach_log_file(log_file)
+        try:
+            self._save_resolved_config(log_file)
+            results = self._run_items(log_file)
+            summary = RunSummary(tuple(results), self.out_dir, log_file,
+                                 time.perf_counter() - t0)
+            log.info("done in %.1fs: %s\n%s", summary.seconds, summary.counts(), summary.table())
+        finally:
+            _detach_log_file(handler, saved_levels)
+        return summary
+
+    def _new_log_file(self) -> Path:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")  # microseconds: runs can be quick
+        path = self.out_dir / "logs" / f"run-{stamp}.log"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def _save_resolved_config(self, log_file: Path) -> None:
+        configs = {name: to_dict(cfg) for name, cfg in self.configs.items()}
+        text = yaml.safe_dump(configs, sort_keys=False)
+        header = (f"# Resolved stage configs of the run logged in logs/{log_file.name}\n"
+                  "# (usable as --config for a later run)\n")
+        atomic_write_bytes(self.out_dir / RESOLVED_CONFIG_NAME, (header + text).encode())
+        log.info("run of %s over %d items; plan %s (selected %s); options %s\nconfig:\n%s",
+                 self.graph, len(self.items), list(self.plan), list(self.selected),
+                 dataclasses.asdict(self.options), text.rstrip())
+
+    def _run_items(self, log_file: Path) -> list[StageResult]:
+        progress = self.options.progress
+        if progress is None:
+            progress = sys.stderr.isatty()
+        serial = self.options.workers == 1 and self.options.executor == "local"
+        jobs = [ItemJob(
+            graph=self.graph, item=item, item_dir=self.out_dir / item.name,
+            configs=self.configs, plan=self.plan, selected=frozenset(self.selected),
+            force=self.options.force, debug=self.options.debug,
+            progress=progress and serial,  # nested bars from several processes would garble
+        ) for item in self.items]
+        executor = make_executor(self.options.workers, self.options.executor,
+                                 initializer=_init_worker_logging, initargs=(str(log_file),))
+        by_index: dict[int, list[StageResult]] = {}
+        with tqdm(total=len(jobs), desc="items", unit="item", disable=not progress) as bar:
+            for index, outcome in executor.map_unordered(run_item, jobs):
+                if isinstance(outcome, BaseException):
+                    # The job itself broke (worker died, unpicklable stage): every stage of
+                    # this item counts as failed, the other items are unaffected.
+                    message = f"item job crashed: {type(outcome).__name__}: {outcome}"
+                    log.error("%s: %s", jobs[index].item.name, message, exc_info=outcome)
+                    outcome = [StageResult(jobs[index].item.name, s, StageStatus.FAILED, 0.0,
+                                           message) for s in self.plan]
+                by_index[index] = outcome
+                bar.update(1)
+        return [r for index in sorted(by_index) for r in by_index[index]]
+
+
+# -- logging ---------------------------------------------------------------------------------
+
+
+def _attach_log_file(path: Path) -> tuple[logging.Handler, dict[str, int]]:
+    """Send records of the runner and stage loggers (and warnings of any) to ``path``."""
+    handler = logging.FileHandler(path, mode="a", encoding="utf-8")
+    handler.setFormatter(logging.Formatter(_LOG_FORMAT))
+    handler.setLevel(logging.INFO)
+    logging.getLogger().addHandler(handler)
+    saved = {}
+    for name in _LOGGED:
+        logger = logging.getLogger(name)
+        saved[name] = logger.level
+        if logger.level == logging.NOTSET or logger.level > logging.INFO:
+            logger.setLevel(logging.INFO)
+    return handler, saved
+
+
+def _detach_log_file(handler: logging.Handler, saved_levels: dict[str, int]) -> None:
+    logging.getLogger().removeHandler(handler)
+    handler.close()
+    for name, level in saved_levels.items():
+        logging.getLogger(name).setLevel(level)
+
+
+def _init_worker_logging(log_file: str) -> None:
+    """Process-pool initializer: a spawned worker logs to the run's file too (append mode)."""
+    _attach_log_file(Path(log_file))
