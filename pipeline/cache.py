@@ -8,7 +8,8 @@ A stage's cache key is the sha256 of the sorted-key JSON of::
 Inputs enter by *content* hash (item files and upstream artifacts alike), not by the
 upstream stage's key: a stage whose upstream reran but produced the same bytes stays cached
 (early cut-off), and a hand-edited input file is noticed. Config fields that cannot change a
-result (``NOT_SIGNIFICANT``: device, verbosity, ...) are left out, as luigi does.
+result (``NOT_SIGNIFICANT``: device, verbosity, ...) are left out, as luigi does. An optional
+item input that an item lacks enters as ``ABSENT_INPUT`` instead of a hash.
 
 ``OUT/<item>/manifest.json`` records, per stage: status, key, output files with their
 sha256, and timings or the error. A stage is cached when its record says ``done`` with the
@@ -29,6 +30,7 @@ from .config import to_dict
 from .graph import Stage
 
 __all__ = [
+    "ABSENT_INPUT",
     "NOT_SIGNIFICANT",
     "Manifest",
     "ManifestError",
@@ -43,6 +45,10 @@ __all__ = [
 # own with a ``NOT_SIGNIFICANT: ClassVar[frozenset[str]]`` attribute.
 NOT_SIGNIFICANT: frozenset[str] = frozenset(
     {"device", "verbose", "verbosity", "log_level", "progress", "num_threads", "num_workers"})
+
+# What an optional item input that an item lacks contributes to a cache key in place of a
+# content hash (never a sha256 hex digest, so it cannot collide with a file's hash).
+ABSENT_INPUT = "absent"
 
 MANIFEST_NAME = "manifest.json"
 _MANIFEST_FORMAT = 1

@@ -118,17 +118,32 @@ class Graph:
         stages: the stages, in any order; ties in the topological order keep this order.
         item_inputs: artifacts that item discovery provides per item (name -> kind used to
             load the file), e.g. ``{"image": "image_rgb", "cloth_segmentation": "png"}``.
+        optional_item_inputs: names among ``item_inputs`` that an item may lack (e.g.
+            ``("instance_segmentation",)``). A stage then receives ``None`` for it, and its
+            cache key records the input as absent (``pipeline.cache.ABSENT_INPUT``), so
+            adding the file later reruns the stage. A required item input an item lacks
+            fails the stages that read it.
 
     Raises:
         GraphError: duplicate stage or output names, an input nobody provides, a debug
-            output used as an input, or a cycle. The message names the stage and artifact.
+            output used as an input, an optional item input that is not an item input, or a
+            cycle. The message names the stage and artifact.
     """
 
-    def __init__(self, stages: Sequence[Stage], item_inputs: Mapping[str, str] | None = None):
+    def __init__(self, stages: Sequence[Stage], item_inputs: Mapping[str, str] | None = None,
+                 optional_item_inputs: Sequence[str] = ()):
         self.item_inputs: dict[str, str] = dict(item_inputs or {})
         for name, kind in self.item_inputs.items():
             check_name("item input", name)
             get_kind(kind)
+        if isinstance(optional_item_inputs, str):
+            raise GraphError(f"optional_item_inputs must be a sequence of names, got the str "
+                             f"{optional_item_inputs!r} (missing a trailing comma?)")
+        self.optional_item_inputs: frozenset[str] = frozenset(optional_item_inputs)
+        unknown = sorted(self.optional_item_inputs - set(self.item_inputs))
+        if unknown:
+            raise GraphError(f"optional item inputs {unknown} are not item inputs; item "
+                             f"inputs: {sorted(self.item_inputs)}")
         self._by_name: dict[str, Stage] = {}
         for stage in stages:
             if not isinstance(stage, Stage):

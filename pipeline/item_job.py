@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from .artifacts import ArtifactError, get_kind, read_artifact, sha256_file, write_artifact
 from .cache import (
+    ABSENT_INPUT,
     MANIFEST_NAME,
     Manifest,
     ManifestError,
@@ -172,10 +173,13 @@ def _input_hashes(state: _ItemState, stage: Stage) -> dict[str, str]:
         if artifact not in state.hashes and job.graph.producer(artifact) is None:
             # An item input: hashed once per item, when a stage first needs it.
             path = job.item.inputs.get(artifact)
-            if path is None:
+            if path is not None:
+                state.hashes[artifact] = sha256_file(Path(path))
+            elif artifact in job.graph.optional_item_inputs:
+                state.hashes[artifact] = ABSENT_INPUT  # the stage gets None
+            else:
                 raise ArtifactError(f"item {job.item.name!r} has no input {artifact!r} "
                                     f"(it has: {sorted(job.item.inputs)})")
-            state.hashes[artifact] = sha256_file(Path(path))
         hashes[artifact] = state.hashes[artifact]
     return hashes
 
@@ -187,7 +191,10 @@ def _load_input(state: _ItemState, artifact: str) -> Any:
     kind = job.graph.artifact_kind(artifact)
     producer = job.graph.producer(artifact)
     if producer is None:
-        return read_artifact(Path(job.item.inputs[artifact]), kind)
+        path = job.item.inputs.get(artifact)
+        if path is None:  # an optional item input this item lacks (checked by _input_hashes)
+            return None
+        return read_artifact(Path(path), kind)
     return read_artifact(artifact_path(job.item_dir, producer, artifact, kind), kind)
 
 

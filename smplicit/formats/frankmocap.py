@@ -1,0 +1,263 @@
+"""FrankMocap body predictions: ``smpl_prediction/NAME_prediction_result.pkl``.
+
+What FrankMocap's body demo saves (checked on real files): a dict with ``demo_type``,
+``smpl_type`` (``'smpl'``), ``image_path``, ``body_bbox_list`` (``[x, y, w, h]`` per detection)
+and ``pred_output_list``, one entry per detection, possibly ``None``. An entry holds
+
+==================== ============== ====================================================
+key                  shape          meaning
+==================== ============== ====================================================
+pred_body_pose       (1, 72)        SMPL axis-angle, global orientation first
+pred_rotmat          (1, 24, 3, 3)  the same as rotation matrices
+pred_betas           (1, 10)        SMPL shape
+pred_camera          (3,)           weak perspective ``[s, tx, ty]`` on the 224-pixel crop
+bbox_top_left        (2,)           crop corner in the image, pixels
+bbox_scale_ratio     scalar         crop pixels per image pixel
+pred_joints_img      (49, 3)        OpenPose-25 then 24 extra joints, image pixels
+faces                (13776, 3)     SMPL triangles
+pred_vertices_smpl   (6890, 3)      model-space vertices (x right, y down); optional
+pred_vertices_img    (6890, 3)      image-space vertices, pixels; optional
+==================== ============== ====================================================
+
+Image-space vertices follow from model-space ones by ``weak_perspective_to_image``; the reader
+uses it when ``pred_vertices_img`` is missing but ``pred_vertices_smpl`` is present. Pickles
+are read with the restricted unpickler (``smplicit.safe_pickle``): only numpy arrays and plain
+containers load. This module reads and validates; registering a body model to the
+predictions (a full camera, metres) is a later step.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from smplicit.safe_pickle import RestrictedUnpickler, UnsafePickleError
+
+__all__ = [
+    "CROP_SIZE",
+    "FrankMocapDetection",
+    "FrankMocapError",
+    "FrankMocapPrediction",
+    "UnusableDetection",
+    "parse_frankmocap",
+    "read_frankmocap",
+    "weak_perspective_to_image",
+]
+
+CROP_SIZE = 224
+"""Side of the square crop FrankMocap's body regressor sees, pixels."""
+NUM_VERTICES = 6890
+NUM_FACES = 13776
+NUM_JOINTS_IMG = 49
+
+
+class FrankMocapError(ValueError):
+    """A FrankMocap prediction file is malformed; the message names file, detection and key."""
+
+
+def weak_perspective_to_image(vertices: np.ndarray, pred_camera: np.ndarray,
+                              top_left: np.ndarray, scale_ratio: float) -> np.ndarray:
+    """FrankMocap model-space points to image pixels.
+
+    ``((s * V + [tx, ty, 0]) * 112 + [112, 112, 0]) / scale_ratio + [top_left, 0]``
+    (FrankMocap's ``convert_smpl_to_bbox`` then ``convert_bbox_to_oriIm``).
+
+    Args:
+        vertices: (N, 3) float, model space of the prediction (x right, y down in the image).
+        pred_camera: (3,) weak perspective ``[s, tx, ty]`` on the 224-pixel crop.
+        top_left: (2,) crop corner in the image, pixels.
+        scale_ratio: crop pixels per image pixel (``bbox_scale_ratio``), > 0.
+
+    Returns:
+        (N, 3) float64: x, y in image pixels in FrankMocap's convention (no half-pixel shift
+        applied), z in the same pixel scale (relative depth, no offset).
+    """
+    points = np.asarray(vertices, dtype=np.float64)
+    camera = np.asarray(pred_camera, dtype=np.float64).reshape(-1)
+    corner = np.asarray(top_left, dtype=np.float64).reshape(-1)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"vertices: expected shape (N, 3), got {points.shape}")
+    if camera.shape != (3,) or corner.shape != (2,):
+        raise ValueError(f"pred_camera: expected (3,), got {camera.shape}; top_left: expected "
+                         f"(2,), got {corner.shape}")
+    if not (math.isfinite(scale_ratio) and scale_ratio > 0):
+        raise ValueError(f"scale_ratio: expected a finite number > 0, got {scale_ratio}")
+    half = CROP_SIZE / 2
+    scale, tx, ty = camera
+    crop = (scale * points + np.array([tx, ty, 0.0])) * half + np.array([half, half, 0.0])
+    return crop / scale_ratio + np.array([corner[0], corner[1], 0.0])
+
+
+@dataclass(frozen=True)
+class FrankMocapDetection:
+    """One usable detection, validated (arrays float32 unless said otherwise)."""
+
+    index: int
+    """Position in ``pred_output_list``."""
+    bbox: np.ndarray | None
+    """(4,) float64 ``[x, y, w, h]`` image pixels from ``body_bbox_list``; None if absent."""
+    pose: np.ndarray
+    """(24, 3) SMPL axis-angle, joint 0 = global orientation (``pred_body_pose``)."""
+    rotmat: np.ndarray
+    """(24, 3, 3) the pose as rotation matrices."""
+    betas: np.ndarray
+    """(10,) SMPL shape."""
+    camera: np.ndarray
+    """(3,) weak perspective ``[s, tx, ty]`` on the crop."""
+    bbox_top_left: np.ndarray
+    """(2,) crop corner, image pixels."""
+    bbox_scale_ratio: float
+    """Crop pixels per image pixel."""
+    joints_img: np.ndarray
+    """(49, 3) joints, image pixels (OpenPose-25 then 24 extra)."""
+    faces: np.ndarray | None
+    """(13776, 3) int64 SMPL triangles; None if the file has none."""
+    vertices_smpl: np.ndarray | None
+    """(6890, 3) model-space vertices; None if absent."""
+    vertices_img: np.ndarray | None
+    """(6890, 3) image-space vertices, pixels; None if neither vertex array was saved."""
+    vertices_img_source: str | None
+    """``"file"``, ``"weak_perspective"`` (recovered from ``vertices_smpl``) or None."""
+
+
+@dataclass(frozen=True)
+class UnusableDetection:
+    """A ``pred_output_list`` entry with nothing to fit, and why."""
+
+    index: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class FrankMocapPrediction:
+    """All detections of one image."""
+
+    source: str
+    """The file (or what the bytes were called), for messages."""
+    demo_type: str
+    smpl_type: str
+    image_path: str
+    detections: tuple[FrankMocapDetection, ...]
+    """Usable detections, in file order."""
+    unusable: tuple[UnusableDetection, ...]
+    """Entries that are None (or empty), kept with the reason."""
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _shape_text(shapes: tuple[tuple[int, ...], ...]) -> str:
+    return " or ".join(str(s) for s in shapes)
+
+
+def _array(entry: dict, key: str, shapes: tuple[tuple[int, ...], ...], where: str,
+           dtype: Any = np.float32, required: bool = True) -> np.ndarray | None:
+    """``entry[key]`` as an array of one of ``shapes``, reshaped to the last one."""
+    if key not in entry or entry[key] is None:
+        if required:
+            raise FrankMocapError(f"{where}: missing key {key!r} (expected shape "
+                                  f"{_shape_text(shapes)})")
+        return None
+    try:
+        array = np.asarray(entry[key])
+        array = array.astype(dtype)
+    except (TypeError, ValueError) as exc:
+        raise FrankMocapError(f"{where}: {key!r} is not numeric ({exc})") from None
+    if tuple(array.shape) not in shapes:
+        raise FrankMocapError(f"{where}: {key!r} has shape {tuple(array.shape)}, expected "
+                              f"{_shape_text(shapes)}")
+    if np.issubdtype(array.dtype, np.floating) and not np.all(np.isfinite(array)):
+        raise FrankMocapError(f"{where}: {key!r} contains NaN or infinite values")
+    return array.reshape(shapes[-1])
+
+
+def _parse_detection(entry: dict, index: int, bbox: Any, where: str) -> FrankMocapDetection:
+    at = f"{where}: detection {index}"
+    ratio = _array(entry, "bbox_scale_ratio", ((1,), ()), at, np.float64)
+    if not float(ratio) > 0:
+        raise FrankMocapError(f"{at}: 'bbox_scale_ratio' must be > 0, got {float(ratio)}")
+    box = None
+    if bbox is not None:
+        box = _array({"body_bbox_list": bbox}, "body_bbox_list", ((1, 4), (4,)), at, np.float64)
+    camera = _array(entry, "pred_camera", ((1, 3), (3,)), at)
+    top_left = _array(entry, "bbox_top_left", ((1, 2), (2,)), at)
+    smpl = _array(entry, "pred_vertices_smpl", ((1, NUM_VERTICES, 3), (NUM_VERTICES, 3)), at,
+                  required=False)
+    img = _array(entry, "pred_vertices_img", ((1, NUM_VERTICES, 3), (NUM_VERTICES, 3)), at,
+                 required=False)
+    source = "file" if img is not None else None
+    if img is None and smpl is not None:
+        img = weak_perspective_to_image(smpl, camera, top_left, float(ratio)).astype(np.float32)
+        source = "weak_perspective"
+    return FrankMocapDetection(
+        index=index, bbox=box,
+        pose=_array(entry, "pred_body_pose", ((1, 72), (72,), (24, 3)), at),
+        rotmat=_array(entry, "pred_rotmat", ((1, 24, 3, 3), (24, 3, 3)), at),
+        betas=_array(entry, "pred_betas", ((1, 10), (10,)), at),
+        camera=camera, bbox_top_left=top_left, bbox_scale_ratio=float(ratio),
+        joints_img=_array(entry, "pred_joints_img", ((1, NUM_JOINTS_IMG, 3), (NUM_JOINTS_IMG, 3)),
+                          at),
+        faces=_array(entry, "faces", ((NUM_FACES, 3),), at, np.int64, required=False),
+        vertices_smpl=smpl, vertices_img=img, vertices_img_source=source)
+
+
+def parse_frankmocap(data: Any, source: str = "<FrankMocap prediction>") -> FrankMocapPrediction:
+    """Validate an unpickled FrankMocap prediction dict (or unpickle ``bytes`` first).
+
+    Raises:
+        UnsafePickleError: the pickle asks for classes other than numpy arrays / containers.
+        FrankMocapError: not a pickle, missing keys, wrong shapes, non-finite values; the
+            message names ``source``, the detection index, the key, expected and actual shape.
+    """
+    if isinstance(data, bytes | bytearray | memoryview):
+        try:
+            data = RestrictedUnpickler(io.BytesIO(bytes(data)), source).load()
+        except UnsafePickleError:
+            raise
+        except Exception as exc:  # truncated, or not a pickle at all
+            raise FrankMocapError(f"{source}: not a readable pickle file ({exc})") from exc
+    if not isinstance(data, dict):
+        raise FrankMocapError(f"{source}: expected a dict, got {type(data).__name__}")
+    if "pred_output_list" not in data:
+        raise FrankMocapError(f"{source}: missing key 'pred_output_list'; keys: {sorted(data)}")
+    smpl_type = str(data.get("smpl_type", "smpl"))
+    if smpl_type != "smpl":
+        raise FrankMocapError(f"{source}: smpl_type {smpl_type!r} is not supported (only "
+                              "'smpl': run FrankMocap's body demo without --use_smplx)")
+    demo_type = str(data.get("demo_type", "body"))
+    if demo_type == "hand":
+        raise FrankMocapError(f"{source}: demo_type 'hand' holds no body predictions")
+    outputs = data["pred_output_list"]
+    if not isinstance(outputs, list | tuple):
+        raise FrankMocapError(f"{source}: 'pred_output_list' must be a list, "
+                              f"got {type(outputs).__name__}")
+    bboxes = data.get("body_bbox_list")
+    if bboxes is None:
+        bboxes = [None] * len(outputs)
+    elif len(bboxes) != len(outputs):
+        raise FrankMocapError(f"{source}: 'body_bbox_list' has {len(bboxes)} boxes but "
+                              f"'pred_output_list' has {len(outputs)} entries")
+    detections, unusable = [], []
+    for index, (entry, bbox) in enumerate(zip(outputs, bboxes, strict=True)):
+        if entry is None or (isinstance(entry, dict) and not entry):
+            unusable.append(UnusableDetection(index, "FrankMocap gave no prediction for this "
+                                                     "detection (entry is empty)"))
+            continue
+        if not isinstance(entry, dict):
+            raise FrankMocapError(f"{source}: detection {index}: expected a dict or None, got "
+                                  f"{type(entry).__name__}")
+        detections.append(_parse_detection(entry, index, bbox, source))
+    return FrankMocapPrediction(source=source, demo_type=demo_type, smpl_type=smpl_type,
+                                image_path=str(data.get("image_path", "")),
+                                detections=tuple(detections), unusable=tuple(unusable))
+
+
+def read_frankmocap(path: str | Path) -> FrankMocapPrediction:
+    """Read and validate ``NAME_prediction_result.pkl`` (restricted unpickler)."""
+    path = Path(path)
+    return parse_frankmocap(path.read_bytes(), str(path))
