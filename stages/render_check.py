@@ -1,0 +1,290 @@
+"""Stage ``render_check``: re-render the fitted layers and score them against the input masks.
+
+Every person's layers (``layered_meshes``, world frame) are ray cast with the image's camera
+(``bodies["camera"]``): each pixel gets the person and layer of its nearest surface (exact
+index pass, open3d). For person P and garment class c:
+
+- *fit mask*: pixels whose nearest surface is P's layer of class c;
+- *input mask*: the ``garment_masks`` mask of c restricted to P's pixels. P's pixels are P's
+  instance in the instance map when there is one; without it, the pixels where P's
+  re-rendered body and garments are the nearest surface. (So without an instance map a
+  garment is only checked where the fit puts that person: input pixels of c that no fitted
+  person covers are counted in ``unassigned_input_pixels`` but enter no IoU.)
+
+IoU is computed for every (person, class) whose fit mask or input mask is non-empty. A class
+in the input but not in the fit (no layer, or a layer hidden by other surfaces), or in the fit
+but not in the input, scores 0. Scores under ``iou_threshold`` are flagged, with a reason.
+
+Outputs:
+- ``render_check`` (json, format ``smplicit-render-check/1``): per person its layers, per
+  garment ``iou``, ``flagged``, ``reason``, pixel counts, the person's ``mean_iou``; the
+  image's ``mean_iou`` (over all scored garments), ``num_garments``, ``num_flagged``,
+  ``flags``, and ``side_view`` (``rendered``, ``error``).
+- ``overlay`` (png): the image with the re-rendered layers blended in, one colour per garment
+  class (``stages.mesh_export.LAYER_COLORS``; the body in skin colour), and a dark line along
+  each person's re-rendered outline.
+- ``side_view`` (png): a Mitsuba RGB render of all layers from a camera turned by
+  ``side_view_angle_deg`` about the vertical. If it raises (no usable Mitsuba, fx != fy, ...),
+  the error goes into the json and a placeholder of the image's size is written instead; the
+  stage does not fail for it. No people or no layers: empty results, the image as overlay, a
+  placeholder side view.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline import Stage
+from smplicit.camera import Camera
+from smplicit.formats.label_maps import GARMENT_CLASSES, GarmentMasks
+from smplicit.render import GroundPlane, RenderMesh, render_index, render_overlay, render_side_view
+from stages.mesh_export import LAYER_CLASS, LAYER_COLORS, LAYERS, Layered, layered_from_npz
+
+__all__ = ["RENDER_CHECK_FORMAT", "STAGE", "FitLabels", "RenderCheckConfig", "check_fit",
+           "label_fit", "overlay_image", "placeholder_image", "run", "scene_meshes"]
+
+log = logging.getLogger("stages.render_check")
+
+RENDER_CHECK_FORMAT = "smplicit-render-check/1"
+_PALETTE = np.array([LAYER_COLORS[layer] for layer in LAYERS], np.float64) / 255.0
+
+
+@dataclass(frozen=True)
+class RenderCheckConfig:
+    """Configures the ``render_check`` stage."""
+
+    iou_threshold: float = 0.5
+    """Garments whose IoU with the input segmentation is under this are flagged."""
+    side_view_angle_deg: float = 90.0
+    """Side-view camera: the image's camera turned this much about the vertical, degrees."""
+    rgb_spp: int = 8
+    """Samples per pixel of the Mitsuba side-view render."""
+    overlay_alpha: float = 0.55
+    """Weight in [0, 1] of the layer colours blended over the image in the overlay."""
+
+
+@dataclass(frozen=True)
+class FitLabels:
+    """What the exact index pass says about each pixel (arrays (H, W))."""
+
+    person: np.ndarray
+    """int64 id of the person whose surface is nearest, -1 for background."""
+    layer: np.ndarray
+    """int8 index into ``LAYERS`` of that surface, -1 for background."""
+    backend: str
+    """The ray caster, or "none" when there was nothing to render."""
+
+
+def scene_meshes(layered: Layered) -> tuple[list[RenderMesh], list[tuple[int, str]]]:
+    """One ``RenderMesh`` per non-empty layer (people by id, layers in ``LAYERS`` order),
+    coloured by layer (linear RGB), and the (person id, layer) each comes from."""
+    meshes, owners = [], []
+    for person in sorted(layered):
+        for layer in LAYERS:
+            if layer not in layered[person]:
+                continue
+            vertices, faces = layered[person][layer]
+            if len(vertices) < 3 or len(faces) == 0:
+                continue  # nothing to see; reported as an empty layer
+            srgb = np.asarray(LAYER_COLORS[layer], np.float64) / 255.0
+            linear = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+            meshes.append(RenderMesh(f"p{person}/{layer}", vertices, faces, tuple(linear)))
+            owners.append((person, layer))
+    return meshes, owners
+
+
+def label_fit(meshes: list[RenderMesh], owners: list[tuple[int, str]],
+              camera: Camera) -> FitLabels:
+    """Exact per-pixel (person, layer) of ``meshes`` (world frame) seen by ``camera``."""
+    shape = (camera.height, camera.width)
+    if not meshes:
+        return FitLabels(np.full(shape, -1, np.int64), np.full(shape, -1, np.int8), "none")
+    index = render_index(meshes, camera)
+    person_of = np.array([p for p, _ in owners] + [-1], np.int64)  # index -1 -> background
+    layer_of = np.array([LAYERS.index(layer) for _, layer in owners] + [-1], np.int8)
+    return FitLabels(person_of[index.mesh_index], layer_of[index.mesh_index], index.backend)
+
+
+def _garment_entry(fit: np.ndarray, given: np.ndarray, in_fit: bool,
+                   threshold: float) -> dict[str, Any]:
+    inter, union = int((fit & given).sum()), int((fit | given).sum())
+    iou = inter / union if union else 0.0
+    reason = None
+    if not given.any():
+        reason = "not in input"
+    elif not fit.any():
+        reason = "not visible in fit" if in_fit else "missing in fit"
+    elif iou < threshold:
+        reason = "iou below threshold"
+    return {"iou": round(iou, 6), "flagged": iou < threshold, "reason": reason,
+            "fit_pixels": int(fit.sum()), "input_pixels": int(given.sum()),
+            "intersection": inter, "union": union, "in_fit": in_fit}
+
+
+def _mean(values: list[float]) -> float | None:
+    return round(float(np.mean(values)), 6) if values else None
+
+
+def check_fit(labels: FitLabels, masks: GarmentMasks, instance_map: np.ndarray | None,
+              people: list[int], layered: Layered, iou_threshold: float) -> dict[str, Any]:
+    """Per (person, garment class) IoU of the re-rendered fit against the input masks (see
+    the module docstring); the ``render_check`` json without ``side_view``.
+
+    labels: the index pass of the fit. masks: the input's garment masks, same (H, W).
+    instance_map: (H, W) person ids (0 background), or None. people: the ids to score.
+    """
+    shape = labels.person.shape
+    if masks.masks.shape[1:] != shape:
+        raise ValueError(f"garment_masks are {masks.masks.shape[2]}x{masks.masks.shape[1]} "
+                         f"pixels but the camera renders {shape[1]}x{shape[0]}")
+    regions = labels.person if instance_map is None else instance_map.astype(np.int64)
+    results, flags, all_ious = [], [], []
+    for person in people:
+        region = regions == person
+        layers = layered.get(person, {})
+        mine = labels.person == person
+        garments: dict[str, Any] = {}
+        hidden = []
+        for garment in GARMENT_CLASSES:
+            layer_ids = [LAYERS.index(la) for la, c in LAYER_CLASS.items() if c == garment]
+            fit = mine & np.isin(labels.layer, layer_ids)
+            given = masks.mask(garment) & region
+            in_fit = any(LAYER_CLASS[la] == garment and len(f) for la, (_, f) in layers.items())
+            if not (fit.any() or given.any()):
+                if in_fit:
+                    hidden.append(garment)
+                continue
+            entry = _garment_entry(fit, given, in_fit, iou_threshold)
+            garments[garment] = entry
+            all_ious.append(entry["iou"])
+            if entry["flagged"]:
+                flags.append({"person": person, "garment": garment, "iou": entry["iou"],
+                              "reason": entry["reason"]})
+        results.append({
+            "id": person, "layers": [la for la in LAYERS if la in layers],
+            "empty_layers": [la for la in LAYERS if la in layers and not len(layers[la][1])],
+            "hidden_layers": hidden, "fit_pixels": int(mine.sum()),
+            "region_pixels": int(region.sum()), "garments": garments,
+            "mean_iou": _mean([g["iou"] for g in garments.values()])})
+    scored = np.isin(regions, people)
+    unassigned = {g: int((masks.mask(g) & ~scored).sum()) for g in GARMENT_CLASSES}
+    instance_ids = [] if instance_map is None else [int(i) for i in np.unique(instance_map)
+                                                    if i > 0]
+    return {
+        "format": RENDER_CHECK_FORMAT, "image_size": [shape[1], shape[0]],
+        "iou_threshold": iou_threshold, "index_backend": labels.backend,
+        "person_source": "rendered_fit" if instance_map is None else "instance_map",
+        "people": results, "mean_iou": _mean(all_ious), "num_garments": len(all_ious),
+        "num_flagged": len(flags), "flags": flags,
+        "unassigned_input_pixels": {g: n for g, n in unassigned.items() if n},
+        "unmatched_instance_ids": [i for i in instance_ids if i not in people],
+    }
+
+
+def overlay_image(image: np.ndarray, labels: FitLabels, alpha: float) -> np.ndarray:
+    """(H, W, 3) uint8: ``image`` with each layer's pixels blended towards its colour, and
+    each re-rendered person's outline drawn dark."""
+    out = render_overlay(image, labels.layer.astype(np.int64), _PALETTE, alpha)
+    person = labels.person
+    edge = np.zeros(person.shape, bool)
+    for axis in (0, 1):  # a pixel whose right / lower neighbour belongs to someone else
+        differs = np.diff(person, axis=axis) != 0
+        lead = [slice(None)] * 2
+        lead[axis] = slice(0, -1)
+        edge[tuple(lead)] |= differs
+        lead[axis] = slice(1, None)
+        edge[tuple(lead)] |= differs
+    edge &= person >= 0  # draw on the person's side of its outline
+    width = max(1, round(min(person.shape) / 256))
+    if width > 1:
+        from scipy.ndimage import binary_dilation
+
+        edge = binary_dilation(edge, iterations=width - 1) & (person >= 0)
+    out[edge] = (20, 20, 20)
+    return out
+
+
+def placeholder_image(height: int, width: int, message: str) -> np.ndarray:
+    """(H, W, 3) uint8 grey picture with a cross and ``message``: stands in for a render."""
+    from PIL import Image, ImageDraw
+
+    picture = Image.new("RGB", (width, height), (200, 200, 200))
+    draw = ImageDraw.Draw(picture)
+    draw.line([(0, 0), (width - 1, height - 1)], fill=(150, 150, 150))
+    draw.line([(0, height - 1), (width - 1, 0)], fill=(150, 150, 150))
+    draw.text((4, 4), message[: max(8, width // 6)], fill=(120, 0, 0))
+    return np.array(picture)
+
+
+def _side_view(meshes: list[RenderMesh], camera: Camera,
+               cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    info: dict[str, Any] = {"angle_deg": cfg.side_view_angle_deg, "spp": cfg.rgb_spp}
+    if not meshes:
+        info.update(rendered=False, error=None)
+        return placeholder_image(camera.height, camera.width, "no layers"), info
+    try:
+        picture = render_side_view(meshes, camera, cfg.side_view_angle_deg, spp=cfg.rgb_spp,
+                                   background=(1.0, 1.0, 1.0), ground=GroundPlane())
+    except Exception as exc:  # noqa: BLE001 -- a failed picture must not fail the check
+        log.warning("side view render failed: %s: %s", type(exc).__name__, exc)
+        info.update(rendered=False, error=f"{type(exc).__name__}: {exc}")
+        return placeholder_image(camera.height, camera.width, "side view failed"), info
+    info.update(rendered=True, error=None)
+    return picture, info
+
+
+def _check_config(cfg: RenderCheckConfig) -> None:
+    if not 0.0 <= cfg.iou_threshold <= 1.0:
+        raise ValueError(f"render_check.iou_threshold: expected [0, 1], got {cfg.iou_threshold}")
+    if not 0.0 <= cfg.overlay_alpha <= 1.0:
+        raise ValueError(f"render_check.overlay_alpha: expected [0, 1], got {cfg.overlay_alpha}")
+    if int(cfg.rgb_spp) < 1:
+        raise ValueError(f"render_check.rgb_spp: expected >= 1, got {cfg.rgb_spp}")
+
+
+def _camera(bodies: dict[str, Any], image: np.ndarray) -> Camera:
+    if bodies.get("camera") is None or bodies.get("registration_required"):
+        raise ValueError("bodies has no camera (FrankMocap estimates need registration to the "
+                         "image first); render_check needs the camera the fit was posed in")
+    camera = Camera.from_dict(bodies["camera"])
+    if (camera.height, camera.width) != image.shape[:2]:
+        raise ValueError(f"the camera of bodies is {camera.width}x{camera.height} pixels but "
+                         f"the image is {image.shape[1]}x{image.shape[0]}")
+    return camera
+
+
+def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
+    """inputs: ``image`` (H, W, 3) uint8, ``bodies`` (json), ``garment_masks`` and
+    ``instances`` (npz of ``cloth_segmentation``), ``layered_meshes`` (npz, see
+    ``stages.mesh_export``)."""
+    _check_config(cfg)
+    image = np.asarray(inputs["image"])
+    camera = _camera(inputs["bodies"], image)
+    masks = GarmentMasks.from_npz(inputs["garment_masks"])
+    instances = inputs["instances"]
+    instance_map = instances["instance_map"] if bool(instances["present"]) else None
+    if instance_map is not None and instance_map.shape != image.shape[:2]:
+        raise ValueError(f"instance map {instance_map.shape} does not match the image "
+                         f"{image.shape[:2]}")
+    layered = layered_from_npz(inputs["layered_meshes"])
+    people = sorted({int(p["id"]) for p in inputs["bodies"].get("people", [])} | set(layered))
+    meshes, owners = scene_meshes(layered)
+    labels = label_fit(meshes, owners, camera)
+    report = check_fit(labels, masks, instance_map, people, layered, cfg.iou_threshold)
+    side, side_info = _side_view(meshes, camera, cfg)
+    report["side_view"] = side_info
+    return {"render_check": report, "overlay": overlay_image(image, labels, cfg.overlay_alpha),
+            "side_view": side}
+
+
+STAGE = Stage(
+    name="render_check", version="1",
+    inputs=("image", "bodies", "garment_masks", "instances", "layered_meshes"),
+    outputs={"render_check": "json", "overlay": "png", "side_view": "png"},
+    config_cls=RenderCheckConfig, run=run,
+    description="re-render the fitted layers; IoU per person and garment vs the input masks",
+)

@@ -1,0 +1,435 @@
+"""render_check and its helpers: the ``bundle`` artifact kind, mesh export, the IoU check.
+
+The check is tested on a synthetic two-person scene: boxes and spheres posed in front of a
+camera; the input label map and instance map are ray cast from the same meshes, so the fit
+matches the input exactly until a test moves or removes a layer.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline import ArtifactError, Graph, Item, Runner, RunOptions, Stage, StageStatus
+from pipeline import artifacts as artifacts_mod
+from pipeline.artifacts import read_artifact, sha256_file, write_artifact
+from smplicit.camera import Camera
+from smplicit.render import RenderMesh, render_index
+from smplicit.render.shapes import box_mesh, sphere_mesh
+from stages import cloth_segmentation, render_check
+from stages.mesh_export import (
+    LAYERS,
+    export_bundle,
+    layered_from_npz,
+    layered_to_npz,
+    obj_bytes,
+    person_glb,
+)
+from stages.render_check import RenderCheckConfig
+
+W, H = 160, 120
+CIHP = {"body": 10, "upper": 5, "coat": 7, "pants": 9, "skirt": 12, "hair": 2, "shoes": 18}
+
+
+# -- a synthetic scene ------------------------------------------------------------------------
+def scene_layers() -> dict[int, dict[str, RenderMesh]]:
+    """Two people 1 m apart: person 1 in upper + pants with hair, person 2 in coat + skirt
+    with shoes. Bodies are a torso box, a legs box and a head sphere in one mesh."""
+    people = {}
+    for pid, x in ((1, -0.5), (2, 0.5)):
+        parts = [box_mesh("torso", (x, 1.2, 0), (0.36, 0.6, 0.2)),
+                 box_mesh("legs", (x, 0.45, 0), (0.3, 0.9, 0.18)),
+                 sphere_mesh("head", (x, 1.65, 0), 0.12, rings=8, segments=16)]
+        body = trimesh.util.concatenate([trimesh.Trimesh(p.vertices, p.faces, process=False)
+                                         for p in parts])
+        people[pid] = {"body": RenderMesh("body", body.vertices, body.faces)}
+    people[1]["upper"] = box_mesh("upper", (-0.5, 1.2, 0), (0.42, 0.62, 0.26))
+    people[1]["pants"] = box_mesh("pants", (-0.5, 0.5, 0), (0.36, 0.8, 0.24))
+    people[1]["hair"] = sphere_mesh("hair", (-0.5, 1.7, -0.03), 0.125, rings=8, segments=16)
+    people[2]["coat"] = box_mesh("coat", (0.5, 1.15, 0), (0.44, 0.75, 0.28))
+    people[2]["skirt"] = box_mesh("skirt", (0.5, 0.7, 0), (0.4, 0.35, 0.3))
+    people[2]["shoes"] = box_mesh("shoes", (0.5, 0.04, 0.03), (0.34, 0.08, 0.26))
+    return people
+
+
+def scene_camera() -> Camera:
+    return Camera.look_at((0.0, 1.0, 3.2), (0.0, 0.9, 0.0), fov_y_deg=45.0, width=W, height=H)
+
+
+def label_maps(people: dict[int, dict[str, RenderMesh]], camera: Camera):
+    """CIHP label map and instance map, (H, W) uint8, ray cast from ``people``."""
+    meshes = [(pid, layer, m) for pid, layers in people.items() for layer, m in layers.items()]
+    index = render_index([m for _, _, m in meshes], camera).mesh_index
+    labels = np.array([CIHP[layer] for _, layer, _ in meshes] + [0], np.uint8)
+    ids = np.array([pid for pid, _, _ in meshes] + [0], np.uint8)
+    return labels[index], ids[index]
+
+
+def png_bytes(array: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(array).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def make_inputs(fit: dict[int, dict[str, RenderMesh]] | None = None, with_instances=True,
+                truth: dict[int, dict[str, RenderMesh]] | None = None) -> dict:
+    """render_check inputs (decoded, as the runner would pass them): the input segmentation
+    is cast from ``truth`` (default: the scene), the fit is ``fit`` (default: the scene)."""
+    camera = scene_camera()
+    truth = scene_layers() if truth is None else truth
+    fit = scene_layers() if fit is None else fit
+    labels, instances = label_maps(truth, camera)
+    image = np.full((H, W, 3), 90, np.uint8)
+    seg = cloth_segmentation.run(
+        {"cloth_segmentation": png_bytes(labels), "image": image,
+         "instance_segmentation": png_bytes(instances) if with_instances else None},
+        cloth_segmentation.ClothSegmentationConfig(min_region_area=0))
+    layered = layered_to_npz({pid: {layer: (m.vertices, m.faces.astype(np.int32))
+                                    for layer, m in layers.items()}
+                              for pid, layers in fit.items()})
+    bodies = {"camera": camera.to_dict(), "people": [{"id": pid} for pid in sorted(truth)]}
+    return {"image": image, "bodies": bodies, "garment_masks": seg["garment_masks"],
+            "instances": seg["instances"], "layered_meshes": layered}
+
+
+def garments(report: dict) -> dict[tuple[int, str], dict]:
+    return {(p["id"], g): e for p in report["people"] for g, e in p["garments"].items()}
+
+
+EXPECTED = {(1, "upper"), (1, "pants"), (1, "hair"), (2, "coat"), (2, "skirt"), (2, "shoes")}
+
+
+# -- render_check ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def exact_run() -> dict:
+    return render_check.run(make_inputs(), RenderCheckConfig())
+
+
+def test_exact_fit_scores_one_everywhere(exact_run):
+    report = exact_run["render_check"]
+    scores = garments(report)
+    assert set(scores) == EXPECTED
+    for key, entry in scores.items():
+        assert entry["iou"] >= 0.99 and not entry["flagged"], (key, entry)
+        assert entry["fit_pixels"] > 20, key  # every garment is visible in the test scene
+    assert report["num_flagged"] == 0 and report["flags"] == []
+    assert report["mean_iou"] >= 0.99
+    assert all(p["mean_iou"] >= 0.99 for p in report["people"])
+    assert report["person_source"] == "instance_map"
+    assert report["index_backend"] == "open3d"
+    json.dumps(report)  # plain JSON values only
+
+
+def test_outputs_are_images_of_the_input_size(exact_run):
+    overlay, side = exact_run["overlay"], exact_run["side_view"]
+    assert overlay.shape == side.shape == (H, W, 3)
+    assert overlay.dtype == side.dtype == np.uint8
+    assert exact_run["render_check"]["side_view"]["rendered"] is True
+    assert exact_run["render_check"]["side_view"]["error"] is None
+    background = np.full((H, W, 3), 90, np.uint8)
+    assert (overlay != background).any(-1).mean() > 0.1  # the people are tinted
+    assert (overlay == 20).all(-1).sum() > 50  # outlines
+    assert side.std() > 5  # not a flat picture
+
+
+def test_shifted_garment_loses_iou_and_is_flagged():
+    fit = scene_layers()
+    upper = fit[1]["upper"]
+    fit[1]["upper"] = RenderMesh("upper", upper.vertices + np.float32([0.3, 0.0, 0.0]),
+                                 upper.faces)
+    report = render_check.run(make_inputs(fit), RenderCheckConfig())["render_check"]
+    scores = garments(report)
+    assert scores[(1, "upper")]["iou"] < 0.5 and scores[(1, "upper")]["flagged"]
+    assert scores[(1, "upper")]["reason"] == "iou below threshold"
+    for key in EXPECTED - {(1, "upper")}:
+        assert scores[key]["iou"] >= 0.95, (key, scores[key])
+    assert report["num_flagged"] == 1
+    assert report["flags"][0]["person"] == 1 and report["flags"][0]["garment"] == "upper"
+
+
+def test_garment_missing_from_fit_scores_zero():
+    fit = scene_layers()
+    del fit[2]["skirt"]
+    report = render_check.run(make_inputs(fit), RenderCheckConfig())["render_check"]
+    entry = garments(report)[(2, "skirt")]
+    assert entry["iou"] == 0.0 and entry["flagged"] and entry["reason"] == "missing in fit"
+    assert not entry["in_fit"] and entry["input_pixels"] > 0
+
+
+def test_garment_only_in_fit_scores_zero():
+    fit = scene_layers()
+    fit[2]["hair"] = sphere_mesh("hair", (0.5, 1.7, -0.03), 0.125, rings=8, segments=16)
+    report = render_check.run(make_inputs(fit), RenderCheckConfig())["render_check"]
+    entry = garments(report)[(2, "hair")]
+    assert entry["iou"] == 0.0 and entry["flagged"] and entry["reason"] == "not in input"
+
+
+def test_without_instance_map_people_are_the_rendered_fit():
+    report = render_check.run(make_inputs(with_instances=False),
+                              RenderCheckConfig())["render_check"]
+    assert report["person_source"] == "rendered_fit"
+    scores = garments(report)
+    assert set(scores) == EXPECTED
+    assert all(e["iou"] >= 0.99 for e in scores.values())
+
+
+def test_person_without_layers_and_image_without_people():
+    inputs = make_inputs()
+    inputs["bodies"]["people"].append({"id": 3})
+    report = render_check.run(inputs, RenderCheckConfig())["render_check"]
+    third = report["people"][-1]
+    assert third["id"] == 3 and third["layers"] == [] and third["garments"] == {}
+    assert third["mean_iou"] is None
+    assert set(garments(report)) == EXPECTED
+
+    empty = make_inputs(fit={})
+    empty["bodies"]["people"] = []
+    out = render_check.run(empty, RenderCheckConfig())
+    report = out["render_check"]
+    assert report["people"] == [] and report["mean_iou"] is None and report["num_garments"] == 0
+    assert report["side_view"]["rendered"] is False
+    assert (out["overlay"] == empty["image"]).all()
+    assert out["side_view"].shape == (H, W, 3)
+    # the input shows garments of instances nobody fitted: counted, not scored
+    assert report["unmatched_instance_ids"] == [1, 2]
+    assert report["unassigned_input_pixels"]["upper"] > 0
+
+
+def test_instance_without_fit_scores_its_garments_as_missing():
+    fit = scene_layers()
+    del fit[2]
+    report = render_check.run(make_inputs(fit), RenderCheckConfig())["render_check"]
+    second = next(p for p in report["people"] if p["id"] == 2)
+    assert {g: e["reason"] for g, e in second["garments"].items()} == {
+        "coat": "missing in fit", "skirt": "missing in fit", "shoes": "missing in fit"}
+
+
+def test_failed_side_view_is_recorded_not_raised(monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated Mitsuba failure")
+
+    monkeypatch.setattr(render_check, "render_side_view", broken)
+    out = render_check.run(make_inputs(), RenderCheckConfig())
+    info = out["render_check"]["side_view"]
+    assert info["rendered"] is False and "simulated Mitsuba failure" in info["error"]
+    assert out["side_view"].shape == (H, W, 3) and out["side_view"].dtype == np.uint8
+    assert out["render_check"]["num_flagged"] == 0  # the check itself is unaffected
+
+
+def test_bad_inputs_say_what_is_wrong():
+    inputs = make_inputs()
+    inputs["bodies"]["camera"] = None
+    with pytest.raises(ValueError, match="no camera"):
+        render_check.run(inputs, RenderCheckConfig())
+    inputs = make_inputs()
+    inputs["image"] = inputs["image"][:, :-1]
+    with pytest.raises(ValueError, match="camera of bodies"):
+        render_check.run(inputs, RenderCheckConfig())
+    inputs = make_inputs()
+    inputs["layered_meshes"]["p1__cape__v"] = np.zeros((3, 3), np.float32)
+    with pytest.raises(ValueError, match="unknown layer 'cape'"):
+        render_check.run(inputs, RenderCheckConfig())
+    with pytest.raises(ValueError, match="iou_threshold"):
+        render_check.run(make_inputs(), RenderCheckConfig(iou_threshold=1.5))
+
+
+# -- the stage in the runner ------------------------------------------------------------------
+ITEM_INPUTS = {"image": "image_rgb", "bodies": "json", "garment_masks": "npz",
+               "instances": "npz", "layered_meshes": "npz"}
+
+
+def write_item_inputs(folder: Path, inputs: dict) -> Item:
+    """The decoded inputs of ``make_inputs`` as files, an item of a graph whose item inputs
+    are ``ITEM_INPUTS`` (stand-ins for the outputs of the upstream stages)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, kind in ITEM_INPUTS.items():
+        paths[name] = folder / f"{name}.{artifacts_mod.get_kind(kind).ext}"
+        write_artifact(paths[name], kind, inputs[name])
+    return Item(folder.name, paths)
+
+
+def check_graph() -> Graph:
+    return Graph([render_check.STAGE], item_inputs=ITEM_INPUTS)
+
+
+def test_stage_runs_in_the_runner_and_caches(tmp_path):
+    item = write_item_inputs(tmp_path / "in" / "scene", make_inputs())
+    out = tmp_path / "out"
+    summary = Runner(check_graph(), out, [item]).run()
+    assert summary.status("scene", "render_check") is StageStatus.RAN, summary.table()
+    folder = out / "scene" / "render_check"
+    assert {p.name for p in folder.iterdir()} == {"render_check.json", "overlay.png",
+                                                 "side_view.png"}
+    report = read_artifact(folder / "render_check.json", "json")
+    assert report["mean_iou"] >= 0.99
+    again = Runner(check_graph(), out, [item]).run()
+    assert again.status("scene", "render_check") is StageStatus.CACHED  # deterministic
+
+
+# -- the bundle artifact kind -----------------------------------------------------------------
+def test_bundle_round_trip_and_hash(tmp_path):
+    files = {"b.txt": b"bee", "a.glb": b"\x00\x01", "sub/deep/c.obj": b"v 0 0 0\n"}
+    path = tmp_path / "meshes.bundle"
+    digest = write_artifact(path, "bundle", files)
+    assert path.is_dir() and (path / "sub" / "deep" / "c.obj").read_bytes() == b"v 0 0 0\n"
+    back = read_artifact(path, "bundle")
+    assert back == files and list(back) == sorted(files)
+    assert sha256_file(path) == digest
+    # the documented definition: sha256 over sorted (name, sha256(content))
+    import hashlib
+
+    expected = hashlib.sha256(b"".join(
+        name.encode() + b"\0" + hashlib.sha256(files[name]).hexdigest().encode() + b"\n"
+        for name in sorted(files))).hexdigest()
+    assert digest == expected
+    assert write_artifact(tmp_path / "other.bundle", "bundle", dict(reversed(files.items()))) \
+        == digest
+    assert write_artifact(tmp_path / "empty.bundle", "bundle", {}) == hashlib.sha256().hexdigest()
+    assert read_artifact(tmp_path / "empty.bundle", "bundle") == {}
+
+
+@pytest.mark.parametrize("swap", ["exchange", "two renames"])
+def test_bundle_replaces_an_existing_folder(tmp_path, monkeypatch, swap):
+    if swap == "two renames":
+        monkeypatch.setattr(artifacts_mod, "_exchange", lambda a, b: False)
+    path = tmp_path / "out.bundle"
+    write_artifact(path, "bundle", {"old.txt": b"old", "keep.txt": b"1"})
+    write_artifact(path, "bundle", {"new.txt": b"new", "keep.txt": b"2"})
+    assert read_artifact(path, "bundle") == {"keep.txt": b"2", "new.txt": b"new"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bundle"]  # no strays
+
+
+def test_bundle_write_failure_keeps_the_old_folder_and_strays_are_cleaned(tmp_path,
+                                                                          monkeypatch):
+    path = tmp_path / "out.bundle"
+    write_artifact(path, "bundle", {"a.txt": b"a"})
+    real_fsync = artifacts_mod.os.fsync
+    calls = []
+
+    def failing_fsync(fd):
+        calls.append(fd)
+        if len(calls) == 2:
+            raise OSError(5, "simulated I/O error")
+        real_fsync(fd)
+
+    monkeypatch.setattr(artifacts_mod.os, "fsync", failing_fsync)
+    with pytest.raises(OSError, match="simulated"):
+        write_artifact(path, "bundle", {"x.txt": b"x", "y.txt": b"y"})
+    monkeypatch.undo()
+    assert read_artifact(path, "bundle") == {"a.txt": b"a"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bundle"]
+    # a killed run may leave its temp folders; the next write of that artifact removes them
+    (tmp_path / "out.bundle.partial-dead").mkdir()
+    (tmp_path / "out.bundle.old-dead").mkdir()
+    write_artifact(path, "bundle", {"b.txt": b"b"})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.bundle"]
+
+
+@pytest.mark.parametrize("name", ["../x", "/abs", "a/../b", "", "a//b", "./a", "a/", "a\\b",
+                                  "a\0b"])
+def test_bundle_refuses_unsafe_names(tmp_path, name):
+    with pytest.raises(ValueError):
+        write_artifact(tmp_path / "x.bundle", "bundle", {name: b"data"})
+    assert not (tmp_path / "x.bundle").exists()
+
+
+def test_bundle_refuses_bad_values_and_clashes(tmp_path):
+    with pytest.raises(TypeError, match="must be bytes"):
+        write_artifact(tmp_path / "x.bundle", "bundle", {"a": "text"})
+    with pytest.raises(TypeError, match="expects a dict"):
+        write_artifact(tmp_path / "x.bundle", "bundle", [b"a"])
+    with pytest.raises(ValueError, match="both files and folders"):
+        write_artifact(tmp_path / "x.bundle", "bundle", {"a": b"1", "a/b": b"2"})
+    with pytest.raises(ArtifactError, match="missing"):
+        read_artifact(tmp_path / "none.bundle", "bundle")
+    (tmp_path / "link.bundle").mkdir()
+    (tmp_path / "link.bundle" / "l").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(ArtifactError, match="symlink"):
+        read_artifact(tmp_path / "link.bundle", "bundle")
+
+
+@dataclass(frozen=True)
+class _NoConfig:
+    pass
+
+
+def _export_stage(inputs, cfg):
+    return {"exports": export_bundle(inputs["layered_meshes"])}
+
+
+def _count_stage(inputs, cfg):
+    return {"listing": {"files": sorted(inputs["exports"])}}
+
+
+def test_bundle_output_in_the_runner(tmp_path):
+    """A bundle output is cached by its content hash, read back as a dict by a downstream
+    stage, and recomputed when one of its files changes on disk."""
+    item = write_item_inputs(tmp_path / "in" / "scene", make_inputs())
+    graph = Graph([Stage("export", "1", ("layered_meshes",), {"exports": "bundle"}, _NoConfig,
+                         _export_stage),
+                   Stage("count", "1", ("exports",), {"listing": "json"}, _NoConfig,
+                         _count_stage)], item_inputs=ITEM_INPUTS)
+    out = tmp_path / "out"
+    first = Runner(graph, out, [item]).run()
+    assert first.ok, first.table()
+    folder = out / "scene" / "export" / "exports.bundle"
+    listing = read_artifact(out / "scene" / "count" / "listing.json", "json")["files"]
+    assert listing == sorted(p.name for p in folder.iterdir())
+    assert "person1.glb" in listing and "person2_coat.obj" in listing
+    second = Runner(graph, out, [item]).run()
+    assert second.status("scene", "export") is StageStatus.CACHED
+    assert second.status("scene", "count") is StageStatus.CACHED
+    (folder / "person1.glb").write_bytes(b"tampered")
+    third = Runner(graph, out, [item], options=RunOptions()).run()
+    assert third.status("scene", "export") is StageStatus.RAN
+    assert third.status("scene", "count") is StageStatus.CACHED  # same bytes again
+    assert (folder / "person1.glb").read_bytes()[:4] == b"glTF"
+
+
+# -- mesh export ------------------------------------------------------------------------------
+def test_person_glb_has_named_nodes():
+    layers = {layer: (m.vertices, m.faces) for layer, m in scene_layers()[2].items()}
+    data = person_glb(layers, colors={"coat": (1.0, 0.0, 0.0)})
+    assert data[:4] == b"glTF" and data == person_glb(layers, colors={"coat": (1.0, 0.0, 0.0)})
+    scene = trimesh.load(io.BytesIO(data), file_type="glb")
+    assert set(scene.graph.nodes_geometry) == {"body", "coat", "skirt", "shoes"}
+    coat = scene.geometry[scene.graph["coat"][1]]
+    assert len(coat.faces) == len(layers["coat"][1])
+    assert list(coat.visual.material.baseColorFactor) == [255, 0, 0, 255]
+    np.testing.assert_allclose(coat.bounds, trimesh.Trimesh(*layers["coat"]).bounds, atol=1e-6)
+
+
+def test_obj_bytes_round_trip():
+    mesh = scene_layers()[1]["hair"]
+    data = obj_bytes(mesh.vertices, mesh.faces)
+    back = trimesh.load(io.BytesIO(data), file_type="obj", process=False)
+    np.testing.assert_array_equal(np.asarray(back.vertices, np.float32), mesh.vertices)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    with pytest.raises(ValueError, match="face indices"):
+        obj_bytes(mesh.vertices, mesh.faces.astype(np.int64) + len(mesh.vertices))
+
+
+def test_export_bundle_files_and_layered_npz_round_trip():
+    layered = {pid: {layer: (m.vertices, m.faces) for layer, m in layers.items()}
+               for pid, layers in scene_layers().items()}
+    npz = layered_to_npz(layered)
+    assert npz["p1__upper__v"].dtype == np.float32 and npz["p1__upper__f"].dtype == np.int32
+    back = layered_from_npz({**npz, "format": np.array("x")})  # extra keys are ignored
+    assert set(back) == {1, 2} and set(back[2]) == {"body", "coat", "skirt", "shoes"}
+    files = export_bundle(npz)
+    assert files == export_bundle(layered)
+    expected = {f"person{pid}.glb" for pid in layered} | {
+        f"person{pid}_{layer}.obj" for pid, layers in layered.items() for layer in layers}
+    assert set(files) == expected
+    assert all(layer in LAYERS for layers in back.values() for layer in layers)
+    with pytest.raises(ValueError, match="p1__upper__f"):
+        layered_from_npz({"p1__upper__v": npz["p1__upper__v"]})
