@@ -1,0 +1,329 @@
+"""Meshing an unsigned distance field (UDF) with narrow-band octree refinement.
+
+An unsigned distance field has no inside: its zero set is the surface itself, where the
+field has a kink and no sign change, so marching cubes cannot extract level 0. Like
+SMPLicit, we mesh the level set ``udf = iso`` at a small ``iso > 0``: a thin closed shell of
+half-thickness ``iso`` (in the field's units) around the garment, two sheets back to back
+for an open surface. The shell's faces are wound so normals point to increasing UDF, i.e.
+out of the shell (the official code gets the same by meshing -100 * udf and flipping faces).
+
+Only cells that can hold the iso level are evaluated. The grid has ``resolution`` cells per
+axis over ``[box_min, box_max]`` (``resolution + 1`` samples per axis). It starts with a
+``coarse``-cell grid and halves the cells that may contain the surface until the full
+resolution; a cell of half-diagonal h is certified empty when every corner value is above
+``iso + band_margin * lipschitz * h``, which is exact for an L-Lipschitz field (a metric
+UDF has L = 1 per length unit; the SMPLicit network about ``UDF_UNITS_PER_METRE`` per
+metre, so give it a margin > 1). Samples never evaluated hold a 'far' value above iso, so
+they produce no faces. Evaluated points grow with the surface area, not resolution^3; the
+value grid itself is dense, (resolution + 1)^3 float32.
+
+Two limits to keep in mind. (1) For an exact UDF the shell is seen only where a sample falls
+inside it, so iso must exceed about half the grid spacing (the official levels, ~1e-3
+network units, work because the trained decoder stays below them over a band several mm
+thick). (2) A field truncated at distance T (the decoder's targets are clamped at 10 mm)
+certifies nothing about cells larger than T, so the exact band then refines nearly
+everything; ``truncation`` + ``dilate`` is the fast heuristic for that case (see mesh_udf).
+
+The meshing is not differentiable (marching cubes); the result holds numpy arrays.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy import ndimage, sparse
+from scipy.sparse.csgraph import connected_components
+from skimage import measure
+
+DEFAULT_ISO_METRES = 0.004
+"""Default iso level for a metric UDF in metres: a 4 mm half-thickness shell."""
+DEFAULT_CHUNK = 65536
+"""Points per ``udf_fn`` call."""
+
+OFFICIAL_ISO_NETWORK_UNITS = {
+    "upper": 0.00055,
+    "pants": 0.0008,
+    "skirt": 0.0005,
+    "hair": 0.02,
+    "shoes": 0.0004,
+}
+"""The official per-garment levels, in decoder output units (official ``thresh_occupancy``
+applies to -100 * output: -0.055 for upper -> 0.00055)."""
+
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # (8, 3)
+_CHILD_VERTS = np.array([[i, j, k] for i in (0, 1, 2) for j in (0, 1, 2) for k in (0, 1, 2)])
+
+
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
+class MeshResult:
+    """A triangle mesh extracted from a field."""
+
+    vertices: np.ndarray
+    """(V, 3) float32, the field's frame and length units (canonical frame, metres)."""
+    faces: np.ndarray
+    """(F, 3) int64 vertex indices; counter-clockwise seen from where the normal points."""
+    num_evaluated: int = 0
+    """Number of points at which the field was evaluated to build this mesh."""
+
+    def to_trimesh(self):
+        """A ``trimesh.Trimesh`` (no processing, so vertices and faces stay as they are)."""
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+
+def _empty_mesh(num_evaluated: int) -> MeshResult:
+    return MeshResult(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64), num_evaluated)
+
+
+def _as_box(name: str, value) -> np.ndarray:
+    box = np.asarray(value, dtype=np.float64)
+    if box.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,); got {box.shape}")
+    return box
+
+
+def _check_args(box_min, box_max, resolution: int, coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = _as_box("box_min", box_min), _as_box("box_max", box_max)
+    if not np.all(hi > lo):
+        raise ValueError(f"box_max must exceed box_min on every axis; got {lo} .. {hi}")
+    if coarse < 1 or resolution < coarse or resolution % coarse:
+        raise ValueError(
+            f"resolution must be a multiple of coarse >= 1; got resolution={resolution}, "
+            f"coarse={coarse}"
+        )
+    ratio = resolution // coarse
+    if ratio & (ratio - 1):
+        raise ValueError(
+            f"resolution / coarse must be a power of two; got {resolution} / {coarse} = {ratio}"
+        )
+    return lo, hi
+
+
+def mesh_udf(
+    udf_fn: Callable[[torch.Tensor], torch.Tensor],
+    box_min,
+    box_max,
+    resolution: int = 128,
+    iso: float = DEFAULT_ISO_METRES,
+    coarse: int = 32,
+    lipschitz: float = 1.0,
+    band_margin: float = 1.0,
+    truncation: float | None = None,
+    dilate: int = 0,
+    chunk_size: int = DEFAULT_CHUNK,
+    min_component_ratio: float = 0.05,
+    smooth_iterations: int = 0,
+    smooth_lambda: float = 0.5,
+) -> MeshResult:
+    """Mesh the level set ``udf = iso`` of an unsigned distance field (see the module doc).
+
+    udf_fn: points (n, 3) float32 torch -> (n,) distances (torch or numpy), n <= chunk_size;
+        called under ``torch.inference_mode``.
+    box_min, box_max: (3,) corners of the meshing box, in the field's frame and length units.
+    resolution: cells per axis of the finest grid; a power-of-two multiple of ``coarse``.
+    iso: the level meshed, > 0, in the field's units.
+    coarse: cells per axis of the first, dense, evaluation.
+    lipschitz: bound on the field's slope, field units per length unit (1 for a metric UDF).
+    band_margin: safety factor on the refinement band (1 is exact for a true L-Lipschitz
+        field; use more for a learned field).
+    truncation: for a truncated field (the SMPLicit decoder saturates near ``UDF_CUTOFF``),
+        the value at and above which a sample only says "far": a cell whose corners are all
+        >= truncation is taken as empty, like the official octree's "all corners agree"
+        rule. A heuristic (a surface that misses every corner of a coarse cell by more than
+        the truncation distance is lost); None (default) uses the Lipschitz band only, which
+        on a truncated field refines nearly everywhere.
+    dilate: also refine the cells within this many cells (26-neighbourhood) of a cell that
+        may hold the surface, at every level: recovers surface the truncation rule misses
+        next to surface it finds (0 = off; 2 reproduced the dense mesh of a 10 mm-clamped
+        T-shirt at 128^3 with coarse=32, 1 did not).
+    min_component_ratio: connected components with fewer faces than this fraction of the
+        largest component's are dropped (0 keeps all).
+    smooth_iterations, smooth_lambda: umbrella Laplacian smoothing steps (0 = none).
+    Returns a MeshResult; empty (0 vertices) when the field never goes below iso.
+    """
+    lo, hi = _check_args(box_min, box_max, resolution, coarse)
+    if not iso > 0:
+        raise ValueError(f"iso must be > 0 for an unsigned field; got {iso}")
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1; got {chunk_size}")
+    if truncation is not None and not truncation > iso:
+        raise ValueError(f"truncation must exceed iso = {iso}; got {truncation}")
+    values, num_evaluated = _narrow_band_values(
+        udf_fn,
+        lo,
+        hi,
+        resolution,
+        iso,
+        coarse,
+        lipschitz * band_margin,
+        truncation,
+        dilate,
+        chunk_size,
+    )
+    return _mesh_from_grid(
+        values, lo, hi, iso, num_evaluated, min_component_ratio, smooth_iterations, smooth_lambda
+    )
+
+
+def mesh_udf_dense(
+    udf_fn: Callable[[torch.Tensor], torch.Tensor],
+    box_min,
+    box_max,
+    resolution: int = 128,
+    iso: float = DEFAULT_ISO_METRES,
+    chunk_size: int = DEFAULT_CHUNK,
+    min_component_ratio: float = 0.05,
+    smooth_iterations: int = 0,
+    smooth_lambda: float = 0.5,
+) -> MeshResult:
+    """Reference for ``mesh_udf``: the same extraction from every one of (resolution + 1)^3
+    samples. Same arguments and result."""
+    lo, hi = _check_args(box_min, box_max, resolution, 1)
+    if not iso > 0:
+        raise ValueError(f"iso must be > 0 for an unsigned field; got {iso}")
+    s = resolution + 1
+    idx = np.indices((s, s, s)).reshape(3, -1).T  # (s^3, 3)
+    values = _evaluate(udf_fn, idx, lo, (hi - lo) / resolution, chunk_size).reshape(s, s, s)
+    return _mesh_from_grid(
+        values, lo, hi, iso, idx.shape[0], min_component_ratio, smooth_iterations, smooth_lambda
+    )
+
+
+def _evaluate(udf_fn, idx: np.ndarray, lo: np.ndarray, spacing: np.ndarray, chunk_size: int):
+    """Field values (n,) float32 at integer grid indices idx (n, 3)."""
+    points = torch.from_numpy((lo + idx * spacing).astype(np.float32))  # (n, 3)
+    out = np.empty(len(points), np.float32)
+    with torch.inference_mode():
+        for s in range(0, len(points), chunk_size):
+            chunk = points[s : s + chunk_size]
+            d = udf_fn(chunk)
+            d = d.detach().cpu().numpy() if isinstance(d, torch.Tensor) else np.asarray(d)
+            if d.shape != (len(chunk),):
+                raise ValueError(
+                    f"udf_fn must map ({len(chunk)}, 3) points to ({len(chunk)},); got {d.shape}"
+                )
+            out[s : s + len(chunk)] = d
+    return out
+
+
+def _narrow_band_values(
+    udf_fn, lo, hi, resolution, iso, coarse, slope, truncation, dilate, chunk_size
+):
+    """Dense (R+1)^3 float32 grid: true values near the surface, 'far' elsewhere."""
+    size = resolution + 1
+    spacing = (hi - lo) / resolution  # (3,) length per cell
+    far = np.float32(iso + 1e3 * (1.0 + abs(iso)))
+    values = np.full((size, size, size), far, np.float32)
+    known = np.zeros((size, size, size), bool)
+
+    def evaluate_new(idx: np.ndarray) -> int:
+        """Evaluate the not yet known grid samples among idx (n, 3)."""
+        need = np.zeros_like(known)
+        need[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        new = np.argwhere(need & ~known)  # (m, 3)
+        values[new[:, 0], new[:, 1], new[:, 2]] = _evaluate(udf_fn, new, lo, spacing, chunk_size)
+        known[new[:, 0], new[:, 1], new[:, 2]] = True
+        return len(new)
+
+    # 1. The coarse grid, everywhere.
+    step = resolution // coarse
+    axis = np.arange(0, resolution + 1, step)
+    origins = np.stack(np.meshgrid(axis[:-1], axis[:-1], axis[:-1], indexing="ij"), -1)
+    origins = origins.reshape(-1, 3)  # (coarse^3, 3) cell origins, grid indices
+    count = evaluate_new(np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3))
+
+    # 2. Halve the cells that may hold the iso level, down to single cells.
+    while step > 1:
+        corners = origins[:, None, :] + step * _CORNERS[None]  # (M, 8, 3)
+        corner_min = values[corners[..., 0], corners[..., 1], corners[..., 2]].min(axis=1)
+        half_diagonal = 0.5 * step * float(np.linalg.norm(spacing))
+        may_hold = corner_min <= iso + slope * half_diagonal
+        if truncation is not None:
+            may_hold &= corner_min < truncation
+        origins = origins[may_hold]  # (M', 3)
+        if dilate > 0 and len(origins):
+            cells = np.zeros((resolution // step,) * 3, bool)
+            cells[tuple((origins // step).T)] = True
+            cells = ndimage.binary_dilation(cells, np.ones((3, 3, 3), bool), iterations=dilate)
+            origins = np.argwhere(cells) * step
+        if len(origins) == 0:
+            break
+        half = step // 2
+        count += evaluate_new((origins[:, None, :] + half * _CHILD_VERTS[None]).reshape(-1, 3))
+        origins = (origins[:, None, :] + half * _CORNERS[None]).reshape(-1, 3)  # children
+        step = half
+    return values, count
+
+
+def _mesh_from_grid(
+    values, lo, hi, iso, num_evaluated, min_component_ratio, smooth_iterations, smooth_lambda
+) -> MeshResult:
+    if not values.min() < iso:
+        return _empty_mesh(num_evaluated)
+    spacing = (hi - lo) / (np.array(values.shape) - 1)
+    # skimage winds faces so that normals point to increasing values: out of the shell.
+    verts, faces, _, _ = measure.marching_cubes(values, level=iso, spacing=tuple(spacing))
+    verts = verts + lo
+    faces = faces.astype(np.int64)
+    verts, faces = drop_small_components(verts, faces, min_component_ratio)
+    if smooth_iterations > 0:
+        verts = laplacian_smooth(verts, faces, smooth_iterations, smooth_lambda)
+    return MeshResult(verts.astype(np.float32), faces, num_evaluated)
+
+
+def _vertex_adjacency(num_verts: int, faces: np.ndarray) -> sparse.csr_matrix:
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # (3F, 2)
+    rows = np.concatenate([edges[:, 0], edges[:, 1]])
+    cols = np.concatenate([edges[:, 1], edges[:, 0]])
+    adj = sparse.coo_matrix((np.ones(len(rows), np.float32), (rows, cols)), (num_verts,) * 2)
+    adj = adj.tocsr()
+    adj.data[:] = 1.0  # duplicate edges summed to > 1: one neighbour each
+    return adj
+
+
+def drop_small_components(
+    verts: np.ndarray, faces: np.ndarray, min_ratio: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the connected components with >= min_ratio times the largest one's face count.
+
+    verts (V, 3), faces (F, 3) int64 -> (V', 3), (F', 3) int64, unreferenced vertices removed.
+    """
+    if len(faces) == 0 or min_ratio <= 0:
+        return verts, faces
+    _, labels = connected_components(_vertex_adjacency(len(verts), faces), directed=False)
+    face_labels = labels[faces[:, 0]]  # (F,)
+    face_counts = np.bincount(face_labels)
+    keep_faces = face_counts[face_labels] >= min_ratio * face_counts.max()
+    faces = faces[keep_faces]
+    used = np.unique(faces)
+    remap = np.full(len(verts), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    return verts[used], remap[faces]
+
+
+def laplacian_smooth(
+    verts: np.ndarray, faces: np.ndarray, iterations: int, lamb: float = 0.5
+) -> np.ndarray:
+    """Umbrella Laplacian smoothing: v <- v + lamb * (mean of neighbours - v), repeated.
+
+    verts (V, 3), faces (F, 3) -> (V, 3) float64. Shrinks slightly, like trimesh's
+    ``filter_laplacian`` that the official code applies.
+    """
+    adj = _vertex_adjacency(len(verts), faces)
+    degree = np.asarray(adj.sum(axis=1)).ravel()
+    mean_op = sparse.diags(1.0 / np.maximum(degree, 1.0)) @ adj
+    v = np.asarray(verts, dtype=np.float64)
+    for _ in range(iterations):
+        v = v + lamb * (mean_op @ v - v)
+    return v
+
+
+def mirror_x(mesh: MeshResult) -> MeshResult:
+    """Mirror a mesh through the plane x = 0 (the right shoe from the left one, as in the
+    paper), reversing the face winding so normals still point outward."""
+    vertices = mesh.vertices * np.array([-1.0, 1.0, 1.0], dtype=mesh.vertices.dtype)
+    return MeshResult(vertices, mesh.faces[:, ::-1].copy(), mesh.num_evaluated)
