@@ -24,6 +24,7 @@ import torch
 from smplicit.body import BodyModel, build_body_model
 from smplicit.camera import Camera, project_points
 from smplicit.formats.body_estimates import BodyEstimates, PersonEstimate
+from smplicit.synth.garment_params import params_dict
 from smplicit.synth.poses import sample_pose
 
 # CIHP/LIP labels written for each garment cluster and body part.
@@ -246,6 +247,8 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
 def _garment_label_faces(slot: str, garment):
     """[(CIHP label, faces)] of a garment; shoes are split into the left and right shoe."""
     faces = np.asarray(garment.faces)
+    if slot == "upper" and getattr(garment.params, "open_front", False):
+        return [(GARMENT_LABEL["coat"], faces)]  # an open jacket worn alone is a coat in CIHP
     if slot != "shoes":
         return [(GARMENT_LABEL[slot], faces)]
     face_part = np.asarray(garment.vertex_part)[faces[:, 0]]
@@ -280,8 +283,12 @@ def _noisy_estimates(name, people, camera, inst, cfg, rng, body) -> BodyEstimate
     return BodyEstimates(f"{name}.png", (camera.width, camera.height), camera, tuple(out))
 
 
-def write_scene(scene: Scene, root: Path) -> None:
-    """Write one scene in the native layout (every file written atomically)."""
+def write_scene(scene: Scene, root: Path, gt_meshes: bool = True) -> None:
+    """Write one scene in the native layout (every file written atomically).
+
+    gt_meshes: also write the posed garment meshes as OBJ; without them the ground truth is
+    the JSON index alone, from which :func:`rebuild_gt_meshes` remakes them exactly.
+    """
     from pipeline.artifacts import atomic_write_bytes, write_artifact
 
     n = scene.name
@@ -299,20 +306,40 @@ def write_scene(scene: Scene, root: Path) -> None:
                  "garments": []}
         for slot, g, posed in person.garments:
             fname = f"person{person.id}_{slot}.obj"
-            atomic_write_bytes(gt / fname, _obj_bytes(posed, np.asarray(g.faces)))
+            if gt_meshes:
+                atomic_write_bytes(gt / fname, _obj_bytes(posed, np.asarray(g.faces)))
             entry["garments"].append({
                 "slot": slot, "cluster": g.cluster, "kind": g.kind,
-                "canonical_pose": g.canonical_pose, "params": _params_dict(g.params),
+                "canonical_pose": g.canonical_pose, "params": params_dict(g.params),
                 "mesh": fname,
             })
         index["people"].append(entry)
     atomic_write_bytes(gt / "index.json", json.dumps(index, indent=1).encode())
 
 
-def _params_dict(params) -> dict:
-    from dataclasses import asdict, is_dataclass
+def rebuild_gt_meshes(index: dict, body: BodyModel | None = None):
+    """Posed ground-truth garments of a scene from its ``gt/NAME/index.json``.
 
-    return asdict(params) if is_dataclass(params) else dict(params)
+    Returns {person id: [(slot, cluster, vertices (V, 3) world, faces (F, 3))]}; garments are
+    deterministic given their parameters and body, so these equal the meshes once rendered.
+    """
+    from smplicit.synth.garment_params import PARAMS_OF_CLUSTER
+    from smplicit.synth.garments import garment_to_posed, make_garment
+
+    body = body or build_body_model()
+    out = {}
+    for person in index["people"]:
+        shape = torch.tensor([person["shape"]], dtype=torch.float32)
+        pose = torch.tensor([person["pose"]], dtype=torch.float32)
+        transl = torch.tensor([person["transl"]], dtype=torch.float32)
+        meshes = []
+        for g in person["garments"]:
+            params = PARAMS_OF_CLUSTER[g["cluster"]](**g["params"])
+            garment = make_garment(body, shape, g["cluster"], params)
+            posed = garment_to_posed(body, garment, shape, pose, transl)
+            meshes.append((g["slot"], g["cluster"], posed, np.asarray(garment.faces)))
+        out[person["id"]] = meshes
+    return out
 
 
 def _obj_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
@@ -331,6 +358,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=384)
     ap.add_argument("--max-people", type=int, default=4)
     ap.add_argument("--pose-noise-deg", type=float, default=3.0)
+    ap.add_argument("--no-gt-meshes", action="store_true",
+                    help="write the ground truth as JSON only (meshes rebuilt on demand)")
     args = ap.parse_args(argv)
     cfg = SceneConfig(width=args.width, height=args.height, max_people=args.max_people,
                       pose_noise_deg=args.pose_noise_deg)
@@ -338,7 +367,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for i in range(args.num):
         name = f"{args.prefix}_{args.seed + i:04d}"
-        write_scene(generate_scene(name, args.seed + i, cfg, body), args.out)
+        write_scene(generate_scene(name, args.seed + i, cfg, body), args.out,
+                    gt_meshes=not args.no_gt_meshes)
         print(f"{name}: {time.perf_counter() - t0:.1f} s", flush=True)
     print(f"generated {args.num} scenes in {time.perf_counter() - t0:.1f} s -> {args.out}")
     return 0

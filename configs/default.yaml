@@ -1,0 +1,55 @@
+# Every parameter of the pipeline with its default value (the dataclasses in stages/*.py are
+# the source of truth; tests/test_pipeline_e2e.py checks that this file matches them).
+# Use:  python run_pipeline.py --images DIR --out DIR --config my.yaml  [stage.key=value ...]
+# A YAML file only needs the keys it changes. body.* and weights_dir on the command line
+# apply to every stage that has them.
+
+body_input:
+  min_score: 0.3              # people whose detection score is below this are dropped
+
+cloth_segmentation:
+  scheme: cihp                # label scheme: cihp (also LIP, RP-R-CNN), atr (SCHP-ATR), or a YAML path
+  palette: null               # palette file for colour-coded label maps (null: maps hold indices)
+  min_region_area: 50         # connected regions of a class smaller than this (pixels) are dropped
+
+person_masks:
+  body:
+    model: anny               # anny (open default) or smpl (needs smpl_path)
+    smpl_path: ""             # your SMPL model file (.pkl or .npz), for model: smpl
+    num_betas: 10             # SMPL shape coefficients used
+  min_match_iou: 0.1          # a body overlapping its best instance less than this gets a derived mask
+  assign_radius_px: 30.0      # derived masks: labelled pixels farther than this from every body stay unowned
+
+fit_garments:
+  body:
+    model: anny
+    smpl_path: ""
+    num_betas: 10
+  weights_dir: ""             # folder of <cluster>.pt garment weights ("" = shipped open weights)
+  fit:                        # the paper's Eq. 2, all garments of a person in one batch
+    iterations: 80            # Adam iterations (the original used 200)
+    lr: 0.03                  # initial learning rate of z (the original: 0.01)
+    final_lr: 0.0003          # learning rate at the last iteration (exponential decay; original 3e-4)
+    lambda_z: 0.001           # weight of |z|^2
+    negative_weight: 1.0      # weight of the background / other-class term |C - d_max|
+    points_per_garment: 2500  # sample points per garment around the canonical body
+    depth_margin: 0.005       # metres behind a body surface at which a point counts as hidden
+    min_pixels: 30            # garments with fewer pixels on the person are not fitted
+    init_from_prototypes: true  # start from the cluster's best prototype (a coat: the open jacket)
+    seed: 0                   # seed of the sample points
+
+mesh_layers:
+  body:
+    model: anny
+    smpl_path: ""
+    num_betas: 10
+  weights_dir: ""             # folder of <cluster>.pt garment weights ("" = shipped open weights)
+  resolution: 128             # effective marching-cubes grid per axis (narrow band refinement)
+  clearance_mm: 3.0           # gap kept between the body and each garment, and between layers
+  smooth_iterations: 0        # Laplacian smoothing steps on each garment mesh
+
+render_check:
+  iou_threshold: 0.5          # garments whose silhouette IoU is under this are flagged
+  side_view_angle_deg: 90.0   # the side view's rotation about the vertical axis
+  rgb_spp: 8                  # samples per pixel of the side-view render
+  overlay_alpha: 0.55         # opacity of the garment labels on the overlay

@@ -1,0 +1,109 @@
+#!/usr/bin/env python3
+"""Reconstruct clothed people from folders of images: python run_pipeline.py --images DIR --out DIR
+
+Inputs are found beside the images folder (native layout: body_estimates/, cloth_segmentation/,
+instance_segmentation/; original SMPLicit layout: smpl_prediction/, cloth_segmentation/,
+instance_segmentation/) or given explicitly. Parameters come from the stage dataclasses, then
+``--config FILE`` (YAML, one section per stage, see configs/default.yaml), then
+``STAGE.KEY=VALUE`` overrides (``fit_garments.fit.iterations=50``). ``body.KEY=VALUE`` and
+``weights_dir=DIR`` apply to every stage that has them (``body.model=smpl body.smpl_path=F``).
+
+Outputs: OUT/<image>/<stage>/<artifact> (see docs/pipeline.md), OUT/report.html,
+OUT/summary.json, OUT/logs/. Exit status 0 when every image completed, 1 when any failed,
+2 for bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from pathlib import Path
+
+from pipeline import Runner, RunOptions
+from pipeline.config import ConfigError, load_configs
+
+
+def expand_shared_overrides(graph, overrides: list[str]) -> list[str]:
+    """``body.X=V`` / ``weights_dir=V`` -> the same override for every stage that has it."""
+    out = []
+    for item in overrides:
+        key = item.split("=", 1)[0]
+        head = key.split(".", 1)[0]
+        if head in ("body", "weights_dir") and head not in graph.names:
+            for stage in graph.stages:
+                fields = {f.name for f in dataclasses.fields(stage.config_cls)}
+                if head in fields:
+                    out.append(f"{stage.name}.{item}")
+        else:
+            out.append(item)
+    return out
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--images", type=Path, required=True, help="folder of images (or its parent)")
+    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--config", type=Path, help="YAML file, one section per stage")
+    ap.add_argument("overrides", nargs="*", metavar="STAGE.KEY=VALUE")
+    ap.add_argument("--body-estimates", type=Path, help="folder of body estimates")
+    ap.add_argument("--cloth-segmentation", type=Path, help="folder of label maps")
+    ap.add_argument("--instance-segmentation", type=Path, help="folder of instance maps")
+    ap.add_argument("--stage", help="run only this stage (upstream from cache)")
+    ap.add_argument("--from", dest="from_stage", help="run this stage and what follows")
+    ap.add_argument("--until", help="run up to and including this stage")
+    ap.add_argument("--force", action="store_true", help="rerun the selected stages")
+    ap.add_argument("--only", action="append", metavar="IMAGE[,IMAGE]", help="only these images")
+    ap.add_argument("--debug", action="store_true", help="write each stage's debug pictures")
+    ap.add_argument("--workers", type=int, default=1, help="images processed in parallel")
+    ap.add_argument("--executor", default="local", choices=("local", "ray"))
+    ap.add_argument("--no-progress", action="store_true")
+    return ap.parse_intermixed_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from stages.discover import DiscoveryError, discover
+    from stages.graph import build_graph
+    from stages.report import write_report
+
+    args = parse_args(argv)
+    console = logging.StreamHandler()
+    console.setLevel(logging.WARNING)
+    console.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    logging.getLogger().addHandler(console)
+    graph = build_graph()
+    try:
+        found = discover(args.images, body_estimates=args.body_estimates,
+                         cloth_segmentation=args.cloth_segmentation,
+                         instance_segmentation=args.instance_segmentation)
+        configs = load_configs(graph, args.config, expand_shared_overrides(graph, args.overrides))
+    except (DiscoveryError, ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for name, reason in found.skipped:
+        print(f"skipped {name}: {reason}", file=sys.stderr)
+    only = None
+    if args.only:
+        only = tuple(n for group in args.only for n in group.split(",") if n)
+    options = RunOptions(stage=args.stage, from_stage=args.from_stage, until=args.until,
+                         force=args.force, only=only, debug=args.debug, workers=args.workers,
+                         executor=args.executor, progress=False if args.no_progress else None)
+    try:
+        runner = Runner(graph, args.out, found.items, configs, options)
+    except (ConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    summary = runner.run()
+    report, summary_json = write_report(args.out, summary, [i.name for i in found.items],
+                                        skipped=found.skipped)
+    print(summary.table())
+    for result in summary.results:
+        if result.message:
+            print(f"{result.item}/{result.stage}: {result.status}: {result.message}")
+    print(f"report: {report}\nsummary: {summary_json}\nlog: {summary.log_file}")
+    return summary.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,82 @@
+"""The five garment clusters of SMPLicit and what each needs: canonical pose, the body
+vertices it is encoded on (P_beta), the box where its field is sampled and meshed, and the
+decoder sizes.
+
+Boxes are not fixed numbers: a box is the bounding box of a body region of *this* body in the
+cluster's canonical pose, grown by per-side margins, so the meshing grid stays tight around
+tall and short bodies alike. (The official SMPL boxes are kept for official checkpoints.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from smplicit.network import DecoderConfig
+
+CLUSTERS = ("upper", "pants", "skirt", "hair", "shoes")
+
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """Everything cluster-specific about one garment model."""
+
+    name: str
+    """Cluster name: upper, pants, skirt, hair or shoes."""
+    canonical_pose: str
+    """Body pose the garment lives in: 't' (T-pose) or 'a' (legs opened)."""
+    encode_region: tuple[str, ...]
+    """Body parts whose vertices give the K cluster vertices of P_beta."""
+    num_clusters: int
+    """K, the number of body vertices in P_beta."""
+    box_region: tuple[str, ...]
+    """Body parts whose bounding box, grown by the margins, is the sampling/meshing box."""
+    margin_lo: tuple[float, float, float]
+    """Box growth below the region's minimum corner (x, y, z), metres."""
+    margin_hi: tuple[float, float, float]
+    """Box growth above the region's maximum corner (x, y, z), metres."""
+    iso_mm: float = 1.5
+    """Level of the unsigned distance field that is meshed, millimetres."""
+
+    @property
+    def decoder(self) -> DecoderConfig:
+        return DecoderConfig.preset(self.name)
+
+
+SPECS: dict[str, ClusterSpec] = {
+    "upper": ClusterSpec("upper", "t", ("torso", "arms"), 500, ("torso", "arms"),
+                         (0.06, 0.32, 0.12), (0.06, 0.06, 0.12)),
+    "pants": ClusterSpec("pants", "a", ("torso", "legs"), 500, ("legs",),
+                         (0.10, 0.04, 0.12), (0.10, 0.32, 0.12)),
+    "skirt": ClusterSpec("skirt", "a", ("torso", "legs"), 500, ("legs",),
+                         (0.28, 0.04, 0.30), (0.28, 0.32, 0.30)),
+    "hair": ClusterSpec("hair", "t", ("head", "torso"), 500, ("head",),
+                        (0.10, 0.45, 0.14), (0.10, 0.06, 0.10)),
+    "shoes": ClusterSpec("shoes", "t", ("left_foot",), 100, ("left_foot",),
+                         (0.03, 0.03, 0.04), (0.03, 0.06, 0.04)),
+}  # fmt: skip
+
+
+def get_spec(name: str) -> ClusterSpec:
+    if name not in SPECS:
+        raise ValueError(f"unknown garment cluster {name!r}; expected one of {CLUSTERS}")
+    return SPECS[name]
+
+
+def cluster_box(
+    spec: ClusterSpec, vertices: torch.Tensor, region_mask: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sampling/meshing box of a cluster on one body.
+
+    Args:
+        spec: the cluster.
+        vertices: (V, 3) body vertices in the cluster's canonical pose.
+        region_mask: (V,) bool mask of ``spec.box_region``.
+    Returns:
+        box_min (3,), box_max (3,) metres, canonical frame.
+    """
+    region = vertices[region_mask]
+    lo = region.min(0).values - region.new_tensor(spec.margin_lo)
+    hi = region.max(0).values + region.new_tensor(spec.margin_hi)
+    return lo, hi

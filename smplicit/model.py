@@ -1,0 +1,227 @@
+"""The user-facing SMPLicit model: one decoder per garment cluster on a body model.
+
+    model = SMPLicit()                                   # open weights shipped in the repo
+    z = model.prototype("t-shirt")                       # GarmentCode
+    out = model.reconstruct([z, model.prototype("long-pants")], shape, pose, transl)
+    d = model.forward("upper", z_cut, z_style, points, shape)   # differentiable UDF
+
+Weights are ``smplicit/weights/<cluster>.pt`` (format ``smplicit-cluster-weights/1``: plain
+tensors and JSON, loaded with ``torch.load(weights_only=True)``, so a weights file cannot run
+code).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from smplicit.body import BodyModel, BodyOutput, build_body_model
+from smplicit.clusters import ClusterSpec, cluster_box, get_spec
+from smplicit.network import UDF_UNITS_PER_METRE, GarmentDecoder
+from smplicit.udf_eval import FoldedDecoder
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+WEIGHTS_FORMAT = "smplicit-cluster-weights/1"
+
+
+@dataclass
+class GarmentCode:
+    """A garment: its cluster and latent code. z_cut (n_z_cut,) or None, z_style (n_z_style,)."""
+
+    cluster: str
+    z_cut: torch.Tensor | None
+    z_style: torch.Tensor
+    name: str = ""
+
+
+@dataclass
+class GarmentMesh:
+    """A meshed garment. vertices (V, 3) float32 metres, faces (F, 3) int64."""
+
+    cluster: str
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+
+
+@dataclass
+class Reconstruction:
+    """A clothed body: the posed body and one posed mesh per garment (world frame)."""
+
+    body: BodyOutput
+    garments: list[GarmentMesh]
+
+
+class ClusterWeights:
+    """A loaded cluster: decoder, optional cut encoder, latent statistics and prototypes."""
+
+    def __init__(self, path: Path):
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{path}: garment weights not found") from None
+        except Exception as exc:
+            raise ValueError(f"{path}: not a garment weights file ({exc})") from exc
+        if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
+            raise ValueError(f"{path}: not a {WEIGHTS_FORMAT} file")
+        self.path = path
+        self.cluster = payload["cluster"]
+        self.spec: ClusterSpec = get_spec(self.cluster)
+        self.decoder = GarmentDecoder(self.spec.decoder)
+        self.decoder.load_state_dict(payload["decoder"], strict=True)
+        self.decoder.eval()
+        self.cut_encoder = None
+        if payload["cut_encoder"]:
+            from smplicit.cut_encoder import CutEncoder
+
+            self.cut_encoder = CutEncoder(self.spec.decoder.n_z_cut)
+            self.cut_encoder.load_state_dict(payload["cut_encoder"])
+            self.cut_encoder.eval()
+        self.latents: dict[str, torch.Tensor] = payload["latents"]
+        self.prototypes: dict = json.loads(payload["prototypes"])
+        self.train_config: dict = json.loads(payload.get("train_config", "{}"))
+
+
+class SMPLicit:
+    """Garment models on a body model."""
+
+    def __init__(self, body: BodyModel | None = None, weights_dir: str | Path | None = None):
+        self.body = body or build_body_model()
+        self.weights_dir = Path(weights_dir) if weights_dir else WEIGHTS_DIR
+        self._clusters: dict[str, ClusterWeights] = {}
+
+    # -- weights ---------------------------------------------------------------------------
+    def cluster(self, name: str) -> ClusterWeights:
+        if name not in self._clusters:
+            self._clusters[name] = ClusterWeights(self.weights_dir / f"{get_spec(name).name}.pt")
+        return self._clusters[name]
+
+    def available(self) -> list[str]:
+        return sorted(p.stem for p in self.weights_dir.glob("*.pt"))
+
+    # -- latent tools ----------------------------------------------------------------------
+    def prototype(self, name: str) -> GarmentCode:
+        for cluster in self.available():
+            protos = self.cluster(cluster).prototypes
+            if name in protos:
+                p = protos[name]
+                return GarmentCode(cluster, None if p["z_cut"] is None else torch.tensor(p["z_cut"]),
+                                   torch.tensor(p["z_style"]), name)
+        raise KeyError(f"no prototype {name!r}; known: {self.prototype_names()}")
+
+    def prototype_names(self) -> list[str]:
+        return [n for c in self.available() for n in self.cluster(c).prototypes]
+
+    def mean_code(self, cluster: str) -> GarmentCode:
+        lat = self.cluster(cluster).latents
+        return GarmentCode(cluster, lat.get("z_cut_mean"), lat["z_style_mean"].clone(), "mean")
+
+    def sample(self, cluster: str, generator: torch.Generator | None = None,
+               scale: float = 1.0) -> GarmentCode:
+        """A random garment: z drawn from the per-dimension latent Gaussian."""
+        lat = self.cluster(cluster).latents
+        zs = lat["z_style_mean"] + scale * lat["z_style_std"] * torch.randn(
+            lat["z_style_mean"].shape, generator=generator)
+        zc = None
+        if "z_cut_mean" in lat:
+            zc = lat["z_cut_mean"] + scale * lat["z_cut_std"] * torch.randn(
+                lat["z_cut_mean"].shape, generator=generator)
+        return GarmentCode(cluster, zc, zs, "sample")
+
+    @staticmethod
+    def interpolate(a: GarmentCode, b: GarmentCode, t: float) -> GarmentCode:
+        if a.cluster != b.cluster:
+            raise ValueError(f"cannot interpolate {a.cluster} with {b.cluster}")
+        zc = None if a.z_cut is None else (1 - t) * a.z_cut + t * b.z_cut
+        return GarmentCode(a.cluster, zc, (1 - t) * a.z_style + t * b.z_style, f"{a.name}~{b.name}")
+
+    def pca_edit(self, code: GarmentCode, component: int, amount: float) -> GarmentCode:
+        """Move z_cut along a PCA direction, ``amount`` in standard deviations."""
+        lat = self.cluster(code.cluster).latents
+        if code.z_cut is None or "z_cut_pca" not in lat:
+            raise ValueError(f"{code.cluster} has no z_cut to edit")
+        direction = lat["z_cut_pca"][component]
+        std = lat["z_cut_pca_var"][component].sqrt()
+        return GarmentCode(code.cluster, code.z_cut + amount * std * direction, code.z_style,
+                           f"{code.name}+pc{component}({amount:+.1f})")
+
+    # -- evaluation ------------------------------------------------------------------------
+    def cluster_verts(self, cluster: str, shape: torch.Tensor) -> torch.Tensor:
+        """(B, K, 3) P_beta vertices of bodies of ``shape`` (B, S) in the cluster's pose."""
+        spec = get_spec(cluster)
+        canon = self.body.canonical(shape, spec.canonical_pose)
+        idx = self.body.vertex_clusters(spec.encode_region, spec.num_clusters)
+        return canon.vertices[:, idx]
+
+    def folded(self, codes: list[GarmentCode], shape: torch.Tensor) -> FoldedDecoder:
+        """Folded decoder of several garments of ONE cluster on one body (1, S)."""
+        cluster = codes[0].cluster
+        w = self.cluster(cluster)
+        verts = self.cluster_verts(cluster, shape).expand(len(codes), -1, -1)
+        z_style = torch.stack([c.z_style for c in codes])
+        z_cut = None if codes[0].z_cut is None else torch.stack([c.z_cut for c in codes])
+        return FoldedDecoder.from_network(w.decoder, verts, z_cut, z_style)
+
+    def forward(self, cluster: str, z_cut, z_style, points: torch.Tensor,
+                shape: torch.Tensor) -> torch.Tensor:
+        """Differentiable UDF, metres: points (B, N, 3) canonical, z (B, ·), shape (B, S)."""
+        w = self.cluster(cluster)
+        folded = FoldedDecoder.from_network(w.decoder, self.cluster_verts(cluster, shape),
+                                            z_cut, z_style)
+        return folded.udf(points) / UDF_UNITS_PER_METRE
+
+    # -- meshing ---------------------------------------------------------------------------
+    def mesh_canonical(self, code: GarmentCode, shape: torch.Tensor, resolution: int = 128,
+                       iso_mm: float | None = None) -> GarmentMesh:
+        """Mesh a garment in its canonical pose on the body of ``shape`` (1, S)."""
+        from smplicit.meshing import mesh_udf
+        from smplicit.network import UDF_CUTOFF
+
+        spec = get_spec(code.cluster)
+        with torch.no_grad():
+            folded = self.folded([code], shape)
+            canon = self.body.canonical(shape, spec.canonical_pose).vertices[0]
+            lo, hi = cluster_box(spec, canon, self.body.region_mask(spec.box_region))
+        iso = (iso_mm if iso_mm is not None else spec.iso_mm) / 1000 * UDF_UNITS_PER_METRE
+        mesh = mesh_udf(folded.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
+                        iso=iso, lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF,
+                        dilate=2)
+        return GarmentMesh(code.cluster, code.name, mesh.vertices, mesh.faces)
+
+    def pose_mesh(self, mesh: GarmentMesh, shape, pose, transl=None) -> GarmentMesh:
+        """Move a canonical garment mesh with its body (closest-vertex skinning)."""
+        if len(mesh.vertices) == 0:
+            return mesh
+        spec = get_spec(mesh.cluster)
+        with torch.no_grad():
+            src = self.body.canonical(shape, spec.canonical_pose)
+            dst = self.body(shape, pose, transl)
+            posed = self.body.skin_points(torch.from_numpy(mesh.vertices)[None].float(), src, dst)
+        return GarmentMesh(mesh.cluster, mesh.name, posed[0].numpy(), mesh.faces)
+
+    def reconstruct(self, garments: list[GarmentCode], shape: torch.Tensor,
+                    pose: torch.Tensor | None = None, transl: torch.Tensor | None = None,
+                    resolution: int = 128) -> Reconstruction:
+        """Body mesh + one posed mesh per garment. The right shoe is the left one mirrored."""
+        from smplicit.meshing import mirror_x
+
+        B = shape.shape[0]
+        pose = pose if pose is not None else torch.zeros(B, 24, 3)
+        with torch.no_grad():
+            body = self.body(shape, pose, transl)
+        meshes = []
+        for code in garments:
+            canon = self.mesh_canonical(code, shape, resolution)
+            meshes.append(self.pose_mesh(canon, shape, pose, transl))
+            if code.cluster == "shoes" and len(canon.vertices):
+                from smplicit.meshing import MeshResult
+
+                right = mirror_x(MeshResult(canon.vertices, canon.faces, 0))
+                meshes.append(self.pose_mesh(
+                    GarmentMesh("shoes", f"{code.name}-right", right.vertices, right.faces),
+                    shape, pose, transl))
+        return Reconstruction(body, meshes)

@@ -1,0 +1,340 @@
+"""Train one SMPLicit garment cluster on procedural (or user) garments.
+
+Model: the official decoder C(P_beta(p), z_cut, z_style) (``smplicit.network``), a cut encoder
+f(U) -> z_cut (``smplicit.cut_encoder``) and one z_style per training garment learnt as an
+auto-decoder (DeepSDF). Loss: |C - D| on distances clipped at the 10 mm cut-off, plus
+``lambda_z`` |z|^2; Gaussian noise on z during training. Adam with cosine decay, checkpoints
+and resume, fixed seeds. After training: latent mean/std, the PCA directions of z_cut, and the
+named prototypes as z vectors, all saved with the weights.
+
+CLI:
+    python -m smplicit.train --cluster upper --out runs/upper [--steps 1500] [--resume]
+    python -m smplicit.train --cluster upper --garments-folder my_garments/ --out runs/mine
+    python -m smplicit.train --cluster upper --out runs/upper --export smplicit/weights/upper.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from smplicit.body import build_body_model
+from smplicit.clusters import get_spec
+from smplicit.cut_encoder import CutEncoder, OcclusionImager
+from smplicit.network import GarmentDecoder
+from smplicit.train_data import (
+    GarmentSamples,
+    SamplingConfig,
+    body_geometry,
+    garment_vertices,
+    make_training_set,
+    udf_samples,
+)
+from smplicit.udf_eval import FoldedDecoder
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training of one garment cluster."""
+
+    cluster: str = "upper"
+    """Garment cluster: upper, pants, skirt, hair or shoes."""
+    n_garments: int = 320
+    """Procedural training garments."""
+    steps: int = 700
+    """Optimisation steps."""
+    batch_garments: int = 12
+    """Garments per step."""
+    points_per_garment: int = 1536
+    """Points per garment per step."""
+    lr_net: float = 1e-3
+    """Adam learning rate of the decoder and the cut encoder."""
+    lr_codes: float = 1e-2
+    """Adam learning rate of the style codes."""
+    final_lr_fraction: float = 0.05
+    """Cosine decay of every learning rate down to this fraction."""
+    lambda_z: float = 1e-4
+    """Weight of the squared norm of the codes."""
+    z_noise: float = 1e-2
+    """Std of the Gaussian noise added to z during training."""
+    seed: int = 0
+    """Seed of data, initialisation and batches."""
+    checkpoint_every: int = 250
+    """Steps between checkpoints."""
+
+
+def folded_udf(folded: FoldedDecoder, points: torch.Tensor) -> torch.Tensor:
+    """Batched, differentiable folded evaluation: points (B, N, 3) -> (B, N) network units.
+
+    One matmul per layer over all B*N points (per-element biases broadcast), which is what
+    training wants; ``FoldedDecoder.udf`` loops over B and chunks N to bound memory instead.
+    """
+    B, N, _ = points.shape
+    h = points
+    for w_t, bias in zip(folded.weights_t, folded.biases):
+        h = (h.reshape(B * N, -1) @ w_t).reshape(B, N, -1) + bias[:, None, :]
+        h = torch.relu(h)
+    return h @ folded.out_weight + folded.out_bias
+
+
+class ClusterModel(nn.Module):
+    """Decoder + cut encoder of one cluster (the unit that is trained and shipped)."""
+
+    def __init__(self, cluster: str):
+        super().__init__()
+        self.spec = get_spec(cluster)
+        self.decoder = GarmentDecoder(self.spec.decoder)
+        n_cut = self.spec.decoder.n_z_cut
+        self.cut_encoder = CutEncoder(n_cut) if n_cut > 0 else None
+
+    def z_cut(self, occlusion: torch.Tensor) -> torch.Tensor | None:
+        return None if self.cut_encoder is None else self.cut_encoder(occlusion)
+
+    def udf(self, cluster_verts, z_cut, z_style, points) -> torch.Tensor:
+        """(B, N) network units for points (B, N, 3); differentiable in everything."""
+        return folded_udf(FoldedDecoder.from_network(self.decoder, cluster_verts, z_cut, z_style),
+                          points)
+
+
+def _lr_factor(step: int, cfg: TrainConfig) -> float:
+    t = min(step / max(cfg.steps, 1), 1.0)
+    return cfg.final_lr_fraction + (1 - cfg.final_lr_fraction) * 0.5 * (1 + math.cos(math.pi * t))
+
+
+def train(cfg: TrainConfig, data: GarmentSamples, out_dir: Path, resume: bool = False,
+          log_every: int = 50) -> dict:
+    """Train; returns the final metrics. Checkpoints go to ``out_dir/checkpoint.pt``."""
+    from tqdm import tqdm
+
+    torch.manual_seed(cfg.seed)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model = ClusterModel(cfg.cluster)
+    n_style = model.spec.decoder.n_z_style
+    codes = nn.Embedding(len(data), n_style)
+    nn.init.normal_(codes.weight, 0.0, 0.01)
+    groups = [{"params": model.parameters(), "lr": cfg.lr_net},
+              {"params": codes.parameters(), "lr": cfg.lr_codes}]
+    opt = torch.optim.Adam(groups)
+    start, history = 0, []
+    ckpt = out_dir / "checkpoint.pt"
+    if resume and ckpt.exists():
+        state = torch.load(ckpt, weights_only=True)
+        model.load_state_dict(state["model"])
+        codes.load_state_dict(state["codes"])
+        opt.load_state_dict(state["opt"])
+        start, history = int(state["step"]), json.loads(state["history"])
+    tensors = {k: torch.from_numpy(getattr(data, k)) for k in
+               ("cluster_verts", "occlusion", "points", "udf")}
+    G, M = data.points.shape[:2]
+    gen = torch.Generator().manual_seed(cfg.seed + start)
+    t0 = time.perf_counter()
+    bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc=cfg.cluster,
+               mininterval=5.0)
+    for step in bar:
+        for group, base in zip(opt.param_groups, (cfg.lr_net, cfg.lr_codes)):
+            group["lr"] = base * _lr_factor(step, cfg)
+        g = torch.randint(G, (cfg.batch_garments,), generator=gen)
+        p = torch.randint(M, (cfg.batch_garments, cfg.points_per_garment), generator=gen)
+        pts = torch.gather(tensors["points"][g], 1, p[..., None].expand(-1, -1, 3))
+        target = torch.gather(tensors["udf"][g], 1, p)
+        z_style = codes(g)
+        z_cut = model.z_cut(tensors["occlusion"][g])
+        reg = (z_style**2).sum(1).mean()
+        noisy_style = z_style + cfg.z_noise * torch.randn_like(z_style)
+        if z_cut is not None:
+            reg = reg + (z_cut**2).sum(1).mean()
+            z_cut = z_cut + cfg.z_noise * torch.randn_like(z_cut)
+        pred = model.udf(tensors["cluster_verts"][g], z_cut, noisy_style, pts)
+        l1 = (pred - target).abs().mean()
+        loss = l1 + cfg.lambda_z * reg
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if (step + 1) % log_every == 0 or step + 1 == cfg.steps:
+            # Mean |C| on points within 1 mm of the surface: "how sharp is the surface".
+            near = target < 0.01
+            sharp = float(pred.detach()[near].abs().mean() * 100) if near.any() else float("nan")
+            history.append({"step": step + 1, "l1_mm": l1.item() * 100, "surface_mm": sharp,
+                            "seconds": time.perf_counter() - t0})
+            bar.set_postfix(l1_mm=f"{l1.item() * 100:.2f}", surf_mm=f"{sharp:.2f}")
+        if (step + 1) % cfg.checkpoint_every == 0 or step + 1 == cfg.steps:
+            _save_checkpoint(ckpt, model, codes, opt, step + 1, history, cfg)
+    bar.close()
+    return {"history": history, "model": model, "codes": codes.weight.detach().clone()}
+
+
+def _save_checkpoint(path, model, codes, opt, step, history, cfg):
+    tmp = path.with_name(path.name + ".tmp-ckpt")
+    torch.save({"model": model.state_dict(), "codes": codes.state_dict(),
+                "opt": opt.state_dict(), "step": step, "history": json.dumps(history),
+                "config": json.dumps(asdict(cfg))}, tmp)
+    tmp.replace(path)
+
+
+def fit_codes(model: ClusterModel, cluster_verts, points, udf, occlusion=None, steps: int = 300,
+              lr: float = 1e-2, lambda_z: float = 1e-4, z_cut0=None, z_style0=None):
+    """Optimise z (z_cut and z_style) alone for G garments against their UDF samples.
+
+    cluster_verts (G, K, 3), points (G, M, 3), udf (G, M) network units. Starts from the cut
+    encoder's z_cut when ``occlusion`` is given, else from ``z_cut0`` or zero. Returns
+    (z_cut (G, n_cut) or None, z_style (G, n_style)).
+    """
+    G = points.shape[0]
+    dec = model.spec.decoder
+    z_style = (torch.zeros(G, dec.n_z_style) if z_style0 is None else z_style0.clone())
+    z_style.requires_grad_(True)
+    params = [z_style]
+    z_cut = None
+    if dec.n_z_cut:
+        if occlusion is not None:
+            with torch.no_grad():
+                z_cut = model.z_cut(occlusion).clone()
+        else:
+            z_cut = torch.zeros(G, dec.n_z_cut) if z_cut0 is None else z_cut0.clone()
+        z_cut.requires_grad_(True)
+        params.append(z_cut)
+    opt = torch.optim.Adam(params, lr=lr)
+    for p in model.parameters():
+        p.requires_grad_(False)
+    gen = torch.Generator().manual_seed(0)
+    n = min(2048, points.shape[1])
+    for step in range(steps):
+        for group in opt.param_groups:
+            group["lr"] = lr * (0.1 ** (step / steps))
+        idx = torch.randint(points.shape[1], (G, n), generator=gen)
+        pts = torch.gather(points, 1, idx[..., None].expand(-1, -1, 3))
+        target = torch.gather(udf, 1, idx)
+        pred = model.udf(cluster_verts, z_cut, z_style, pts)
+        reg = (z_style**2).sum(1).mean() + ((z_cut**2).sum(1).mean() if z_cut is not None else 0)
+        loss = (pred - target).abs().mean() + lambda_z * reg
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    for p in model.parameters():
+        p.requires_grad_(True)
+    return (None if z_cut is None else z_cut.detach()), z_style.detach()
+
+
+def latent_summary(model: ClusterModel, data: GarmentSamples, codes: torch.Tensor) -> dict:
+    """Latent mean/std of z_style and z_cut over the training set, and z_cut's PCA."""
+    out = {"z_style_mean": codes.mean(0), "z_style_std": codes.std(0)}
+    if model.cut_encoder is not None:
+        with torch.no_grad():
+            zc = model.z_cut(torch.from_numpy(data.occlusion))
+        out.update(z_cut_mean=zc.mean(0), z_cut_std=zc.std(0))
+        centred = zc - zc.mean(0)
+        _, s, vh = torch.linalg.svd(centred, full_matrices=False)
+        out.update(z_cut_pca=vh, z_cut_pca_var=s**2 / max(len(zc) - 1, 1))
+    return out
+
+
+def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0) -> dict[str, dict]:
+    """z of each named prototype of the cluster, on the average body."""
+    from smplicit.synth.garment_params import PROTOTYPES
+    from smplicit.synth.garments import make_garment
+
+    body = build_body_model()
+    spec = model.spec
+    shape = body.default_shape(1)
+    cverts, lo, hi = body_geometry(body, spec, shape)
+    imager = OcclusionImager(body, spec)
+    rng = np.random.default_rng(seed)
+    names, samples, occlusions = [], [], []
+    for name, params in PROTOTYPES.items():
+        if params.cluster != cluster:
+            continue
+        g = make_garment(body, shape, cluster, params)
+        v, f = garment_vertices(g, spec)
+        samples.append(udf_samples(v, f, lo, hi, SamplingConfig(), rng))
+        occlusions.append(imager(g.covered_body_vertices))
+        names.append(name)
+    if not names:
+        return {}
+    n = len(names)
+    # All prototypes of the cluster are fitted in one batch.
+    z_cut, z_style = fit_codes(
+        model, torch.from_numpy(cverts)[None].expand(n, -1, -1),
+        torch.from_numpy(np.stack([s[0] for s in samples])),
+        torch.from_numpy(np.stack([s[1] for s in samples])),
+        occlusion=torch.from_numpy(np.stack(occlusions)) if model.cut_encoder is not None else None,
+        steps=200)
+    return {name: {"z_cut": None if z_cut is None else z_cut[i].tolist(),
+                   "z_style": z_style[i].tolist()} for i, name in enumerate(names)}
+
+
+def export_weights(model: ClusterModel, latents: dict, prototypes: dict, history: list,
+                   cfg: TrainConfig, path: Path) -> None:
+    """Write the shipped weights: plain tensors + JSON (loadable with weights_only=True)."""
+    payload = {
+        "format": "smplicit-cluster-weights/1",
+        "cluster": cfg.cluster,
+        "decoder": {k: v.detach().clone() for k, v in model.decoder.state_dict().items()},
+        "cut_encoder": ({k: v.detach().clone() for k, v in model.cut_encoder.state_dict().items()}
+                        if model.cut_encoder is not None else {}),
+        "latents": {k: v.detach().clone() for k, v in latents.items()},
+        "prototypes": json.dumps(prototypes),
+        "train_config": json.dumps(asdict(cfg)),
+        "history": json.dumps(history[-5:]),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp-export")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Train one SMPLicit garment cluster.")
+    ap.add_argument("--cluster", required=True, choices=["upper", "pants", "skirt", "hair", "shoes"])
+    ap.add_argument("--out", type=Path, required=True, help="run folder (data cache, checkpoints)")
+    ap.add_argument("--steps", type=int, default=TrainConfig.steps)
+    ap.add_argument("--n-garments", type=int, default=TrainConfig.n_garments)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--garments-folder", type=Path, default=None,
+                    help="train on your own garments (see train_data.load_garment_folder)")
+    ap.add_argument("--export", type=Path, default=None, help="write shipped weights here")
+    args = ap.parse_args(argv)
+    torch.manual_seed(args.seed)
+    cfg = TrainConfig(cluster=args.cluster, steps=args.steps, n_garments=args.n_garments,
+                      seed=args.seed)
+    body = build_body_model()
+    spec = get_spec(cfg.cluster)
+    data_path = args.out / f"train_data_{cfg.cluster}_{cfg.n_garments}_{cfg.seed}.npz"
+    t0 = time.perf_counter()
+    if args.garments_folder is not None:
+        from smplicit.train_data import load_garment_folder, samples_from_meshes
+
+        data = samples_from_meshes(body, spec, load_garment_folder(args.garments_folder), cfg.seed)
+    elif data_path.exists():
+        data = GarmentSamples.load(data_path)
+    else:
+        data = make_training_set(body, spec, cfg.n_garments, cfg.seed)
+        data.save(data_path)
+    t_data = time.perf_counter() - t0
+    print(f"{cfg.cluster}: {len(data)} garments ready in {t_data:.0f} s", flush=True)
+    t1 = time.perf_counter()
+    result = train(cfg, data, args.out, resume=args.resume)
+    t_train = time.perf_counter() - t1
+    latents = latent_summary(result["model"], data, result["codes"])
+    protos = prototype_codes(result["model"], cfg.cluster)
+    summary = {"cluster": cfg.cluster, "data_seconds": t_data, "train_seconds": t_train,
+               "final": result["history"][-1] if result["history"] else None,
+               "config": asdict(cfg)}
+    (args.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary["final"]), f"train {t_train:.0f} s", flush=True)
+    if args.export is not None:
+        export_weights(result["model"], latents, protos, result["history"], cfg, args.export)
+        print(f"exported {args.export}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

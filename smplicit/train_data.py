@@ -1,0 +1,241 @@
+"""Training data for one garment cluster: procedural garments on random bodies, with
+unsigned-distance samples.
+
+Per garment: the K cluster vertices of its body (for P_beta), its body-occlusion image U, and
+M points with their true unsigned distance to the garment surface (open3d's exact
+point-to-triangle distance), clipped at the 10 mm cut-off and stored in network units.
+Points: a fraction uniform in the cluster's box, the rest Gaussian around surface samples at a
+fine and a coarse sigma (fine sampling near the surface matters most, see issue 4's trial).
+
+A user's own garments (canonical-pose meshes with their body shape) enter through
+:func:`samples_from_meshes`; the folder format is in :func:`load_garment_folder`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from smplicit.body import BodyModel
+from smplicit.clusters import ClusterSpec, cluster_box
+from smplicit.cut_encoder import OcclusionImager
+from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+
+# Moderate adult phenotypes (gender, age, muscle, weight, height, proportions).
+SHAPE_LO = np.array([0.0, 0.45, 0.2, 0.2, 0.2, 0.3])
+SHAPE_HI = np.array([1.0, 0.9, 0.8, 0.8, 0.9, 0.7])
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How UDF samples are drawn around each garment."""
+
+    points_per_garment: int = 16384
+    """Points stored per garment."""
+    uniform_fraction: float = 0.2
+    """Fraction of points uniform in the cluster's box."""
+    fine_fraction: float = 0.45
+    """Fraction of points around the surface at ``fine_sigma``."""
+    fine_sigma: float = 0.002
+    """Std of the fine near-surface offsets, metres."""
+    coarse_sigma: float = 0.01
+    """Std of the remaining near-surface offsets, metres."""
+
+
+@dataclass
+class GarmentSamples:
+    """Stacked training samples of G garments (numpy, float32).
+
+    cluster_verts (G, K, 3); occlusion (G, 2, R, R); points (G, M, 3) canonical metres;
+    udf (G, M) network units clipped at the cut-off; shape (G, S); box_min/box_max (G, 3).
+    """
+
+    cluster_verts: np.ndarray
+    occlusion: np.ndarray
+    points: np.ndarray
+    udf: np.ndarray
+    shape: np.ndarray
+    box_min: np.ndarray
+    box_max: np.ndarray
+    params: list
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def save(self, path: Path) -> None:
+        from pipeline.artifacts import write_artifact
+
+        arrays = {k: getattr(self, k) for k in
+                  ("cluster_verts", "occlusion", "points", "udf", "shape", "box_min", "box_max")}
+        arrays["params_json"] = np.array(json.dumps(self.params))
+        write_artifact(path, "npz", arrays)
+
+    @classmethod
+    def load(cls, path: Path) -> GarmentSamples:
+        with np.load(path, allow_pickle=False) as d:
+            return cls(**{k: d[k] for k in ("cluster_verts", "occlusion", "points", "udf",
+                                            "shape", "box_min", "box_max")},
+                       params=json.loads(str(d["params_json"])))
+
+
+def unsigned_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Exact distance (N,) from points (N, 3) to a triangle mesh, metres (open3d)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
+                        o3d.core.Tensor(faces.astype(np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int,
+                   rng: np.random.Generator) -> np.ndarray:
+    """n points (n, 3) uniform by area on a triangle mesh."""
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    face = rng.choice(len(faces), n, p=area / area.sum())
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[face]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+
+
+def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng):
+    """Points (M, 3) and their clipped UDF (M,) in network units around one garment."""
+    m = cfg.points_per_garment
+    n_uni = int(m * cfg.uniform_fraction)
+    n_fine = int(m * cfg.fine_fraction)
+    n_coarse = m - n_uni - n_fine
+    surface = sample_surface(vertices, faces, n_fine + n_coarse, rng)
+    sigma = np.r_[np.full(n_fine, cfg.fine_sigma), np.full(n_coarse, cfg.coarse_sigma)]
+    pts = np.concatenate([
+        rng.uniform(box_min, box_max, (n_uni, 3)),
+        surface + rng.normal(size=surface.shape) * sigma[:, None],
+    ]).astype(np.float32)
+    d = unsigned_distance(pts, vertices, faces) * UDF_UNITS_PER_METRE
+    return pts, np.minimum(d, UDF_CUTOFF).astype(np.float32)
+
+
+def body_geometry(body: BodyModel, spec: ClusterSpec, shape: torch.Tensor):
+    """Cluster vertices (K, 3) and box of one body in the cluster's canonical pose."""
+    with torch.no_grad():
+        verts = body.canonical(shape, spec.canonical_pose).vertices[0]
+    lo, hi = cluster_box(spec, verts, body.region_mask(spec.box_region))
+    idx = body.vertex_clusters(spec.encode_region, spec.num_clusters)
+    return verts[idx].numpy(), lo.numpy(), hi.numpy()
+
+
+def garment_vertices(garment, spec: ClusterSpec):
+    """The surface a cluster model learns: shoes learn the left shoe only (mirrored later)."""
+    if spec.name == "shoes":
+        return garment.part_mesh("left")
+    return garment.vertices, garment.faces
+
+
+def make_training_set(body: BodyModel, spec: ClusterSpec, n_garments: int, seed: int,
+                      cfg: SamplingConfig = SamplingConfig(), garments_per_shape: int = 4,
+                      log_every: int = 50) -> GarmentSamples:
+    """Sample ``n_garments`` procedural garments of a cluster on random bodies."""
+    from smplicit.synth.garments import sample_garment
+
+    rng = np.random.default_rng(seed)
+    imager = OcclusionImager(body, spec)
+    out = {k: [] for k in ("cluster_verts", "occlusion", "points", "udf", "shape",
+                           "box_min", "box_max")}
+    params = []
+    t0 = time.perf_counter()
+    failures = []
+    for i in range(n_garments):
+        if i % garments_per_shape == 0:
+            shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
+            cverts, lo, hi = body_geometry(body, spec, shape)
+        while True:
+            try:
+                g = sample_garment(body, shape, spec.name, rng)
+                break
+            except ValueError as exc:  # a generator corner case: new body, keep going
+                failures.append((shape[0].tolist(), str(exc)))
+                print(f"  {spec.name}: garment failed on shape {shape[0].tolist()}: {exc}")
+                shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
+                cverts, lo, hi = body_geometry(body, spec, shape)
+        v, f = garment_vertices(g, spec)
+        pts, d = udf_samples(v, f, lo, hi, cfg, rng)
+        for k, val in (("cluster_verts", cverts), ("occlusion", imager(g.covered_body_vertices)),
+                       ("points", pts), ("udf", d), ("shape", shape[0].numpy()),
+                       ("box_min", lo), ("box_max", hi)):
+            out[k].append(np.asarray(val, dtype=np.float32))
+        params.append({"kind": g.kind, **_plain(asdict(g.params))})
+        if log_every and (i + 1) % log_every == 0:
+            print(f"  {spec.name}: {i + 1}/{n_garments} garments "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    return GarmentSamples(**{k: np.stack(v) for k, v in out.items()}, params=params)
+
+
+def _plain(d: dict) -> dict:
+    return {k: (float(v) if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)
+                else v) for k, v in d.items()}
+
+
+def samples_from_meshes(body: BodyModel, spec: ClusterSpec, meshes, seed: int = 0,
+                        cfg: SamplingConfig = SamplingConfig()) -> GarmentSamples:
+    """Training samples of user garments: ``meshes`` is a list of
+    (vertices (V,3), faces (F,3), shape (S,), covered_body_vertices or None), each mesh in
+    the cluster's canonical pose on the body of that shape. Without covered vertices, U is
+    computed from the body vertices within 3 cm of the garment."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    imager = OcclusionImager(body, spec)
+    out = {k: [] for k in ("cluster_verts", "occlusion", "points", "udf", "shape",
+                           "box_min", "box_max")}
+    for v, f, shape, covered in meshes:
+        shape_t = torch.as_tensor(np.asarray(shape, dtype=np.float32))[None]
+        cverts, lo, hi = body_geometry(body, spec, shape_t)
+        if covered is None:
+            with torch.no_grad():
+                bv = body.canonical(shape_t, spec.canonical_pose).vertices[0].numpy()
+            d, _ = cKDTree(np.asarray(v)).query(bv, k=1)
+            covered = np.flatnonzero(d < 0.03)
+        pts, d = udf_samples(np.asarray(v, np.float32), np.asarray(f), np.minimum(lo, v.min(0)),
+                             np.maximum(hi, v.max(0)), cfg, rng)
+        for k, val in (("cluster_verts", cverts), ("occlusion", imager(covered)), ("points", pts),
+                       ("udf", d), ("shape", shape_t[0].numpy()), ("box_min", lo),
+                       ("box_max", hi)):
+            out[k].append(np.asarray(val, dtype=np.float32))
+    return GarmentSamples(**{k: np.stack(v) for k, v in out.items()},
+                          params=[{"kind": "user"}] * len(meshes))
+
+
+def load_garment_folder(folder: str | Path):
+    """Read a folder of user garments for training.
+
+    Format: ``folder/NAME.obj`` (a garment mesh in the cluster's canonical pose, metres,
+    canonical frame) and ``folder/NAME.json`` with ``{"shape": [...]}`` (the body shape it was
+    made on) and optionally ``"covered_body_vertices": [...]``. Returns the list that
+    :func:`samples_from_meshes` takes.
+    """
+    import trimesh
+
+    folder = Path(folder)
+    meshes = []
+    for obj in sorted(folder.glob("*.obj")):
+        meta_path = obj.with_suffix(".json")
+        if not meta_path.exists():
+            raise FileNotFoundError(f"{obj}: needs {meta_path.name} with the body shape")
+        meta = json.loads(meta_path.read_text())
+        if "shape" not in meta:
+            raise ValueError(f"{meta_path}: missing 'shape'")
+        mesh = trimesh.load(obj, process=False, force="mesh")
+        covered = meta.get("covered_body_vertices")
+        meshes.append((np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces),
+                       np.asarray(meta["shape"], np.float32),
+                       None if covered is None else np.asarray(covered, np.int64)))
+    if not meshes:
+        raise FileNotFoundError(f"{folder}: no .obj garments found")
+    return meshes

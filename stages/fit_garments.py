@@ -1,0 +1,156 @@
+"""Stage ``fit_garments``: fit one garment code per detected garment of every person.
+
+Per person and garment class c (upper, coat, pants, skirt, hair, shoes) with at least
+``fit.min_pixels`` pixels on the person: the target pixels are
+- positive: class c and owned by the person;
+- unknown: owned by another person, labelled but owned by nobody, or covered by a class
+  that may lie over c (``garment_masks.occluded``, e.g. a coat over a T-shirt);
+- negative: everything else of the person, and the background.
+Then ``smplicit.fitting.fit_person`` runs the paper's Eq. 2 for all of the person's garments
+at once. A coat uses the upper-body model and starts from the open-jacket prototype.
+
+Inputs: ``bodies`` (json), ``garment_masks`` (npz), ``person_masks`` (npz).
+Outputs: ``garment_fits`` (json, format ``smplicit-garment-fits/1``); debug ``fit_curves``
+(png, loss per iteration) and ``fit_points`` (png, projected sample points: green on the
+garment's pixels, red elsewhere).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pipeline import Stage
+from smplicit.body import BodyConfig
+from smplicit.fitting import FitConfig, GarmentTarget, fit_person
+from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
+from stages.common import image_camera, person_bodies
+
+__all__ = ["STAGE", "FitGarmentsConfig", "run", "garment_targets"]
+
+FITS_FORMAT = "smplicit-garment-fits/1"
+_MODELS: dict = {}
+
+
+@dataclass(frozen=True)
+class FitGarmentsConfig:
+    """Configures the ``fit_garments`` stage."""
+
+    body: BodyConfig = field(default_factory=BodyConfig)
+    """Body model the estimates are posed with."""
+    weights_dir: str = ""
+    """Folder of garment weights (``<cluster>.pt``); empty = the weights shipped with smplicit."""
+    fit: FitConfig = field(default_factory=FitConfig)
+    """Fitting parameters (iterations, learning rates, sample points, ...)."""
+
+
+def get_model(body_cfg: BodyConfig, weights_dir: str):
+    """The SMPLicit model, built once per process and configuration."""
+    from smplicit.body import build_body_model
+    from smplicit.model import SMPLicit
+
+    key = (body_cfg, weights_dir)
+    if key not in _MODELS:
+        _MODELS[key] = SMPLicit(build_body_model(body_cfg), weights_dir or None)
+    return _MODELS[key]
+
+
+def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,
+                    min_pixels: int) -> list[GarmentTarget]:
+    """Targets of one person.
+
+    Args:
+        masks: the image's garment masks; owned: (P, H, W) bool pixels of each person;
+        person: index into ``owned``; min_pixels: smallest garment fitted.
+    """
+    mine = owned[person]
+    others = owned.any(0) & ~mine
+    unowned_labelled = ~masks.background & ~owned.any(0)
+    targets = []
+    for k, cls in enumerate(masks.classes):
+        positive = masks.masks[k] & mine
+        if positive.sum() < min_pixels:
+            continue
+        unknown = others | unowned_labelled | masks.occluded[k]
+        negative = ((mine & ~masks.masks[k]) | masks.background) & ~unknown
+        targets.append(GarmentTarget(cls, GARMENT_MODELS.get(cls, cls), positive, negative))
+    return targets
+
+
+def _curves_png(curves: dict[str, list[float]], size=(360, 200)) -> np.ndarray:
+    from PIL import Image, ImageDraw
+
+    img = Image.new("RGB", size, "white")
+    draw = ImageDraw.Draw(img)
+    colors = ["#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4"]
+    values = [v for c in curves.values() for v in c]
+    if values:
+        hi = max(values) or 1.0
+        for i, (name, c) in enumerate(curves.items()):
+            pts = [(10 + j * (size[0] - 20) / max(len(c) - 1, 1),
+                    size[1] - 20 - v / hi * (size[1] - 40)) for j, v in enumerate(c)]
+            if len(pts) > 1:
+                draw.line(pts, fill=colors[i % len(colors)], width=2)
+            draw.text((10, 5 + 12 * i), name, fill=colors[i % len(colors)])
+    return np.asarray(img)
+
+
+def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
+    from smplicit.render.render import render_index
+    from smplicit.render.scene import RenderMesh
+
+    bodies = inputs["bodies"]
+    masks = GarmentMasks.from_npz(inputs["garment_masks"])
+    pm = inputs["person_masks"]
+    camera = image_camera(bodies)
+    model = get_model(cfg.body, cfg.weights_dir)
+    body, people = person_bodies(bodies, cfg.body)
+    H, W = masks.background.shape
+    if people:
+        faces = body.faces.numpy()
+        depth = render_index([RenderMesh(f"p{p.id}", p.posed.vertices[0].numpy(), faces)
+                              for p in people], camera).depth
+    else:
+        depth = np.full((H, W), np.inf, np.float32)
+    ids = [int(i) for i in pm["ids"]]
+    owned = np.asarray(pm["owned"], bool)
+    out_people, curves_all = [], {}
+    points_img = np.full((H, W, 3), 255, np.uint8)
+    for person in people:
+        t0 = time.perf_counter()
+        idx = ids.index(person.id)
+        targets = garment_targets(masks, owned, idx, cfg.fit.min_pixels)
+        fits, debug = fit_person(model, person.shape, person.posed, targets, camera, depth,
+                                 cfg.fit)
+        out_people.append({
+            "id": person.id,
+            "garments": [{"class": f.garment_class, **{k: v for k, v in asdict(f).items()
+                                                       if k != "garment_class"}}
+                         for f in fits],
+            "not_fitted": [t.garment_class for t in targets
+                           if t.garment_class not in {f.garment_class for f in fits}],
+            "seconds": time.perf_counter() - t0,
+        })
+        curves_all.update({f"p{person.id} {k}": v for k, v in debug["curves"].items()})
+        for uv, pos in debug["points"].values():
+            c = np.clip(uv.astype(int), 0, [W - 1, H - 1])
+            points_img[c[:, 1], c[:, 0]] = np.where(pos[:, None], [40, 170, 60], [220, 40, 40])
+    return {
+        "garment_fits": {"format": FITS_FORMAT, "image": bodies.get("image"),
+                         "people": out_people},
+        "fit_curves": _curves_png(curves_all),
+        "fit_points": points_img,
+    }
+
+
+STAGE = Stage(
+    name="fit_garments", version="1",
+    inputs=("bodies", "garment_masks", "person_masks"),
+    outputs={"garment_fits": "json"},
+    debug_outputs={"fit_curves": "png", "fit_points": "png"},
+    config_cls=FitGarmentsConfig, run=run,
+    description="fit one SMPLicit code per garment of every person (paper Eq. 2)",
+)
