@@ -32,7 +32,9 @@ fit_garments:
     final_lr: 0.0003          # learning rate at the last iteration (exponential decay; original 3e-4)
     lambda_z: 0.001           # weight of |z|^2
     negative_weight: 1.0      # weight of the background / other-class term |C - d_max|
-    points_per_garment: 2500  # sample points per garment around the canonical body
+    positive_rays: 350        # rays through pixels of the garment (random subset)
+    negative_rays: 250        # rays through negative pixels near the person
+    samples_per_ray: 12       # stratified points per ray, in a depth band around the body
     depth_margin: 0.005       # metres behind a body surface at which a point counts as hidden
     min_pixels: 30            # garments with fewer pixels on the person are not fitted
     init_from_prototypes: true  # start from the cluster's best prototype (a coat: the open jacket)

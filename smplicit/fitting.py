@@ -1,8 +1,9 @@
 """Fitting garment codes to a segmented image: the paper's Eq. 2, vectorised.
 
-For one person and one garment: points are sampled around the canonical body in the
-cluster's box, posed with the body, projected with the camera; points hidden by a body are
-dropped (depth test) and the rest are grouped by pixel. A pixel of the garment's class
+For one person and one garment: rays are cast through pixels of the garment and through
+negative pixels near the person; points are sampled along each ray in a depth band around the
+person's body, points hidden by a body are dropped (depth test), and the rest are pulled back
+to the cluster's canonical pose (``unskin_points``). A ray's points are its pixel's points. A pixel of the garment's class
 contributes the minimum over its points of |C|; a pixel of background or of another class
 contributes |C - d_max| for its points; pixels of other people and of classes that may lie
 over the garment (a coat over a T-shirt) contribute nothing. Plus lambda |z|^2.
@@ -48,8 +49,12 @@ class FitConfig:
     """Weight of |z|^2."""
     negative_weight: float = 1.0
     """Weight of the background / other-class term."""
-    points_per_garment: int = 2500
-    """Sample points per garment (after the reach filter)."""
+    positive_rays: int = 350
+    """Rays through pixels of the garment (a random subset when there are more)."""
+    negative_rays: int = 250
+    """Rays through negative pixels near the person."""
+    samples_per_ray: int = 12
+    """Stratified points per ray."""
     depth_margin: float = 0.005
     """A point counts as hidden when it is this far (metres) behind a body's surface."""
     min_pixels: int = 30
@@ -101,30 +106,6 @@ class _Problem:
     uv: np.ndarray  # (N, 2) for debug pictures
 
 
-def sample_canonical_points(body: BodyModel, shape: torch.Tensor, cluster: str, n: int,
-                            rng: np.random.Generator) -> tuple[torch.Tensor, BodyOutput]:
-    """n points (n, 3) in the cluster's box within REACH of the canonical body."""
-    from scipy.spatial import cKDTree
-
-    spec = get_spec(cluster)
-    canon = body.canonical(shape, spec.canonical_pose)
-    verts = canon.vertices[0]
-    lo, hi = cluster_box(spec, verts, body.region_mask(spec.box_region))
-    if cluster == "shoes":  # both feet: the box of the left foot and its mirror image
-        lo = torch.stack([-hi[0], lo[1], lo[2]])
-    region = verts[body.region_mask(spec.box_region + spec.encode_region)].numpy()
-    tree = cKDTree(region)
-    kept = []
-    total = 0
-    while total < n:
-        cand = rng.uniform(lo.numpy(), hi.numpy(), (4 * n, 3)).astype(np.float32)
-        d, _ = tree.query(cand, k=1, workers=-1)
-        cand = cand[d < REACH[cluster]]
-        kept.append(cand)
-        total += len(cand)
-    return torch.from_numpy(np.concatenate(kept)[:n]), canon
-
-
 def _point_features(net, cluster_verts: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """z-independent fc0 input of the points: (N, 312). Any z gives the same point branch."""
     dec = net.cfg
@@ -163,37 +144,85 @@ def _loss(u: torch.Tensor, problem: _Problem, num_pixels: int, cfg: FitConfig) -
     return torch.stack(losses)
 
 
+def pixel_rays(camera: Camera, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame origin (3,) and unit directions (n, 3) of rays through pixel centres."""
+    K_inv = np.linalg.inv(camera.K)
+    pix = np.stack([cols + 0.5, rows + 0.5, np.ones(len(rows))], 1)  # (n, 3)
+    d_cam = pix @ K_inv.T
+    R, t = camera.R_array, camera.t_array
+    d_world = d_cam @ R  # R^T d
+    d_world /= np.linalg.norm(d_world, axis=1, keepdims=True)
+    return -R.T @ t, d_world
+
+
+def _reference_depth(depth: np.ndarray, body_visible: np.ndarray) -> np.ndarray:
+    """Per pixel, this person's body depth there, or at the nearest pixel of their body."""
+    from scipy.ndimage import distance_transform_edt
+
+    if not body_visible.any():
+        return np.full(depth.shape, np.nan)
+    _, (iy, ix) = distance_transform_edt(~body_visible, return_indices=True)
+    return depth[iy, ix]
+
+
 def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarget,
-                  camera: Camera, depth: np.ndarray, cfg: FitConfig,
-                  rng: np.random.Generator) -> _Problem | None:
-    """Sample, pose, project and depth-test the points of one garment; None if none land."""
+                  camera: Camera, depth: np.ndarray, body_visible: np.ndarray,
+                  cfg: FitConfig, rng: np.random.Generator) -> _Problem | None:
+    """Ray samples of one garment, pulled back to the canonical pose; None without pixels.
+
+    Rays go through up to ``cfg.positive_rays`` pixels of the garment and
+    ``cfg.negative_rays`` negative pixels near the person; each carries
+    ``cfg.samples_per_ray`` stratified points in a depth band around the person's body
+    (from ``REACH`` in front of it to just behind its visible surface; off the body, around
+    the nearest body pixel's depth). Points hidden by any body are dropped.
+    """
     body = model.body
     H, W = depth.shape
-    with torch.no_grad():
-        pts, canon = sample_canonical_points(body, shape, target.cluster, cfg.points_per_garment,
-                                             rng)
-        world = body.skin_points(pts[None], canon, posed)
-        uv, z = project_points(world, camera)
-    uv, z = uv[0].numpy(), z[0].numpy()
-    col, row = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
-    inside = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
-    col, row = np.clip(col, 0, W - 1), np.clip(row, 0, H - 1)
-    visible = inside & (z <= depth[row, col] + cfg.depth_margin)
-    pos = target.positive[row, col] & visible
-    neg = target.negative[row, col] & visible
-    keep = pos | neg
-    if not pos.any():
+    pos_r, pos_c = np.nonzero(target.positive)
+    if len(pos_r) == 0:
         return None
-    pts = pts[torch.from_numpy(keep)]
+    # Negative pixels worth looking at: near this person (the garment could plausibly be there).
+    ys, xs = np.nonzero(target.positive | body_visible)
+    pad = 25
+    box = np.zeros_like(target.negative)
+    box[max(ys.min() - pad, 0):ys.max() + pad, max(xs.min() - pad, 0):xs.max() + pad] = True
+    neg_r, neg_c = np.nonzero(target.negative & box)
+    pick = rng.permutation(len(pos_r))[: cfg.positive_rays]
+    pos_r, pos_c = pos_r[pick], pos_c[pick]
+    pick = rng.permutation(len(neg_r))[: cfg.negative_rays]
+    neg_r, neg_c = neg_r[pick], neg_c[pick]
+    rows, cols = np.r_[pos_r, neg_r], np.r_[pos_c, neg_c]
+    n_rays, S = len(rows), cfg.samples_per_ray
+    ref = _reference_depth(depth, body_visible)[rows, cols]
+    on_body = body_visible[rows, cols]
+    reach = REACH[target.cluster]
+    near = ref - reach
+    far = np.where(on_body, ref + cfg.depth_margin, ref + reach)
+    t = (np.arange(S)[None] + rng.random((n_rays, S))) / S  # stratified in [0, 1)
+    z = near[:, None] + t * (far - near)[:, None]  # camera-z depth of each sample
+    origin, dirs = pixel_rays(camera, rows, cols)
+    cos = dirs @ camera.R_array[2]  # camera z per unit length along the ray
+    world = origin + dirs[:, None, :] * (z / cos[:, None])[..., None]  # (n_rays, S, 3)
+    hidden = z > depth[rows, cols][:, None] + cfg.depth_margin
+    spec = get_spec(target.cluster)
+    with torch.no_grad():
+        canon = body.canonical(shape, spec.canonical_pose)
+        pts = body.unskin_points(torch.from_numpy(world.reshape(1, -1, 3)).float(), canon,
+                                 posed)[0]
+    keep = torch.from_numpy(~hidden.reshape(-1) & np.isfinite(z).reshape(-1))
+    ray = torch.arange(n_rays).repeat_interleave(S)
+    is_pos = ray < len(pos_r)
+    pts, ray, is_pos = pts[keep], ray[keep], is_pos[keep]
+    if not is_pos.any():
+        return None
     if target.cluster == "shoes":  # right-foot points read the left shoe's field, mirrored
         pts = pts * torch.where(pts[:, :1] < 0, torch.tensor([-1.0, 1, 1]), torch.ones(3))
     weights = model.cluster(target.cluster)
     cverts = model.cluster_verts(target.cluster, shape)
+    uv = np.stack([cols, rows], 1)[ray.numpy()] + 0.5
     return _Problem(
-        target=target, canon_points=pts, pixel=torch.from_numpy((row * W + col)[keep]),
-        is_positive=torch.from_numpy(pos[keep]),
-        features=_point_features(weights.decoder, cverts, pts), cluster_verts=cverts,
-        uv=uv[keep],
+        target=target, canon_points=pts, pixel=ray, is_positive=is_pos,
+        features=_point_features(weights.decoder, cverts, pts), cluster_verts=cverts, uv=uv,
     )
 
 
@@ -209,18 +238,21 @@ def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig) -> list[
 
 def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
                targets: list[GarmentTarget], camera: Camera, depth: np.ndarray,
-               cfg: FitConfig = FitConfig()) -> tuple[list[GarmentFit], dict]:
+               body_visible: np.ndarray, cfg: FitConfig = FitConfig(),
+               ) -> tuple[list[GarmentFit], dict]:
     """Fit every garment of one person at once (one Adam over all their codes).
 
     Args:
         shape (1, S), posed: the person's body; targets: one per garment class to fit;
-        camera; depth (H, W) metres of the nearest body surface per pixel (inf where none).
+        camera; depth (H, W) camera-z of the nearest body surface per pixel (inf where none);
+        body_visible (H, W) bool pixels where this person's body is the nearest surface.
     Returns:
         the fits, and debug data (loss curves, projected points per garment).
     """
     rng = np.random.default_rng(cfg.seed)
     num_pixels = depth.size
-    problems = [build_problem(model, shape, posed, t, camera, depth, cfg, rng) for t in targets]
+    problems = [build_problem(model, shape, posed, t, camera, depth, body_visible, cfg, rng)
+                for t in targets]
     fits, state = [], []
     for problem in problems:
         if problem is None:

@@ -262,7 +262,7 @@ def _narrow_band_values(
 def _mesh_from_grid(
     values, lo, hi, iso, num_evaluated, min_component_ratio, smooth_iterations, smooth_lambda
 ) -> MeshResult:
-    if not values.min() < iso:
+    if not values.min() < iso < values.max():  # no crossing: nothing to mesh
         return _empty_mesh(num_evaluated)
     spacing = (hi - lo) / (np.array(values.shape) - 1)
     # skimage winds faces so that normals point to increasing values: out of the shell.

@@ -123,15 +123,23 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
         t0 = time.perf_counter()
         idx = ids.index(person.id)
         targets = garment_targets(masks, owned, idx, cfg.fit.min_pixels)
+        available = set(model.available())
+        no_weights = [t for t in targets if t.cluster not in available]
+        targets = [t for t in targets if t.cluster in available]
+        visible = np.asarray(pm["body_visible"][idx], bool)
         fits, debug = fit_person(model, person.shape, person.posed, targets, camera, depth,
-                                 cfg.fit)
+                                 visible, cfg.fit)
         out_people.append({
             "id": person.id,
             "garments": [{"class": f.garment_class, **{k: v for k, v in asdict(f).items()
                                                        if k != "garment_class"}}
                          for f in fits],
-            "not_fitted": [t.garment_class for t in targets
-                           if t.garment_class not in {f.garment_class for f in fits}],
+            "not_fitted": [{"class": t.garment_class, "reason": "no sample point lands on it"}
+                           for t in targets
+                           if t.garment_class not in {f.garment_class for f in fits}]
+                          + [{"class": t.garment_class,
+                              "reason": f"no weights for the {t.cluster} cluster in "
+                                        f"{model.weights_dir}"} for t in no_weights],
             "seconds": time.perf_counter() - t0,
         })
         curves_all.update({f"p{person.id} {k}": v for k, v in debug["curves"].items()})

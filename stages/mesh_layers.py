@@ -1,0 +1,324 @@
+"""Stage ``mesh_layers``: mesh every fitted garment, resolve the layers, pose them.
+
+Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers come first):
+
+1. ``SMPLicit.mesh_canonical``: the garment's iso-shell in its cluster's canonical pose on
+   this person's body (optionally Laplacian-smoothed).
+2. Layer resolution in that canonical pose (``smplicit.layers``): the garment is pushed out
+   of this person's canonical body to ``clearance_mm``, and out of its inner garment layers
+   (a coat out of the upper garment, a skirt out of the pants) to their offset +
+   ``clearance_mm``. Done before posing, so the closest-vertex skinning keeps it.
+3. ``SMPLicit.pose_mesh``: into the world frame of the ``bodies`` camera.
+
+Shoes: the cluster models the left shoe; the right one is its mirror image (``mirror_x`` in
+the canonical T-pose, resolved against the body again), both posed and merged into one
+``shoes`` layer. A garment whose field never reaches the iso level (or lies below it in the
+whole box) gives no mesh: it is skipped and listed under the person's ``empty_layers``.
+
+Inputs: ``bodies`` (json, ``stages.body_input``), ``garment_fits`` (json,
+``smplicit-garment-fits/1``: per person ``id`` and ``garments``, each with ``class``,
+``cluster``, ``z_cut`` (list or null), ``z_style``, ``loss``, ``iterations``).
+Outputs: ``layered_meshes`` (npz, ``stages.mesh_export``: ``p{P}__{L}__v`` float32 world
+vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshed),
+``meshes`` (bundle: ``person{P}.glb`` with one named node per layer, ``person{P}_{L}.obj``),
+``parameters`` (json, ``smplicit-mesh-parameters/1``: camera, body model, per person shape,
+pose, transl and every garment's z, meshing settings and weight hashes: what rebuilds the
+meshes; ``empty_layers``).
+
+The garment weights are files, not inputs: the cache key does not see them. After new
+weights, rerun with ``--force`` (``parameters`` records the sha256 of the ones used).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline import Stage
+from smplicit.body import BodyConfig, build_body_model
+from smplicit.clusters import get_spec
+from smplicit.formats.label_maps import GARMENT_MODELS
+from smplicit.layers import (
+    INNER_LAYERS,
+    edge_lengths,
+    layer_clearance,
+    push_outside,
+    vertex_normals,
+)
+from smplicit.meshing import MeshResult, laplacian_smooth, mirror_x
+from smplicit.model import WEIGHTS_DIR, GarmentCode, GarmentMesh, SMPLicit
+from smplicit.network import DecoderConfig
+from stages.common import PersonBody, image_camera, person_bodies
+from stages.mesh_export import LAYERS, export_bundle, layered_to_npz
+
+__all__ = ["GARMENT_FITS_FORMAT", "PARAMETERS_FORMAT", "STAGE", "MeshLayersConfig",
+           "PersonLayers", "garment_model", "mesh_person", "run"]
+
+log = logging.getLogger("stages.mesh_layers")
+
+GARMENT_FITS_FORMAT = "smplicit-garment-fits/1"
+PARAMETERS_FORMAT = "smplicit-mesh-parameters/1"
+SPREAD_EDGES = 1.5
+"""An inner layer's offsets are spread over this many of its (90th-percentile) edge lengths,
+so that body vertices denser than the garment's vertices see it too."""
+_COARSE = 32  # mesh_udf's first grid: the resolution must be 32 * 2^k
+_MC_RANGE_ERROR = "Surface level must be within volume data range"
+
+
+@dataclass(frozen=True)
+class MeshLayersConfig:
+    """Configures the ``mesh_layers`` stage."""
+
+    body: BodyConfig = field(default_factory=BodyConfig)
+    """Body model the estimates are posed with."""
+    weights_dir: str = ""
+    """Folder of the garment weights ``<cluster>.pt``; empty = the shipped ``smplicit/weights``."""
+    resolution: int = 128
+    """Cells per axis of each garment's meshing grid (32 * 2^k)."""
+    clearance_mm: float = 3.0
+    """Gap kept between the body and every garment, and between stacked garments, mm."""
+    smooth_iterations: int = 0
+    """Laplacian smoothing steps on each canonical garment mesh before layer resolution."""
+
+
+@dataclass
+class PersonLayers:
+    """One person's meshed layers and what happened to each garment."""
+
+    layers: dict[str, tuple[np.ndarray, np.ndarray]]
+    """layer -> (vertices (V, 3) float32 world metres, faces (F, 3) int32); body first."""
+    garments: list[dict[str, Any]]
+    """Per garment of the fit: class, cluster, z, and the mesh's size or why it is empty."""
+    empty_layers: list[str]
+    """Garment layers that gave no mesh."""
+
+
+# -- the model, once per process ---------------------------------------------------------------
+_MODELS: dict[tuple[BodyConfig, str], tuple[tuple, SMPLicit, dict[str, str]]] = {}
+
+
+def _weights_dir(cfg: MeshLayersConfig) -> Path:
+    return Path(cfg.weights_dir).expanduser().resolve() if cfg.weights_dir else WEIGHTS_DIR
+
+
+def _signature(folder: Path) -> tuple:
+    files = sorted(folder.glob("*.pt")) if folder.is_dir() else []
+    return tuple((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in files)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def garment_model(cfg: MeshLayersConfig) -> tuple[SMPLicit, dict[str, str]]:
+    """The ``SMPLicit`` model of a config, built once per process (rebuilt only when a
+    weights file changes), and the sha256 of each weights file ``{cluster: hex}``."""
+    folder = _weights_dir(cfg)
+    key = (cfg.body, str(folder))
+    signature = _signature(folder)
+    cached = _MODELS.get(key)
+    if cached is None or cached[0] != signature:
+        model = SMPLicit(build_body_model(cfg.body), folder)
+        hashes = {p.stem: _sha256(p) for p in sorted(folder.glob("*.pt"))}
+        _MODELS[key] = cached = (signature, model, hashes)
+    return cached[1], cached[2]
+
+
+# -- validation ----------------------------------------------------------------------------------
+def _check_config(cfg: MeshLayersConfig) -> None:
+    r = cfg.resolution
+    if not (isinstance(r, int) and r >= _COARSE and r % _COARSE == 0
+            and (r // _COARSE) & (r // _COARSE - 1) == 0):
+        raise ValueError(f"mesh_layers.resolution: expected 32 * 2^k (32, 64, 128, 256...), "
+                         f"got {r!r}")
+    if not (np.isfinite(cfg.clearance_mm) and cfg.clearance_mm >= 0):
+        raise ValueError(f"mesh_layers.clearance_mm: expected >= 0, got {cfg.clearance_mm}")
+    if cfg.smooth_iterations < 0:
+        raise ValueError(f"mesh_layers.smooth_iterations: expected >= 0, got "
+                         f"{cfg.smooth_iterations}")
+
+
+def _vector(value: Any, length: int, what: str) -> torch.Tensor:
+    arr = np.asarray(value, dtype=np.float64) if value is not None else None
+    if arr is None or arr.shape != (length,) or not np.all(np.isfinite(arr)):
+        got = None if arr is None else arr.shape
+        raise ValueError(f"{what}: expected {length} finite numbers, got shape {got}")
+    return torch.tensor(arr, dtype=torch.float32)
+
+
+def _garment_code(garment: dict[str, Any], where: str) -> tuple[str, GarmentCode]:
+    """(layer, code) of one ``garment_fits`` garment, checked against its cluster's sizes."""
+    layer = garment.get("class")
+    if layer not in GARMENT_MODELS:
+        raise ValueError(f"{where}: unknown garment class {layer!r}; expected one of "
+                         f"{list(GARMENT_MODELS)}")
+    cluster = garment.get("cluster", GARMENT_MODELS[layer])
+    if cluster != GARMENT_MODELS[layer]:
+        raise ValueError(f"{where}: a {layer!r} is fitted with the {GARMENT_MODELS[layer]!r} "
+                         f"cluster, got cluster {cluster!r}")
+    sizes = DecoderConfig.preset(cluster)
+    z_style = _vector(garment.get("z_style"), sizes.n_z_style, f"{where} ({layer}) z_style")
+    z_cut = garment.get("z_cut")
+    if sizes.n_z_cut == 0:
+        if z_cut not in (None, []):
+            raise ValueError(f"{where} ({layer}): the {cluster} cluster has no z_cut; got "
+                             f"{z_cut!r}")
+        z_cut = None
+    else:
+        z_cut = _vector(z_cut, sizes.n_z_cut, f"{where} ({layer}) z_cut")
+    return layer, GarmentCode(cluster, z_cut, z_style, layer)
+
+
+def _fits_by_person(fits: dict[str, Any], ids: list[int]) -> dict[int, list[dict[str, Any]]]:
+    if fits.get("format") != GARMENT_FITS_FORMAT:
+        raise ValueError(f"garment_fits: expected format {GARMENT_FITS_FORMAT!r}, got "
+                         f"{fits.get('format')!r}")
+    out: dict[int, list[dict[str, Any]]] = {}
+    for person in fits.get("people", []):
+        pid = int(person["id"])
+        if pid in out:
+            raise ValueError(f"garment_fits: person {pid} is listed twice")
+        out[pid] = list(person.get("garments", []))
+    unknown = sorted(set(out) - set(ids))
+    if unknown:
+        raise ValueError(f"garment_fits: people {unknown} are not in bodies (ids {ids})")
+    return out
+
+
+# -- meshing one person --------------------------------------------------------------------------
+def _mesh_canonical(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
+                    cfg: MeshLayersConfig) -> tuple[GarmentMesh | None, str]:
+    """The canonical mesh, or (None, why) when the field gives no surface."""
+    try:
+        mesh = model.mesh_canonical(code, shape, cfg.resolution)
+    except ValueError as exc:  # marching cubes: the field is below iso in the whole box
+        if _MC_RANGE_ERROR not in str(exc):
+            raise
+        return None, "field below the iso level everywhere in the box (no surface)"
+    if len(mesh.faces) == 0:
+        return None, "field never reaches the iso level (no surface)"
+    if cfg.smooth_iterations:
+        smoothed = laplacian_smooth(mesh.vertices, mesh.faces, cfg.smooth_iterations)
+        mesh = GarmentMesh(mesh.cluster, mesh.name, smoothed.astype(np.float32), mesh.faces)
+    return mesh, ""
+
+
+def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    starts = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+    return (np.concatenate([v for v, _ in parts]).astype(np.float32),
+            np.concatenate([f + s for (_, f), s in zip(parts, starts)]).astype(np.int32))
+
+
+def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, Any]],
+                cfg: MeshLayersConfig) -> PersonLayers:
+    """Mesh, resolve and pose one person's garments (see the module doc)."""
+    body = model.body
+    faces = body.faces.numpy().astype(np.int32)
+    layers = {"body": (person.posed.vertices[0].numpy().astype(np.float32), faces)}
+    where = f"garment_fits person {person.id}"
+    codes: dict[str, tuple[GarmentCode, dict[str, Any]]] = {}
+    for i, garment in enumerate(garments):
+        layer, code = _garment_code(garment, f"{where} garment {i}")
+        if layer in codes:
+            raise ValueError(f"{where}: two garments of class {layer!r}")
+        codes[layer] = (code, garment)
+    canonical: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # pose kind -> body (V,3), normals
+    resolved: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # layer -> canonical (V,3), (F,3)
+    clearance = cfg.clearance_mm / 1000.0
+    records, empty = [], []
+    for layer in [la for la in LAYERS if la in codes]:
+        code, garment = codes[layer]
+        spec = get_spec(code.cluster)
+        record = {"class": layer, "cluster": code.cluster,
+                  "z_cut": None if code.z_cut is None else [float(x) for x in garment["z_cut"]],
+                  "z_style": [float(x) for x in garment["z_style"]],
+                  "canonical_pose": spec.canonical_pose, "iso_mm": spec.iso_mm}
+        records.append(record)
+        t0 = time.perf_counter()
+        mesh, why = _mesh_canonical(model, code, person.shape, cfg)
+        t_mesh = time.perf_counter() - t0
+        if mesh is None:
+            record.update(empty=True, reason=why)
+            empty.append(layer)
+            log.info("person %d %s: empty (%s), %.2f s", person.id, layer, why, t_mesh)
+            continue
+        if spec.canonical_pose not in canonical:
+            with torch.no_grad():
+                verts = body.canonical(person.shape, spec.canonical_pose).vertices[0].numpy()
+            canonical[spec.canonical_pose] = (verts, vertex_normals(verts, faces))
+        body_v, body_n = canonical[spec.canonical_pose]
+        inner = [resolved[la] for la in INNER_LAYERS[layer] if la in resolved]
+        target = layer_clearance(body_v, body_n, [v for v, _ in inner], clearance,
+                                 [SPREAD_EDGES * np.percentile(edge_lengths(v, f), 90)
+                                  for v, f in inner])
+        verts = push_outside(mesh.vertices, body_v, body_n, target)
+        resolved[layer] = (verts, mesh.faces)
+        parts = [(verts, mesh.faces)]
+        if code.cluster == "shoes":  # the right shoe: the left one mirrored
+            right = mirror_x(MeshResult(verts, mesh.faces))
+            parts.append((push_outside(right.vertices, body_v, body_n, clearance), right.faces))
+        posed = [model.pose_mesh(GarmentMesh(code.cluster, layer, v, f), person.shape,
+                                 person.pose, person.transl) for v, f in parts]
+        layers[layer] = _merge([(p.vertices, p.faces) for p in posed])
+        moved = int(np.any(verts != mesh.vertices, axis=1).sum())
+        record.update(empty=False, reason=None, vertices=len(layers[layer][0]),
+                      faces=len(layers[layer][1]), pushed_vertices=moved)
+        log.info("person %d %s: %d vertices (%d pushed out), meshing %.2f s, total %.2f s",
+                 person.id, layer, len(verts), moved, t_mesh, time.perf_counter() - t0)
+    return PersonLayers(layers, records, empty)
+
+
+# -- the stage -----------------------------------------------------------------------------------
+def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
+    """inputs: ``bodies`` (json), ``garment_fits`` (json); see the module doc."""
+    _check_config(cfg)
+    bodies = inputs["bodies"]
+    camera = image_camera(bodies)  # meshes are posed in this camera's world frame
+    body, people = person_bodies(bodies, cfg.body)
+    fits = _fits_by_person(inputs["garment_fits"], [p.id for p in people])
+    model, hashes = garment_model(cfg)
+    entries = {int(p["id"]): p for p in bodies["people"]}
+    layered, people_out = {}, []
+    for person in people:
+        result = mesh_person(model, person, fits.get(person.id, []), cfg)
+        layered[person.id] = result.layers
+        entry = entries[person.id]
+        people_out.append({
+            "id": person.id, "body_model": body.name, "shape": entry["shape"],
+            "pose": entry["pose"], "transl": entry["transl"], "garments": result.garments,
+            "layers": list(result.layers), "empty_layers": result.empty_layers})
+    used = sorted({g["cluster"] for p in people_out for g in p["garments"]})
+    parameters = {
+        "format": PARAMETERS_FORMAT, "image": bodies.get("image"),
+        "camera": camera.to_dict(), "body_model": body.name, "body": asdict(cfg.body),
+        "meshing": {"resolution": cfg.resolution, "clearance_mm": cfg.clearance_mm,
+                    "smooth_iterations": cfg.smooth_iterations,
+                    "weights_dir": cfg.weights_dir},
+        "weights_sha256": {c: hashes.get(c) for c in used},
+        "people": people_out,
+        "empty_layers": [{"person": p["id"], "layer": la} for p in people_out
+                         for la in p["empty_layers"]],
+    }
+    return {"layered_meshes": layered_to_npz(layered), "meshes": export_bundle(layered),
+            "parameters": parameters}
+
+
+STAGE = Stage(
+    name="mesh_layers", version="1",
+    inputs=("bodies", "garment_fits"),
+    outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
+    config_cls=MeshLayersConfig, run=run,
+    description="mesh the fitted garments, keep body < upper < coat and body < pants < skirt, "
+                "pose them",
+)
