@@ -27,14 +27,17 @@ fit_garments:
     num_betas: 10
   weights_dir: ""             # folder of <cluster>.pt garment weights ("" = shipped open weights)
   fit:                        # the paper's Eq. 2, all garments of a person in one batch
-    iterations: 80            # Adam iterations (the original used 200)
-    lr: 0.03                  # initial learning rate of z (the original: 0.01)
+    iterations: 50            # Adam iterations (the original used 200; ours plateaus by ~30)
+    lr: 0.05                  # initial learning rate of z (the original: 0.01)
     final_lr: 0.0003          # learning rate at the last iteration (exponential decay; original 3e-4)
     lambda_z: 0.001           # weight of |z|^2
-    negative_weight: 1.0      # weight of the background / other-class term |C - d_max|
+    negative_weight: 1.0      # weight of the background / other-class term
+    objective: silhouette     # silhouette (per-ray minima hinged at the meshed level) or paper (Eq. 2 as written)
+    mesh_resolution: 128      # keep equal to mesh_layers.resolution: sets the level the objective hinges at
     positive_rays: 350        # rays through pixels of the garment (random subset)
     negative_rays: 250        # rays through negative pixels near the person
-    samples_per_ray: 12       # stratified points per ray, in a depth band around the body
+    samples_per_ray: 16       # stratified points per ray, in a depth band around the body
+    boundary_band_px: 10      # half of the negative rays come from within this distance of the garment
     depth_margin: 0.005       # metres behind a body surface at which a point counts as hidden
     min_pixels: 30            # garments with fewer pixels on the person are not fitted
     init_from_prototypes: true  # start from the cluster's best prototype (a coat: the open jacket)

@@ -36,8 +36,10 @@ class ClusterSpec:
     """Box growth below the region's minimum corner (x, y, z), metres."""
     margin_hi: tuple[float, float, float]
     """Box growth above the region's maximum corner (x, y, z), metres."""
-    iso_mm: float = 1.5
-    """Level of the unsigned distance field that is meshed, millimetres."""
+    iso_mm: float = 3.0
+    """Level of the unsigned distance field that is meshed, millimetres (above the learned
+    field's floor on the surface, ~2 mm for the shipped weights; raised to half the grid
+    cell when the grid is coarser)."""
 
     @property
     def decoder(self) -> DecoderConfig:

@@ -24,11 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from smplicit.body import BodyModel, BodyOutput
-from smplicit.camera import Camera, project_points
-from smplicit.clusters import cluster_box, get_spec
+from smplicit.body import BodyOutput
+from smplicit.camera import Camera
+from smplicit.clusters import get_spec
 from smplicit.model import GarmentCode, SMPLicit
-from smplicit.network import UDF_CUTOFF
+from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 from smplicit.udf_eval import FoldedDecoder
 
 # How far from the canonical body a garment's surface can be, metres (skirts flare, hair hangs).
@@ -39,9 +39,9 @@ REACH = {"upper": 0.12, "pants": 0.12, "skirt": 0.35, "hair": 0.25, "shoes": 0.0
 class FitConfig:
     """Fitting of the garment codes of one person (paper Eq. 2)."""
 
-    iterations: int = 80
+    iterations: int = 50
     """Adam iterations."""
-    lr: float = 0.03
+    lr: float = 0.05
     """Initial learning rate of z."""
     final_lr: float = 3e-4
     """Learning rate reached at the last iteration (exponential decay)."""
@@ -49,12 +49,20 @@ class FitConfig:
     """Weight of |z|^2."""
     negative_weight: float = 1.0
     """Weight of the background / other-class term."""
+    objective: str = "silhouette"
+    """``silhouette`` (per-ray minima hinged at the meshed iso level) or ``paper`` (Eq. 2 as
+    written: min |C| on garment pixels, |C - d_max| elsewhere); see ``_loss``."""
+    mesh_resolution: int = 128
+    """Meshing grid of the garments (keep equal to mesh_layers.resolution): the silhouette
+    objective's threshold is the level meshed on that grid (``SMPLicit.mesh_iso_mm``)."""
     positive_rays: int = 350
     """Rays through pixels of the garment (a random subset when there are more)."""
     negative_rays: int = 250
     """Rays through negative pixels near the person."""
-    samples_per_ray: int = 12
+    samples_per_ray: int = 16
     """Stratified points per ray."""
+    boundary_band_px: int = 10
+    """Half of the negative rays come from pixels within this distance of the garment."""
     depth_margin: float = 0.005
     """A point counts as hidden when it is this far (metres) behind a body's surface."""
     min_pixels: int = 30
@@ -104,6 +112,7 @@ class _Problem:
     features: torch.Tensor  # (N, 312) z-independent part of fc0
     cluster_verts: torch.Tensor  # (1, K, 3)
     uv: np.ndarray  # (N, 2) for debug pictures
+    iso_mm: float  # the level this garment is meshed at
 
 
 def _point_features(net, cluster_verts: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
@@ -129,17 +138,39 @@ def _trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor) -> torch.
 
 
 def _loss(u: torch.Tensor, problem: _Problem, num_pixels: int, cfg: FitConfig) -> torch.Tensor:
-    """Eq. 2 for B candidate codes of one garment: u (B, N) -> (B,)."""
+    """Data term for B candidate codes of one garment: u (B, N) network units -> (B,).
+
+    ``paper``: Eq. 2 as written: mean over garment pixels of min |C| over the pixel's points,
+    plus the mean |C - d_max| over the points of negative pixels.
+    ``silhouette`` (default): the same per-ray minima, hinged at the level that is meshed and
+    rendered: a garment ray pays ``relu(min |C| - 0.7 iso)``, a negative ray pays
+    ``relu(1.3 iso - min |C|)``. A pixel is covered exactly when its ray's minimum is below the
+    iso level, so this is the silhouette that the re-rendering check measures; with a learned
+    field whose floor on the surface is ~2 mm, Eq. 2's |C| term instead rewards fattening the
+    field everywhere (measured: the true code scored worse than a wrong, longer garment).
+    """
     pos = problem.is_positive
+    iso = problem.iso_mm / 1000 * UDF_UNITS_PER_METRE
+    n_rays = int(problem.pixel.max()) + 1
     losses = []
     for row in u:
+        mins = torch.full((n_rays,), float("inf")).scatter_reduce(
+            0, problem.pixel, row.abs(), reduce="amin", include_self=True)
+        ray_pos = torch.zeros(n_rays, dtype=torch.bool)
+        ray_pos[problem.pixel[pos]] = True
+        seen = torch.isfinite(mins)
         terms = row.new_zeros(())
-        if pos.any():
-            mins = torch.full((num_pixels,), float("inf")).scatter_reduce(
-                0, problem.pixel[pos], row[pos].abs(), reduce="amin", include_self=True)
-            terms = terms + mins[torch.isfinite(mins)].mean()
-        if (~pos).any():
-            terms = terms + cfg.negative_weight * (row[~pos] - UDF_CUTOFF).abs().mean()
+        if cfg.objective == "paper":
+            if (seen & ray_pos).any():
+                terms = terms + mins[seen & ray_pos].mean()
+            if (~pos).any():
+                terms = terms + cfg.negative_weight * (row[~pos] - UDF_CUTOFF).abs().mean()
+        else:
+            if (seen & ray_pos).any():
+                terms = terms + torch.relu(mins[seen & ray_pos] - 0.7 * iso).mean()
+            if (seen & ~ray_pos).any():
+                terms = terms + cfg.negative_weight * torch.relu(
+                    1.3 * iso - mins[seen & ~ray_pos]).mean()
         losses.append(terms)
     return torch.stack(losses)
 
@@ -177,7 +208,6 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     the nearest body pixel's depth). Points hidden by any body are dropped.
     """
     body = model.body
-    H, W = depth.shape
     pos_r, pos_c = np.nonzero(target.positive)
     if len(pos_r) == 0:
         return None
@@ -186,11 +216,21 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     pad = 25
     box = np.zeros_like(target.negative)
     box[max(ys.min() - pad, 0):ys.max() + pad, max(xs.min() - pad, 0):xs.max() + pad] = True
-    neg_r, neg_c = np.nonzero(target.negative & box)
+    # Half of the negative rays from a band around the garment's outline, where the
+    # silhouette is decided; the other half anywhere near the person.
+    from scipy.ndimage import binary_dilation
+
+    band = binary_dilation(target.positive, iterations=cfg.boundary_band_px) & target.negative
     pick = rng.permutation(len(pos_r))[: cfg.positive_rays]
     pos_r, pos_c = pos_r[pick], pos_c[pick]
-    pick = rng.permutation(len(neg_r))[: cfg.negative_rays]
-    neg_r, neg_c = neg_r[pick], neg_c[pick]
+    picked = []
+    for region, n in ((band, cfg.negative_rays // 2), (target.negative & box & ~band,
+                                                        cfg.negative_rays - cfg.negative_rays // 2)):
+        rr, cc = np.nonzero(region)
+        sel = rng.permutation(len(rr))[:n]
+        picked.append((rr[sel], cc[sel]))
+    neg_r = np.r_[picked[0][0], picked[1][0]]
+    neg_c = np.r_[picked[0][1], picked[1][1]]
     rows, cols = np.r_[pos_r, neg_r], np.r_[pos_c, neg_c]
     n_rays, S = len(rows), cfg.samples_per_ray
     ref = _reference_depth(depth, body_visible)[rows, cols]
@@ -199,6 +239,11 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     near = ref - reach
     far = np.where(on_body, ref + cfg.depth_margin, ref + reach)
     t = (np.arange(S)[None] + rng.random((n_rays, S))) / S  # stratified in [0, 1)
+    # On the body, garments hug it: samples are quadratically denser towards the body's
+    # surface (sub-millimetre spacing there), so that the closest sample to a tight garment's
+    # surface is close and min |C| can reach ~0 without fattening the field. Off the body the
+    # garment could be anywhere in the band: uniform.
+    t = np.where(on_body[:, None], 1.0 - (1.0 - t) ** 2, t)
     z = near[:, None] + t * (far - near)[:, None]  # camera-z depth of each sample
     origin, dirs = pixel_rays(camera, rows, cols)
     cos = dirs @ camera.R_array[2]  # camera z per unit length along the ray
@@ -223,6 +268,7 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     return _Problem(
         target=target, canon_points=pts, pixel=ray, is_positive=is_pos,
         features=_point_features(weights.decoder, cverts, pts), cluster_verts=cverts, uv=uv,
+        iso_mm=model.mesh_iso_mm(target.cluster, shape, cfg.mesh_resolution),
     )
 
 
@@ -284,7 +330,7 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
                 data = _loss(u, problem, num_pixels, cfg)[0]
                 reg = (z_style**2).sum() + ((z_cut**2).sum() if z_cut is not None else 0.0)
                 total = total + data + cfg.lambda_z * reg
-                curves[k].append(float(data))
+                curves[k].append(data.item())
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()

@@ -20,8 +20,8 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel, BodyOutput, build_body_model
-from smplicit.clusters import ClusterSpec, cluster_box, get_spec
-from smplicit.network import UDF_UNITS_PER_METRE, GarmentDecoder
+from smplicit.clusters import CLUSTERS, ClusterSpec, cluster_box, get_spec
+from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, GarmentDecoder
 from smplicit.udf_eval import FoldedDecoder
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -101,7 +101,8 @@ class SMPLicit:
         return self._clusters[name]
 
     def available(self) -> list[str]:
-        return sorted(p.stem for p in self.weights_dir.glob("*.pt"))
+        """Clusters with a weights file (other ``*.pt`` files in the folder are ignored)."""
+        return sorted(p.stem for p in self.weights_dir.glob("*.pt") if p.stem in CLUSTERS)
 
     # -- latent tools ----------------------------------------------------------------------
     def prototype(self, name: str) -> GarmentCode:
@@ -179,18 +180,38 @@ class SMPLicit:
                        iso_mm: float | None = None) -> GarmentMesh:
         """Mesh a garment in its canonical pose on the body of ``shape`` (1, S)."""
         from smplicit.meshing import mesh_udf
-        from smplicit.network import UDF_CUTOFF
 
-        spec = get_spec(code.cluster)
         with torch.no_grad():
             folded = self.folded([code], shape)
-            canon = self.body.canonical(shape, spec.canonical_pose).vertices[0]
-            lo, hi = cluster_box(spec, canon, self.body.region_mask(spec.box_region))
-        iso = (iso_mm if iso_mm is not None else spec.iso_mm) / 1000 * UDF_UNITS_PER_METRE
+            lo, hi = self.box(code.cluster, shape)
+        iso_mm = iso_mm if iso_mm is not None else self.mesh_iso_mm(code.cluster, shape,
+                                                                    resolution)
+        iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
         mesh = mesh_udf(folded.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
                         iso=iso, lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF,
                         dilate=2)
         return GarmentMesh(code.cluster, code.name, mesh.vertices, mesh.faces)
+
+    def box(self, cluster: str, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sampling/meshing box (3,), (3,) of a cluster on the body of ``shape`` (1, S)."""
+        spec = get_spec(cluster)
+        with torch.no_grad():
+            canon = self.body.canonical(shape, spec.canonical_pose).vertices[0]
+        return cluster_box(spec, canon, self.body.region_mask(spec.box_region))
+
+    def mesh_iso_mm(self, cluster: str, shape: torch.Tensor, resolution: int = 128) -> float:
+        """The UDF level (mm) garments of a cluster are meshed at, on a grid of ``resolution``.
+
+        A shell thinner than the grid falls between samples, so the level is at least about
+        half the median cell size (cells are not cubic: the upper box at 128 has ~15 x 10 x
+        4 mm cells, and most garment surfaces face y or z); it stays below the cut-off where
+        the learned field saturates. Fitting uses the same level, so that what is fitted is
+        what is meshed and rendered.
+        """
+        lo, hi = self.box(cluster, shape)
+        spacing_mm = float((hi - lo).median()) / resolution * 1000
+        iso_mm = max(get_spec(cluster).iso_mm, 0.55 * spacing_mm)
+        return min(iso_mm, 0.7 * UDF_CUTOFF / UDF_UNITS_PER_METRE * 1000)
 
     def pose_mesh(self, mesh: GarmentMesh, shape, pose, transl=None) -> GarmentMesh:
         """Move a canonical garment mesh with its body (closest-vertex skinning)."""

@@ -29,7 +29,7 @@ from smplicit.fitting import FitConfig, GarmentTarget, fit_person
 from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
 from stages.common import image_camera, person_bodies
 
-__all__ = ["STAGE", "FitGarmentsConfig", "run", "garment_targets"]
+__all__ = ["STAGE", "FitGarmentsConfig", "garment_targets", "run"]
 
 FITS_FORMAT = "smplicit-garment-fits/1"
 _MODELS: dict = {}

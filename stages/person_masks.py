@@ -31,7 +31,7 @@ from smplicit.body import BodyConfig
 from smplicit.formats.label_maps import GarmentMasks
 from stages.common import image_camera, person_bodies
 
-__all__ = ["STAGE", "PersonMasksConfig", "run", "match_instances"]
+__all__ = ["STAGE", "PersonMasksConfig", "match_instances", "run"]
 
 
 @dataclass(frozen=True)

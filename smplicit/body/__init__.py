@@ -50,15 +50,15 @@ def build_body_model(cfg: BodyConfig | None = None) -> BodyModel:
 
 
 __all__ = [
-    "BodyConfig",
-    "BodyModel",
-    "BodyOutput",
-    "RestBody",
     "CANONICAL_POSES",
     "NUM_JOINTS",
     "PART_NAMES",
     "SMPL_JOINT_NAMES",
     "SMPL_PARENTS",
+    "BodyConfig",
+    "BodyModel",
+    "BodyOutput",
+    "RestBody",
     "build_body_model",
     "canonical_pose",
     "farthest_point_sampling",

@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     tmp = png.with_name(png.name + ".tmp-render.png")
     Image.fromarray(image).save(tmp)
     os.replace(tmp, png)
-    info = {"body_model": body.name, "vertices": int(len(verts)), "faces": int(len(faces)),
+    info = {"body_model": body.name, "vertices": len(verts), "faces": len(faces),
             "mitsuba_variant": variant, "camera": camera.to_dict()}
     write_atomic(args.out / "body_demo.json", json.dumps(info, indent=2).encode())
     print(f"wrote {args.out / 'body_posed.obj'} and {png} (Mitsuba variant {variant})")

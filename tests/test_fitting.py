@@ -1,0 +1,59 @@
+"""Eq. 2 fitting: a garment rendered from a known code is recovered from its silhouette."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from smplicit.camera import Camera
+from smplicit.fitting import FitConfig, GarmentTarget, fit_person
+from smplicit.model import WEIGHTS_DIR, GarmentCode, SMPLicit
+from smplicit.render.render import render_index
+from smplicit.render.scene import RenderMesh
+
+pytestmark = pytest.mark.skipif(not (WEIGHTS_DIR / "upper.pt").exists(),
+                                reason="needs the shipped upper-body weights")
+
+
+def silhouettes(model, shape, pose, codes, camera):
+    """(garment mask, body-visible mask, body depth) of one person wearing ``codes``."""
+    body = model.body
+    with torch.no_grad():
+        posed = body(shape, pose)
+    meshes = [RenderMesh("body", posed.vertices[0].numpy(), body.faces.numpy())]
+    for code in codes:
+        g = model.pose_mesh(model.mesh_canonical(code, shape, resolution=128), shape, pose)
+        meshes.append(RenderMesh("garment", g.vertices, g.faces))
+    index = render_index(meshes, camera)
+    body_only = render_index(meshes[:1], camera)
+    return index.mesh_index >= 1, index.mesh_index == 0, body_only.depth, posed
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def test_fit_recovers_a_known_upper_garment(anny_body):
+    model = SMPLicit(anny_body)
+    shape = anny_body.default_shape(1)
+    pose = torch.zeros(1, 24, 3)
+    pose[0, 16, 2], pose[0, 17, 2] = -0.5, 0.5  # arms a little lowered
+    camera = Camera.look_at((0.0, 0.0, 2.6), (0.0, 0.0, 0.0), fov_y_deg=50, width=160,
+                            height=160)
+    truth = model.prototype("t-shirt")
+    garment, body_visible, depth, posed = silhouettes(model, shape, pose, [truth], camera)
+    assert garment.sum() > 500, "the known garment must be visible"
+    target = GarmentTarget("upper", "upper", positive=garment, negative=~garment)
+    start = model.mean_code("upper")
+    cfg = FitConfig(iterations=60, init_from_prototypes=False, positive_rays=300,
+                    negative_rays=300)
+    before, _, _, _ = silhouettes(model, shape, pose, [start], camera)
+    fits, _ = fit_person(model, shape, posed, [target], camera, depth, body_visible, cfg)
+    assert len(fits) == 1 and fits[0].loss < fits[0].initial_loss
+    fitted = GarmentCode("upper", torch.tensor(fits[0].z_cut), torch.tensor(fits[0].z_style))
+    after, _, _, _ = silhouettes(model, shape, pose, [fitted], camera)
+    # Measured with the shipped weights: 0.84 from the mean code -> 0.897 fitted (the gap to 1
+    # is the marching-cubes silhouette vs the exact level set the rays see).
+    assert iou(after, garment) >= 0.88, (iou(before, garment), iou(after, garment))
+    assert iou(after, garment) > iou(before, garment)

@@ -1,0 +1,160 @@
+"""The whole pipeline on tiny synthetic images: caching, partial reruns, resume, bad inputs."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+# Small and fast: few rays and iterations, coarse meshes, cheap side views.
+FAST = [
+    "fit_garments.fit.iterations=6", "fit_garments.fit.positive_rays=60",
+    "fit_garments.fit.negative_rays=40", "fit_garments.fit.samples_per_ray=6",
+    "fit_garments.fit.init_from_prototypes=false", "mesh_layers.resolution=64",
+    "render_check.rgb_spp=1",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory, anny_body) -> Path:
+    from smplicit.synth.scenes import SceneConfig, generate_scene, write_scene
+
+    root = tmp_path_factory.mktemp("tiny")
+    cfg = SceneConfig(width=160, height=120, max_people=2, max_garments=2, spp=2,
+                      coat_probability=0.0)
+    for i in range(2):
+        write_scene(generate_scene(f"tiny_{i}", 10 + i, cfg, anny_body), root, gt_meshes=False)
+    return root
+
+
+def run(images: Path, out: Path, *extra: str) -> tuple[int, dict]:
+    """Run the pipeline in-process; returns (exit code, per item per stage status)."""
+    import run_pipeline
+
+    code = run_pipeline.main(["--images", str(images / "images"), "--out", str(out),
+                              "--no-progress", *FAST, *extra])
+    statuses = {}
+    for manifest in out.glob("*/manifest.json"):
+        data = json.loads(manifest.read_text())
+        statuses[manifest.parent.name] = {k: v["status"] for k, v in data["stages"].items()}
+    return code, statuses
+
+
+def test_default_yaml_matches_the_dataclasses():
+    from pipeline.config import to_dict
+    from stages.graph import build_graph
+
+    graph = build_graph()
+    written = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
+    for stage in graph.stages:
+        assert to_dict(stage.config_cls()) == written[stage.name], stage.name
+    assert set(written) == set(graph.names)
+
+
+def test_run_cache_and_partial_rerun(tiny_dataset, tmp_path):
+    from pipeline.runner import Runner
+
+    out = tmp_path / "out"
+    code, statuses = run(tiny_dataset, out)
+    assert code == 0, statuses
+    assert (out / "report.html").exists() and (out / "summary.json").exists()
+    item = out / "tiny_0"
+    for rel in ("fit_garments/garment_fits.json", "mesh_layers/layered_meshes.npz",
+                "mesh_layers/meshes.bundle", "render_check/render_check.json",
+                "render_check/overlay.png"):
+        assert (item / rel).exists(), rel
+    check = json.loads((item / "render_check" / "render_check.json").read_text())
+    assert check["people"], check
+    # A second run does no work.
+    results = []
+    orig = Runner.run
+
+    def spy(self):
+        summary = orig(self)
+        results.extend(summary.results)
+        return summary
+
+    Runner.run = spy
+    try:
+        assert run(tiny_dataset, out)[0] == 0
+        assert {r.status.value for r in results} == {"cached"}
+        # One fitting parameter changed: fitting and what follows rerun, nothing before.
+        results.clear()
+        assert run(tiny_dataset, out, "fit_garments.fit.iterations=7")[0] == 0
+    finally:
+        Runner.run = orig
+    by_stage = {}
+    for r in results:
+        by_stage.setdefault(r.stage, set()).add(r.status.value)
+    for stage in ("body_input", "cloth_segmentation", "person_masks"):
+        assert by_stage[stage] == {"cached"}, (stage, by_stage)
+    assert by_stage["fit_garments"] == {"ran"}
+    assert by_stage["mesh_layers"] == {"ran"}  # 7 iterations give other codes than 6
+
+
+def test_bad_inputs_fail_alone(tiny_dataset, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    # tiny_0: a corrupt image; tiny_1 is copied as tiny_2 with a label map of the wrong size.
+    (data / "images" / "tiny_0.png").write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
+    for sub, ext in (("images", "png"), ("instance_segmentation", "png"),
+                     ("body_estimates", "json")):
+        shutil.copy(data / sub / f"tiny_1.{ext}", data / sub / f"tiny_2.{ext}")
+    from PIL import Image
+
+    seg = np.array(Image.open(data / "cloth_segmentation" / "tiny_1.png"))
+    Image.fromarray(seg[:-8]).save(data / "cloth_segmentation" / "tiny_2.png")
+    out = tmp_path / "out"
+    code, statuses = run(data, out, "--until", "person_masks")
+    assert code == 1
+    assert statuses["tiny_1"]["person_masks"] == "done"
+    failed0 = [s for s, st in statuses["tiny_0"].items() if st == "failed"]
+    failed2 = [s for s, st in statuses["tiny_2"].items() if st == "failed"]
+    assert failed0 and failed2
+    m0 = json.loads((out / "tiny_0" / "manifest.json").read_text())["stages"]
+    m2 = json.loads((out / "tiny_2" / "manifest.json").read_text())["stages"]
+    assert "image" in m0[failed0[0]]["error"].lower()
+    assert "160x112" in m2[failed2[0]]["error"] or "112" in m2[failed2[0]]["error"]
+
+
+@pytest.mark.skipif(os.name != "posix", reason="uses SIGKILL")
+def test_killed_run_resumes_identically(tiny_dataset, tmp_path):
+    cmd = [sys.executable, str(ROOT / "run_pipeline.py"), "--images",
+           str(tiny_dataset / "images"), "--no-progress", *FAST, "--only", "tiny_0"]
+    clean = tmp_path / "clean"
+    subprocess.run([*cmd, "--out", str(clean)], check=True, cwd=ROOT, capture_output=True)
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([*cmd, "--out", str(out)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    manifest = out / "tiny_0" / "manifest.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:  # kill once fitting has begun
+        if manifest.exists() and "person_masks" in manifest.read_text():
+            break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    subprocess.run([*cmd, "--out", str(out)], check=True, cwd=ROOT, capture_output=True)
+    for rel in ("fit_garments/garment_fits.json", "mesh_layers/layered_meshes.npz",
+                "render_check/render_check.json"):
+        assert (out / "tiny_0" / rel).read_bytes() == (clean / "tiny_0" / rel).read_bytes(), rel
+    assert not list(out.rglob("*.tmp-*"))
+
+
+def test_every_stage_config_has_docstring_defaults():
+    from stages.graph import build_graph
+
+    for stage in build_graph().stages:
+        assert dataclasses.is_dataclass(stage.config_cls)
+        assert stage.config_cls.__dataclass_params__.frozen, stage.name

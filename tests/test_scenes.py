@@ -1,0 +1,90 @@
+"""Synthetic scenes: determinism, labels that agree with the geometry, native JSON schema."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from smplicit.formats.body_estimates import BodyEstimates
+from smplicit.synth.scenes import (
+    GARMENT_LABEL,
+    SceneConfig,
+    generate_scene,
+    rebuild_gt_meshes,
+    write_scene,
+)
+
+SMALL = SceneConfig(width=128, height=96, max_people=3, spp=2)
+
+
+@pytest.fixture(scope="module")
+def scene(anny_body):
+    return generate_scene("s", 7, SMALL, anny_body)
+
+
+def test_deterministic_by_seed(scene, anny_body):
+    again = generate_scene("s", 7, SMALL, anny_body)
+    assert np.array_equal(again.cloth_segmentation, scene.cloth_segmentation)
+    assert np.array_equal(again.instance_segmentation, scene.instance_segmentation)
+    assert again.body_estimates.to_dict() == scene.body_estimates.to_dict()
+    other = generate_scene("s", 8, SMALL, anny_body)
+    assert not np.array_equal(other.cloth_segmentation, scene.cloth_segmentation)
+
+
+def per_class_iou(a: np.ndarray, b: np.ndarray) -> dict[int, float]:
+    out = {}
+    for c in np.union1d(np.unique(a), np.unique(b)):
+        if c == 0:
+            continue
+        inter = ((a == c) & (b == c)).sum()
+        out[int(c)] = inter / ((a == c) | (b == c)).sum()
+    return out
+
+
+def reproject_labels(scene, gt, body, backend: str) -> np.ndarray:
+    """Label map from the ground-truth meshes alone, with an independent ray caster."""
+    from smplicit.render.render import render_index
+    from smplicit.render.scene import RenderMesh
+    from smplicit.synth.scenes import _split_body
+
+    meshes, labels = [], []
+    for person in scene.people:
+        verts = body(person.shape, person.pose, person.transl).vertices[0].detach().numpy()
+        for label, v, f in _split_body(body, verts):
+            meshes.append(RenderMesh("skin", v, f))
+            labels.append(label)
+        for slot, _, posed, faces in gt[person.id]:
+            if slot == "shoes":
+                continue  # both shoe labels: checked through the rendered map's own split
+            meshes.append(RenderMesh(slot, posed, faces))
+            labels.append(GARMENT_LABEL[slot] if slot != "upper" else None)
+    index = render_index(meshes, scene.camera, backend=backend)
+    lut = np.array([255 if lab is None else lab for lab in labels], np.int64)
+    return np.where(index.mesh_index >= 0, lut[np.clip(index.mesh_index, 0, None)], 0)
+
+
+def test_labels_agree_with_reprojected_geometry(scene, anny_body, tmp_path):
+    write_scene(scene, tmp_path, gt_meshes=True)
+    index = json.loads((tmp_path / "gt" / "s" / "index.json").read_text())
+    gt = rebuild_gt_meshes(index, anny_body)
+    reproj = reproject_labels(scene, gt, anny_body, backend="mitsuba")
+    seg = scene.cloth_segmentation.astype(np.int64)
+    # Upper garments are labelled 5 (or 7 when worn open): compare as one class; shoes are
+    # left out of the reprojection, so drop their pixels from both maps.
+    keep = ~np.isin(seg, (18, 19))
+    seg_u = np.where(np.isin(seg, (5, 7)) & (reproj == 255), 255, seg)
+    scores = per_class_iou(np.where(keep, seg_u, 0), np.where(keep, reproj, 0))
+    assert scores, "the scene shows nothing"
+    assert min(scores.values()) >= 0.98, scores
+
+
+def test_body_estimates_follow_the_schema_and_noise(scene, tmp_path):
+    write_scene(scene, tmp_path, gt_meshes=False)
+    est = BodyEstimates.load(tmp_path / "body_estimates" / "s.json")
+    assert [p.id for p in est.people] == [p.id for p in scene.people]
+    for person, truth in zip(est.people, scene.people):
+        err = np.abs(np.asarray(person.pose) - truth.pose[0].numpy())
+        assert 0 < np.degrees(err).mean() < 10  # a few degrees per joint
+    assert set(np.unique(scene.instance_segmentation)) <= {0} | {p.id for p in est.people}
