@@ -17,6 +17,7 @@ garment's pixels, red elsewhere).
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -32,6 +33,7 @@ from stages.common import image_camera, person_bodies
 __all__ = ["STAGE", "FitGarmentsConfig", "garment_targets", "run"]
 
 FITS_FORMAT = "smplicit-garment-fits/1"
+log = logging.getLogger(__name__)
 _MODELS: dict = {}
 
 
@@ -140,8 +142,10 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
                           + [{"class": t.garment_class,
                               "reason": f"no weights for the {t.cluster} cluster in "
                                         f"{model.weights_dir}"} for t in no_weights],
-            "seconds": time.perf_counter() - t0,
         })
+        # Timings go to the log, not the artifact: identical inputs must give identical bytes.
+        log.info("person %d: %d garments fitted in %.1f s", person.id, len(fits),
+                 time.perf_counter() - t0)
         curves_all.update({f"p{person.id} {k}": v for k, v in debug["curves"].items()})
         for uv, pos in debug["points"].values():
             c = np.clip(uv.astype(int), 0, [W - 1, H - 1])
