@@ -21,7 +21,8 @@ import logging
 import sys
 from pathlib import Path
 
-from pipeline import Runner, RunOptions
+from pipeline import Runner
+from pipeline.cli import options_from_args
 from pipeline.config import ConfigError, load_configs
 
 
@@ -83,14 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for name, reason in found.skipped:
         print(f"skipped {name}: {reason}", file=sys.stderr)
-    only = None
-    if args.only:
-        only = tuple(n for group in args.only for n in group.split(",") if n)
-    options = RunOptions(stage=args.stage, from_stage=args.from_stage, until=args.until,
-                         force=args.force, only=only, debug=args.debug, workers=args.workers,
-                         executor=args.executor, progress=False if args.no_progress else None)
     try:
-        runner = Runner(graph, args.out, found.items, configs, options)
+        runner = Runner(graph, args.out, found.items, configs, options_from_args(args))
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

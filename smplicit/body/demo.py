@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -32,18 +30,12 @@ def demo_pose() -> torch.Tensor:
 
 
 def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Write a triangle mesh as OBJ, atomically (temp file in the same folder, then rename)."""
+    """Write a triangle mesh as OBJ, atomically."""
+    from pipeline.artifacts import atomic_write_bytes
+
     lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    write_atomic(path, ("\n".join(lines) + "\n").encode())
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".tmp-", dir=path.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,8 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=512)
     args = ap.parse_args(argv)
 
-    from PIL import Image
-
+    from pipeline.artifacts import atomic_write_bytes, write_artifact
     from smplicit.camera import Camera
     from smplicit.render.render import render_rgb
     from smplicit.render.scene import RenderMesh
@@ -78,12 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     image = render_rgb([RenderMesh("body", verts, faces, (0.75, 0.6, 0.5))], camera, spp=16,
                        background=(1.0, 1.0, 1.0), variant=variant)
     png = args.out / "body_render.png"
-    tmp = png.with_name(png.name + ".tmp-render.png")
-    Image.fromarray(image).save(tmp)
-    os.replace(tmp, png)
+    write_artifact(png, "png", image)
     info = {"body_model": body.name, "vertices": len(verts), "faces": len(faces),
             "mitsuba_variant": variant, "camera": camera.to_dict()}
-    write_atomic(args.out / "body_demo.json", json.dumps(info, indent=2).encode())
+    atomic_write_bytes(args.out / "body_demo.json", json.dumps(info, indent=2).encode())
     print(f"wrote {args.out / 'body_posed.obj'} and {png} (Mitsuba variant {variant})")
     return 0
 
