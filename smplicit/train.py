@@ -9,6 +9,7 @@ named prototypes as z vectors, all saved with the weights.
 
 CLI:
     python -m smplicit.train --cluster upper --out runs/upper [--steps 1500] [--resume]
+    python -m smplicit.train --cluster upper --out runs/upper_body --body-fraction 0.25
     python -m smplicit.train --cluster upper --garments-folder my_garments/ --out runs/mine
     python -m smplicit.train --cluster upper --out runs/upper --export smplicit/weights/upper.pt
 """
@@ -34,6 +35,7 @@ from smplicit.train_data import (
     GarmentSamples,
     SamplingConfig,
     body_geometry,
+    body_region_points,
     garment_vertices,
     make_training_set,
     udf_samples,
@@ -49,6 +51,9 @@ class TrainConfig:
     """Garment cluster: upper, pants, skirt, hair or shoes."""
     n_garments: int = 320
     """Procedural training garments."""
+    body_fraction: float = 0.0
+    """Share of each garment's UDF samples drawn around the body surface
+    (``SamplingConfig.body_fraction``; 0 = the recipe of the shipped weights)."""
     steps: int = 700
     """Optimisation steps."""
     batch_garments: int = 12
@@ -236,8 +241,10 @@ def latent_summary(model: ClusterModel, data: GarmentSamples, codes: torch.Tenso
     return out
 
 
-def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0) -> dict[str, dict]:
-    """z of each named prototype of the cluster, on the average body."""
+def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0,
+                    sampling: SamplingConfig | None = None) -> dict[str, dict]:
+    """z of each named prototype of the cluster, on the average body (UDF samples drawn with
+    ``sampling``, default ``SamplingConfig()``)."""
     from smplicit.synth.garment_params import PROTOTYPES
     from smplicit.synth.garments import make_garment
 
@@ -245,6 +252,8 @@ def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0) -> dict[st
     spec = model.spec
     shape = body.default_shape(1)
     cverts, lo, hi = body_geometry(body, spec, shape)
+    sampling = sampling or SamplingConfig()
+    region = body_region_points(body, spec, shape) if sampling.body_fraction > 0 else None
     imager = OcclusionImager(body, spec)
     rng = np.random.default_rng(seed)
     names, samples, occlusions = [], [], []
@@ -253,7 +262,7 @@ def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0) -> dict[st
             continue
         g = make_garment(body, shape, cluster, params)
         v, f = garment_vertices(g, spec)
-        samples.append(udf_samples(v, f, lo, hi, SamplingConfig(), rng))
+        samples.append(udf_samples(v, f, lo, hi, sampling, rng, region))
         occlusions.append(imager(g.covered_body_vertices))
         names.append(name)
     if not names:
@@ -297,6 +306,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=TrainConfig.steps)
     ap.add_argument("--n-garments", type=int, default=TrainConfig.n_garments)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--body-fraction", type=float, default=TrainConfig.body_fraction,
+                    help="share of UDF samples around the body surface (0.25 recommended)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--garments-folder", type=Path, default=None,
                     help="train on your own garments (see train_data.load_garment_folder)")
@@ -304,19 +315,23 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.manual_seed(args.seed)
     cfg = TrainConfig(cluster=args.cluster, steps=args.steps, n_garments=args.n_garments,
-                      seed=args.seed)
+                      seed=args.seed, body_fraction=args.body_fraction)
     body = build_body_model()
     spec = get_spec(cfg.cluster)
-    data_path = args.out / f"train_data_{cfg.cluster}_{cfg.n_garments}_{cfg.seed}.npz"
+    sampling = SamplingConfig(body_fraction=cfg.body_fraction)
+    # The cache name holds every data parameter that varies (the legacy name for the default).
+    body_tag = f"_body{cfg.body_fraction:g}" if cfg.body_fraction else ""
+    data_path = args.out / f"train_data_{cfg.cluster}_{cfg.n_garments}_{cfg.seed}{body_tag}.npz"
     t0 = time.perf_counter()
     if args.garments_folder is not None:
         from smplicit.train_data import load_garment_folder, samples_from_meshes
 
-        data = samples_from_meshes(body, spec, load_garment_folder(args.garments_folder), cfg.seed)
+        data = samples_from_meshes(body, spec, load_garment_folder(args.garments_folder), cfg.seed,
+                                   sampling)
     elif data_path.exists():
         data = GarmentSamples.load(data_path)
     else:
-        data = make_training_set(body, spec, cfg.n_garments, cfg.seed)
+        data = make_training_set(body, spec, cfg.n_garments, cfg.seed, sampling)
         data.save(data_path)
     t_data = time.perf_counter() - t0
     print(f"{cfg.cluster}: {len(data)} garments ready in {t_data:.0f} s", flush=True)
@@ -324,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     result = train(cfg, data, args.out, resume=args.resume)
     t_train = time.perf_counter() - t1
     latents = latent_summary(result["model"], data, result["codes"])
-    protos = prototype_codes(result["model"], cfg.cluster)
+    protos = prototype_codes(result["model"], cfg.cluster, sampling=sampling)
     summary = {"cluster": cfg.cluster, "data_seconds": t_data, "train_seconds": t_train,
                "final": result["history"][-1] if result["history"] else None,
                "config": asdict(cfg)}

@@ -45,6 +45,13 @@ class SamplingConfig:
     """Std of the fine near-surface offsets, metres."""
     coarse_sigma: float = 0.01
     """Std of the remaining near-surface offsets, metres."""
+    body_fraction: float = 0.0
+    """Fraction of points around the body surface of the cluster's region (``body_sigma``),
+    taken from the coarse share: where a garment may be absent (a sleeveless top's arms) they
+    are the only samples saying "no surface here". 0 is the recipe of the shipped weights;
+    0.25 measured far better on upper (docs/garment_models.md)."""
+    body_sigma: float = 0.015
+    """Std of the offsets around the body surface, metres."""
 
 
 @dataclass
@@ -106,18 +113,31 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int,
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
-def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng):
-    """Points (M, 3) and their clipped UDF (M,) in network units around one garment."""
+def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, body_points=None):
+    """Points (M, 3) and their clipped UDF (M,) in network units around one garment.
+
+    body_points (P, 3): the body vertices of the cluster's region (``body_region_points``),
+    needed when ``cfg.body_fraction > 0``. With ``body_fraction = 0`` the draws (and so the
+    samples for a given rng) are exactly those of the original recipe."""
     m = cfg.points_per_garment
     n_uni = int(m * cfg.uniform_fraction)
     n_fine = int(m * cfg.fine_fraction)
-    n_coarse = m - n_uni - n_fine
+    n_body = int(m * cfg.body_fraction)
+    n_coarse = m - n_uni - n_fine - n_body
+    if n_coarse < 0:
+        raise ValueError(f"SamplingConfig fractions exceed 1: {cfg}")
+    if n_body and body_points is None:
+        raise ValueError("SamplingConfig.body_fraction > 0 needs body_points (the body "
+                         "vertices of the cluster's region, body_region_points)")
     surface = sample_surface(vertices, faces, n_fine + n_coarse, rng)
     sigma = np.r_[np.full(n_fine, cfg.fine_sigma), np.full(n_coarse, cfg.coarse_sigma)]
-    pts = np.concatenate([
-        rng.uniform(box_min, box_max, (n_uni, 3)),
-        surface + rng.normal(size=surface.shape) * sigma[:, None],
-    ]).astype(np.float32)
+    parts = [rng.uniform(box_min, box_max, (n_uni, 3)),
+             surface + rng.normal(size=surface.shape) * sigma[:, None]]
+    if n_body:
+        body_points = np.asarray(body_points)
+        anchor = body_points[rng.integers(len(body_points), size=n_body)]
+        parts.append(anchor + rng.normal(size=(n_body, 3)) * cfg.body_sigma)
+    pts = np.concatenate(parts).astype(np.float32)
     d = unsigned_distance(pts, vertices, faces) * UDF_UNITS_PER_METRE
     return pts, np.minimum(d, UDF_CUTOFF).astype(np.float32)
 
@@ -129,6 +149,14 @@ def body_geometry(body: BodyModel, spec: ClusterSpec, shape: torch.Tensor):
     lo, hi = cluster_box(spec, verts, body.region_mask(spec.box_region))
     idx = body.vertex_clusters(spec.encode_region, spec.num_clusters)
     return verts[idx].numpy(), lo.numpy(), hi.numpy()
+
+
+def body_region_points(body: BodyModel, spec: ClusterSpec, shape: torch.Tensor) -> np.ndarray:
+    """(P, 3) body vertices of the cluster's region (``spec.encode_region``) in its canonical
+    pose, for ``SamplingConfig.body_fraction``."""
+    with torch.no_grad():
+        verts = body.canonical(shape, spec.canonical_pose).vertices[0]
+    return verts[body.region_mask(spec.encode_region)].numpy()
 
 
 def garment_vertices(garment, spec: ClusterSpec):
@@ -165,7 +193,8 @@ def make_training_set(body: BodyModel, spec: ClusterSpec, n_garments: int, seed:
                 shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
                 cverts, lo, hi = body_geometry(body, spec, shape)
         v, f = garment_vertices(g, spec)
-        pts, d = udf_samples(v, f, lo, hi, cfg, rng)
+        region = body_region_points(body, spec, shape) if cfg.body_fraction > 0 else None
+        pts, d = udf_samples(v, f, lo, hi, cfg, rng, region)
         for k, val in (("cluster_verts", cverts), ("occlusion", imager(g.covered_body_vertices)),
                        ("points", pts), ("udf", d), ("shape", shape[0].numpy()),
                        ("box_min", lo), ("box_max", hi)):
@@ -202,8 +231,9 @@ def samples_from_meshes(body: BodyModel, spec: ClusterSpec, meshes, seed: int = 
                 bv = body.canonical(shape_t, spec.canonical_pose).vertices[0].numpy()
             d, _ = cKDTree(np.asarray(v)).query(bv, k=1)
             covered = np.flatnonzero(d < 0.03)
+        region = body_region_points(body, spec, shape_t) if cfg.body_fraction > 0 else None
         pts, d = udf_samples(np.asarray(v, np.float32), np.asarray(f), np.minimum(lo, v.min(0)),
-                             np.maximum(hi, v.max(0)), cfg, rng)
+                             np.maximum(hi, v.max(0)), cfg, rng, region)
         for k, val in (("cluster_verts", cverts), ("occlusion", imager(covered)), ("points", pts),
                        ("udf", d), ("shape", shape_t[0].numpy()), ("box_min", lo),
                        ("box_max", hi)):

@@ -12,7 +12,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from smplicit.body.joints import SMPL_PARENTS  # noqa: E402
+from smplicit.body.joints import SMPL_PARENTS
 
 
 def assert_close(actual, expected, atol: float, rtol: float = 0.0, msg: str = ""):
