@@ -69,7 +69,6 @@ SPREAD_EDGES = 1.5
 """An inner layer's offsets are spread over this many of its (90th-percentile) edge lengths,
 so that body vertices denser than the garment's vertices see it too."""
 _COARSE = 32  # mesh_udf's first grid: the resolution must be 32 * 2^k
-_MC_RANGE_ERROR = "Surface level must be within volume data range"
 
 
 @dataclass(frozen=True)
@@ -200,14 +199,9 @@ def _fits_by_person(fits: dict[str, Any], ids: list[int]) -> dict[int, list[dict
 def _mesh_canonical(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
                     cfg: MeshLayersConfig) -> tuple[GarmentMesh | None, str]:
     """The canonical mesh, or (None, why) when the field gives no surface."""
-    try:
-        mesh = model.mesh_canonical(code, shape, cfg.resolution)
-    except ValueError as exc:  # marching cubes: the field is below iso in the whole box
-        if _MC_RANGE_ERROR not in str(exc):
-            raise
-        return None, "field below the iso level everywhere in the box (no surface)"
-    if len(mesh.faces) == 0:
-        return None, "field never reaches the iso level (no surface)"
+    mesh = model.mesh_canonical(code, shape, cfg.resolution)
+    if len(mesh.faces) == 0:  # the field stays above, or below, the iso level in the whole box
+        return None, "field does not cross the iso level in the box (no surface)"
     if cfg.smooth_iterations:
         smoothed = laplacian_smooth(mesh.vertices, mesh.faces, cfg.smooth_iterations)
         mesh = GarmentMesh(mesh.cluster, mesh.name, smoothed.astype(np.float32), mesh.faces)

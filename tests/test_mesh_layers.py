@@ -215,7 +215,10 @@ def export_random_cluster(body, cluster: str, folder, level_shift: float | None)
                                                  .manual_seed(0))
             z_cut = torch.zeros(1, sizes.n_z_cut) if sizes.n_z_cut else None
             udf = model.udf(cluster_verts[None], z_cut, torch.zeros(1, sizes.n_z_style), points)
-            iso = spec.iso_mm / 1000 * UDF_UNITS_PER_METRE
+            from smplicit.model import SMPLicit  # the level the stage meshes at
+
+            iso_mm = SMPLicit(body).mesh_iso_mm(cluster, shape, RESOLUTION)
+            iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
             model.decoder.fc4.bias += iso + level_shift - udf.median()
     latents = {"z_style_mean": torch.zeros(sizes.n_z_style),
                "z_style_std": torch.ones(sizes.n_z_style)}
@@ -317,8 +320,8 @@ def test_parameters_rebuild_and_report_empty_layers(stage_run):
     assert garments["shoes"]["z_cut"] is None and garments["shoes"]["z_style"] == [0.0] * 4
     assert person["layers"] == ["body", "upper", "coat", "shoes"]
     assert person["empty_layers"] == ["pants", "hair"]
-    assert "never reaches" in garments["hair"]["reason"]
-    assert "below the iso level" in garments["pants"]["reason"]
+    assert "does not cross the iso level" in garments["hair"]["reason"]
+    assert "does not cross the iso level" in garments["pants"]["reason"]
     assert params["empty_layers"] == [{"person": 3, "layer": "pants"},
                                       {"person": 3, "layer": "hair"}]
     json.dumps(params, allow_nan=False)
