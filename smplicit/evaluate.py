@@ -50,6 +50,7 @@ from smplicit.train_data import (
     SHAPE_LO,
     SamplingConfig,
     body_geometry,
+    body_region_points,
     garment_vertices,
     udf_samples,
 )
@@ -146,7 +147,9 @@ def held_out_garments(body: BodyModel, spec: ClusterSpec, n: int, seed: int,
             raise RuntimeError(f"{spec.name}: no garment built for seed {seed + i}")
         cverts, lo, hi = body_geometry(body, spec, shape)
         v, f = garment_vertices(garment, spec)
-        pts, d = udf_samples(v, f, lo, hi, sampling, rng)
+        body_pts = (body_region_points(body, spec, shape) if sampling.body_fraction > 0
+                    else None)
+        pts, d = udf_samples(v, f, lo, hi, sampling, rng, body_points=body_pts)
         out.append(HeldOutGarment(seed + i, garment.kind, _plain(asdict(garment.params)), shape,
                                   v, f, cverts, pts, d, imager(garment.covered_body_vertices)))
     return out

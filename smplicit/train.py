@@ -51,9 +51,11 @@ class TrainConfig:
     """Garment cluster: upper, pants, skirt, hair or shoes."""
     n_garments: int = 320
     """Procedural training garments."""
-    body_fraction: float = 0.0
-    """Share of each garment's UDF samples drawn around the body surface
-    (``SamplingConfig.body_fraction``; 0 = the recipe of the shipped weights)."""
+    body_fraction: float = 0.25
+    """Fraction of training points drawn around the body surface, where a garment may be
+    absent (``SamplingConfig.body_fraction``). Without them the decoder puts surface on every
+    arm whatever the code (measured: upper held-out Chamfer 40.9 mm at 0, 8.2 mm at 0.25).
+    The shipped upper weights use 0.25; pants, skirt, hair and shoes were trained with 0."""
     steps: int = 700
     """Optimisation steps."""
     batch_garments: int = 12
