@@ -591,12 +591,9 @@ def _plain(obj):
 
 def write_json(path: Path, data) -> None:
     """Atomic JSON write (``name.tmp-XXXX`` in the same folder, then ``os.replace``)."""
-    text = json.dumps(_plain(data), indent=1)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".tmp-", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    from pipeline.artifacts import atomic_write_bytes
+
+    atomic_write_bytes(path, json.dumps(_plain(data), indent=1).encode())
 
 
 # -- prototype picture ---------------------------------------------------------------------

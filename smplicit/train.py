@@ -345,7 +345,9 @@ def main(argv: list[str] | None = None) -> int:
     summary = {"cluster": cfg.cluster, "data_seconds": t_data, "train_seconds": t_train,
                "final": result["history"][-1] if result["history"] else None,
                "config": asdict(cfg)}
-    (args.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
+    from pipeline.artifacts import atomic_write_bytes
+
+    atomic_write_bytes(args.out / "train_summary.json", json.dumps(summary, indent=1).encode())
     print(json.dumps(summary["final"]), f"train {t_train:.0f} s", flush=True)
     if args.export is not None:
         export_weights(result["model"], latents, protos, result["history"], cfg, args.export)
