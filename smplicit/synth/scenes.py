@@ -126,10 +126,9 @@ def sample_outfit(rng: np.random.Generator, cfg: SceneConfig) -> list[str]:
 def _random_shape(body: BodyModel, rng: np.random.Generator) -> torch.Tensor:
     if body.name != "anny":
         return torch.from_numpy(rng.normal(0, 0.8, (1, body.num_shape_params))).float()
-    # gender, age, muscle, weight, height, proportions; adults only (age >= 0.45).
-    lo = np.array([0.0, 0.45, 0.2, 0.2, 0.2, 0.3])
-    hi = np.array([1.0, 0.9, 0.8, 0.8, 0.9, 0.7])
-    return torch.from_numpy(rng.uniform(lo, hi)[None]).float()
+    from smplicit.train_data import SHAPE_HI, SHAPE_LO  # the adults the garments learn on
+
+    return torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
 
 
 def _garment(body, shape, slot, rng, under=None):
