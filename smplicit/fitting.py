@@ -3,10 +3,12 @@
 For one person and one garment: rays are cast through pixels of the garment and through
 negative pixels near the person; points are sampled along each ray in a depth band around the
 person's body, points hidden by a body are dropped (depth test), and the rest are pulled back
-to the cluster's canonical pose (``unskin_points``). A ray's points are its pixel's points. A pixel of the garment's class
-contributes the minimum over its points of |C|; a pixel of background or of another class
-contributes |C - d_max| for its points; pixels of other people and of classes that may lie
-over the garment (a coat over a T-shirt) contribute nothing. Plus lambda |z|^2.
+to the cluster's canonical pose (``unskin_points``). A ray's points are its pixel's points.
+Eq. 2 (``objective: paper``): a pixel of the garment's class contributes the minimum over its
+points of |C|; a pixel of background or of another class contributes |C - d_max| for its
+points; pixels of other people and of classes that may lie over the garment (a coat over a
+T-shirt) contribute nothing; plus lambda |z|^2. The default ``silhouette`` objective hinges the
+same per-ray minima at the level that is meshed (see ``_loss`` for why).
 
 The canonical points never move while z changes, so everything of the decoder that does not
 depend on z (fc0_query, fc1_query and fc0's point columns) is computed once per garment; each
@@ -137,7 +139,7 @@ def _trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor) -> torch.
     return h @ f.out_weight + f.out_bias
 
 
-def _loss(u: torch.Tensor, problem: _Problem, num_pixels: int, cfg: FitConfig) -> torch.Tensor:
+def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
     """Data term for B candidate codes of one garment: u (B, N) network units -> (B,).
 
     ``paper``: Eq. 2 as written: mean over garment pixels of min |C| over the pixel's points,
@@ -296,7 +298,6 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         the fits, and debug data (loss curves, projected points per garment).
     """
     rng = np.random.default_rng(cfg.seed)
-    num_pixels = depth.size
     problems = [build_problem(model, shape, posed, t, camera, depth, body_visible, cfg, rng)
                 for t in targets]
     fits, state = [], []
@@ -311,7 +312,7 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             zs = torch.stack([c.z_style for c in cands])
             zc = None if cands[0].z_cut is None else torch.stack([c.z_cut for c in cands])
             init_losses = _loss(_trunk(net, problem.cluster_verts, zc, zs, problem.features),
-                                problem, num_pixels, cfg)
+                                problem, cfg)
         best = int(init_losses.argmin())
         z_style = zs[best].clone()[None].requires_grad_(True)
         z_cut = None if zc is None else zc[best].clone()[None].requires_grad_(True)
@@ -327,7 +328,7 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             total = 0.0
             for k, (problem, net, z_cut, z_style, _, _) in enumerate(state):
                 u = _trunk(net, problem.cluster_verts, z_cut, z_style, problem.features)
-                data = _loss(u, problem, num_pixels, cfg)[0]
+                data = _loss(u, problem, cfg)[0]
                 reg = (z_style**2).sum() + ((z_cut**2).sum() if z_cut is not None else 0.0)
                 total = total + data + cfg.lambda_z * reg
                 curves[k].append(data.item())
