@@ -55,7 +55,7 @@ class TrainConfig:
     """Fraction of training points drawn around the body surface, where a garment may be
     absent (``SamplingConfig.body_fraction``). Without them the decoder puts surface on every
     arm whatever the code (measured: upper held-out Chamfer 40.9 mm at 0, 8.2 mm at 0.25).
-    The shipped upper weights use 0.25; pants, skirt, hair and shoes were trained with 0."""
+    The shipped upper, hair and shoes weights use 0.25; pants and skirt were trained with 0."""
     steps: int = 700
     """Optimisation steps."""
     batch_garments: int = 12
