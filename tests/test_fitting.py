@@ -53,8 +53,8 @@ def test_fit_recovers_a_known_upper_garment(anny_body):
     assert len(fits) == 1 and fits[0].loss < fits[0].initial_loss
     fitted = GarmentCode("upper", torch.tensor(fits[0].z_cut), torch.tensor(fits[0].z_style))
     after, _, _, _ = silhouettes(model, shape, pose, [fitted], camera)
-    # Measured with the shipped weights: 0.84 from the mean code -> 0.85-0.90 fitted, varying
-    # with thread scheduling (the gap to 1 is the marching-cubes silhouette vs the exact level
-    # set the rays see). Issue 5's bar is 0.9; this guards against regressions below 0.85.
+    # Measured with the shipped weights: 0.82 from the mean code -> 0.92 fitted (earlier
+    # weights: 0.85-0.90; the gap to 1 is the marching-cubes silhouette vs the exact level set
+    # the rays see). Issue 5's bar is 0.9; this guards against regressions below 0.85.
     assert iou(after, garment) >= 0.85, (iou(before, garment), iou(after, garment))
     assert iou(after, garment) > iou(before, garment)
