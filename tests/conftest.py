@@ -22,6 +22,16 @@ def assert_close(actual, expected, atol: float, rtol: float = 0.0, msg: str = ""
     )
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """Tiny tensors: one thread is as fast, and much faster when other jobs share the CPU
+    (two-thread OpenMP on two busy cores was measured 30x slower per training step)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
 @pytest.fixture(scope="session")
 def anny_body():
     from smplicit.body import BodyConfig, build_body_model

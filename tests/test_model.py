@@ -16,15 +16,7 @@ from smplicit.network import UDF_UNITS_PER_METRE
 from smplicit.train import ClusterModel, TrainConfig, export_weights, latent_summary
 from smplicit.udf_eval import udf_literal
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: one thread is as fast, and much faster when other jobs share the CPU
-    (two-thread OpenMP on two busy cores was measured 30x slower per training step)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 N_CODES = 8  # "training garments" behind the latent statistics

@@ -27,15 +27,7 @@ from smplicit.train_data import (
 )
 from smplicit.udf_eval import FoldedDecoder, udf_literal
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: one thread is as fast, and much faster when other jobs share the CPU
-    (two-thread OpenMP on two busy cores was measured 30x slower per training step)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 TINY = TrainConfig(cluster="upper", n_garments=4, steps=30, batch_garments=2,
