@@ -7,6 +7,26 @@
 body_input:
   min_score: 0.3              # people whose detection score is below this are dropped
 
+body_registration:            # FrankMocap predictions -> metric bodies (native estimates pass through)
+  body:
+    model: anny               # anny: fit Anny to FrankMocap's SMPL; smpl: use its parameters (needs smpl_path)
+    smpl_path: ""
+    num_betas: 10
+  focal_factor: 10.0          # assumed focal length, x the longer image side (weak perspective is orthographic)
+  max_surface_residual_mm: 30.0  # people registered farther than this from FrankMocap's surface are dropped
+  max_joint_residual_mm: 60.0    # ... or farther than this from its joints
+  fit:
+    iterations: 100           # Adam iterations, the first rigid_iterations move only orientation and translation
+    rigid_iterations: 15
+    lr: 0.02                  # learning rate of pose (radians) and translation (metres)
+    shape_lr_factor: 5.0      # the shape's learning rate is this times lr
+    model_points: 2000        # body vertices compared with the target surface
+    target_points: 3000       # target surface points per iteration
+    joint_weight: 0.5         # weight of the joint term next to the surface term (joints alone: 1)
+    pose_prior: 0.002         # weight of |pose - FrankMocap's pose|^2
+    shape_prior: 0.002        # weight of |shape - average shape|^2
+    seed: 0
+
 cloth_segmentation:
   scheme: cihp                # label scheme: cihp (also LIP, RP-R-CNN), atr (SCHP-ATR), or a YAML path
   palette: null               # palette file for colour-coded label maps (null: maps hold indices)

@@ -3,11 +3,11 @@
 Reads either the native JSON (``smplicit.formats.body_estimates``: a full camera and per-person
 SMPL-layout parameters in metres) or a FrankMocap ``*_prediction_result.pkl``
 (``smplicit.formats.frankmocap``: weak-perspective crops, no metric camera). For FrankMocap the
-validated detections are passed on with ``registration_required: true``: registering a body
-model to them is a later stage.
+validated detections are passed on with ``registration_required: true``; the next stage,
+``body_registration``, turns them into metric bodies.
 
 Outputs:
-- ``bodies`` (json, format ``smplicit-bodies/1``): ``source`` (``native`` | ``frankmocap``),
+- ``body_predictions`` (json, format ``smplicit-bodies/1``): ``source`` (``native`` | ``frankmocap``),
   ``image``, ``image_size`` [W, H] of the actual image, ``camera`` (native) or null,
   ``registration_required``, ``people`` (kept persons), ``dropped`` (persons under
   ``min_score``, with their score), ``unusable_detections`` (FrankMocap entries that were
@@ -123,13 +123,13 @@ def run(inputs: dict[str, Any], cfg: BodyInputConfig) -> dict[str, Any]:
         bodies, vertices = _native(data, (width, height), cfg)
     else:
         bodies, vertices = _frankmocap(data, (width, height))
-    return {"bodies": bodies, "image_vertices": vertices}
+    return {"body_predictions": bodies, "image_vertices": vertices}
 
 
 STAGE = Stage(
-    name="body_input", version="1",
+    name="body_input", version="2",
     inputs=("body_estimates", "image"),
-    outputs={"bodies": "json", "image_vertices": "npz"},
+    outputs={"body_predictions": "json", "image_vertices": "npz"},
     config_cls=BodyInputConfig, run=run,
     description="validate the body estimates of an image (native JSON or FrankMocap)",
 )

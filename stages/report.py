@@ -4,6 +4,9 @@ Not a per-item stage: it runs after the ``Runner`` over the whole ``OUT`` folder
 
 - ``OUT/<item>/render_check/render_check.json`` (and the ``overlay`` / ``side_view`` PNGs
   beside it, shown by relative path),
+- ``OUT/<item>/body_registration/bodies.json``: the people left out (FrankMocap entries with
+  no prediction, scores under the threshold, failed registrations) with their reasons, and
+  the registration residuals of the people kept,
 - ``OUT/<item>/manifest.json`` (``pipeline.cache.Manifest``): failed and skipped stages with
   their errors, and the seconds each stage took when it last ran,
 - the ``RunSummary`` of the run, when given: this run's statuses and messages (they take
@@ -33,6 +36,7 @@ from pipeline.artifacts import atomic_write_bytes, read_artifact
 from pipeline.cache import MANIFEST_NAME, Manifest, ManifestError
 from pipeline.item_job import artifact_path
 from smplicit.formats.label_maps import GARMENT_CLASSES
+from stages.body_registration import STAGE as BODIES_STAGE
 from stages.render_check import STAGE as CHECK_STAGE
 
 __all__ = ["REPORT_NAME", "SUMMARY_FORMAT", "SUMMARY_NAME", "Failure", "ItemReport",
@@ -69,6 +73,11 @@ class ItemReport:
     failures: list[Failure] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     """stage -> seconds it took when it last ran (from the manifest)."""
+    people_left_out: list[dict[str, Any]] = field(default_factory=list)
+    """{"person" (id or None), "detection_index" (or None), "reason"} of the people of the
+    body estimates that were not fitted."""
+    registration: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """person id -> registration residuals (FrankMocap inputs)."""
 
 
 def _check_paths(out_dir: Path, item: str) -> dict[str, Path]:
@@ -77,8 +86,30 @@ def _check_paths(out_dir: Path, item: str) -> dict[str, Path]:
             for name, kind in kinds.items()}
 
 
+def _collect_people(out_dir: Path, report: ItemReport) -> None:
+    path = artifact_path(out_dir / report.item, BODIES_STAGE.name, "bodies", "json")
+    if not path.is_file():
+        return
+    try:
+        bodies = read_artifact(path, "json")
+    except Exception:  # noqa: BLE001 -- the stage's own failure is reported from the manifest
+        return
+    for entry in bodies.get("unusable_detections", []):
+        report.people_left_out.append({"person": None,
+                                       "detection_index": entry.get("detection_index"),
+                                       "reason": entry.get("reason")})
+    for entry in bodies.get("dropped", []):
+        report.people_left_out.append({"person": entry.get("id"),
+                                       "detection_index": entry.get("detection_index"),
+                                       "reason": entry.get("reason")})
+    for person in bodies.get("people", []):
+        if person.get("registration"):
+            report.registration[str(person["id"])] = person["registration"]
+
+
 def _collect_item(out_dir: Path, item: str, results: dict[str, Any]) -> ItemReport:
     report = ItemReport(item)
+    _collect_people(out_dir, report)
     failures: dict[str, Failure] = {}
     try:
         manifest = Manifest.load(out_dir / item / MANIFEST_NAME, item)
@@ -142,6 +173,8 @@ def summary_dict(reports: list[ItemReport], summary: RunSummary | None,
             "mean_iou": check.get("mean_iou"), "num_garments": check.get("num_garments", 0),
             "num_flagged": check.get("num_flagged", 0),
             "side_view_error": (check.get("side_view") or {}).get("error"),
+            "people_left_out": rep.people_left_out,
+            "registration": rep.registration,
             "people": {str(p["id"]): {
                 "mean_iou": p.get("mean_iou"),
                 "garments": {g: {k: e.get(k) for k in ("iou", "flagged", "reason")}
@@ -168,6 +201,8 @@ def summary_dict(reports: list[ItemReport], summary: RunSummary | None,
         "failed": [{"item": f.item, "stage": f.stage, "status": f.status, "error": f.message}
                    for rep in reports for f in rep.failures],
         "skipped_inputs": [{"image": name, "reason": why} for name, why in skipped],
+        "people_left_out": [{"item": rep.item, **entry} for rep in reports
+                            for entry in rep.people_left_out],
         "status_counts": summary.counts() if summary is not None else None,
         "timings": {"run_seconds": round(summary.seconds, 3) if summary is not None else None,
                     "stage_seconds": stage_seconds, "stage_seconds_total": totals},
@@ -272,6 +307,19 @@ def _failures(reports: list[ItemReport], skipped: list[tuple[str, str]]) -> list
     return out
 
 
+def _people_left_out(data: dict[str, Any]) -> list[str]:
+    left = data["people_left_out"]
+    out = [f"<h2>People not fitted ({len(left)})</h2>"]
+    if not left:
+        return out + ["<p>none</p>"]
+    out.append("<table><tr><th>image</th><th>person</th><th>detection</th><th>reason</th></tr>")
+    out += [f'<tr><td class="name">{_e(p["item"])}</td><td>{_e(p["person"] or "–")}</td>'
+            f'<td>{_e("–" if p["detection_index"] is None else p["detection_index"])}</td>'
+            f'<td><pre>{_e(p["reason"])}</pre></td></tr>' for p in left]
+    out.append("</table>")
+    return out
+
+
 def render_html(reports: list[ItemReport], data: dict[str, Any]) -> str:
     """The self-contained report page (``data``: the ``summary_dict``)."""
     run_s = data["timings"]["run_seconds"]
@@ -279,6 +327,7 @@ def render_html(reports: list[ItemReport], data: dict[str, Any]) -> str:
     totals = [("images", data["num_images"]), ("checked", data["num_images_checked"]),
               ("with failures", len({f["item"] for f in data["failed"]})),
               ("skipped inputs", len(data["skipped_inputs"])),
+              ("people not fitted", len(data["people_left_out"])),
               ("garments scored", data["num_garments"]),
               ("flagged garments", data["num_flagged"]),
               ("mean IoU", _iou(data["mean_iou"])),
@@ -303,6 +352,7 @@ def render_html(reports: list[ItemReport], data: dict[str, Any]) -> str:
                   f'<td>{_e(f["reason"])}</td></tr>' for f in data["flagged"]]
         parts.append("</table>")
     parts += _failures(reports, [(s["image"], s["reason"]) for s in data["skipped_inputs"]])
+    parts += _people_left_out(data)
     parts.append("<h2>Images</h2>")
     parts += _gallery(reports)
     parts.append("</body></html>\n")

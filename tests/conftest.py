@@ -22,6 +22,15 @@ def assert_close(actual, expected, atol: float, rtol: float = 0.0, msg: str = ""
     )
 
 
+# Pipeline overrides for tests: few rays and iterations, coarse meshes, cheap side views.
+FAST = [
+    "fit_garments.fit.iterations=6", "fit_garments.fit.positive_rays=60",
+    "fit_garments.fit.negative_rays=40", "fit_garments.fit.samples_per_ray=6",
+    "fit_garments.fit.init_from_prototypes=false", "mesh_layers.resolution=64",
+    "render_check.rgb_spp=1",
+]  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def one_thread():
     """Tiny tensors: one thread is as fast, and much faster when other jobs share the CPU

@@ -379,7 +379,7 @@ def test_frankmocap_wrong_shape_malicious_pickle_and_zero_people(tmp_path):
     assert read_frankmocap(empty).detections == ()
     out = body_input.run({"body_estimates": empty.read_bytes(), "image": image_array()},
                          body_input.BodyInputConfig())
-    assert out["bodies"]["people"] == [] and out["bodies"]["registration_required"]
+    assert out["body_predictions"]["people"] == [] and out["body_predictions"]["registration_required"]
     assert out["image_vertices"]["vertices"].shape == (0, 0, 3)
     with pytest.raises(FrankMocapError, match="not a readable pickle"):
         parse_frankmocap(b"\x80\x04garbage", "junk.pkl")
@@ -390,7 +390,7 @@ def test_body_input_stage_with_frankmocap_detections(tmp_path):
                                                 frankmocap_entry(1, "none")])
     out = body_input.run({"body_estimates": path.read_bytes(), "image": image_array()},
                          body_input.BodyInputConfig())
-    bodies = json.loads(json.dumps(out["bodies"], default=lambda a: np.asarray(a).tolist()))
+    bodies = json.loads(json.dumps(out["body_predictions"], default=lambda a: np.asarray(a).tolist()))
     assert bodies["source"] == "frankmocap" and bodies["camera"] is None
     assert [p["id"] for p in bodies["people"]] == [1, 3]
     assert bodies["unusable_detections"][0]["detection_index"] == 1
@@ -435,7 +435,7 @@ def test_body_input_native_checks_image_size_and_drops_low_scores():
                        body_input.BodyInputConfig())
     out = body_input.run({"body_estimates": data, "image": image_array()},
                          body_input.BodyInputConfig(min_score=0.5))
-    bodies = out["bodies"]
+    bodies = out["body_predictions"]
     assert [p["id"] for p in bodies["people"]] == [1] and not bodies["registration_required"]
     assert bodies["dropped"][0]["id"] == 2 and "0.1 < min_score 0.5" in \
         bodies["dropped"][0]["reason"]
@@ -583,5 +583,5 @@ def test_input_stages_run_over_discovered_items(tmp_path):
     assert not bool(read_artifact(tmp_path / "out/b/cloth_segmentation/instances.npz",
                                   "npz")["present"])
     assert (tmp_path / "out/b/cloth_segmentation/debug/labels_preview.png").is_file()
-    bodies = read_artifact(tmp_path / "out/b/body_input/bodies.json", "json")
+    bodies = read_artifact(tmp_path / "out/b/body_input/body_predictions.json", "json")
     assert bodies["image"] == "b.jpg" and len(bodies["people"]) == 1

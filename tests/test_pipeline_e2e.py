@@ -15,15 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import FAST
 
 ROOT = Path(__file__).resolve().parents[1]
-# Small and fast: few rays and iterations, coarse meshes, cheap side views.
-FAST = [
-    "fit_garments.fit.iterations=6", "fit_garments.fit.positive_rays=60",
-    "fit_garments.fit.negative_rays=40", "fit_garments.fit.samples_per_ray=6",
-    "fit_garments.fit.init_from_prototypes=false", "mesh_layers.resolution=64",
-    "render_check.rgb_spp=1",
-]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +91,7 @@ def test_run_cache_and_partial_rerun(tiny_dataset, tmp_path):
     by_stage = {}
     for r in results:
         by_stage.setdefault(r.stage, set()).add(r.status.value)
-    for stage in ("body_input", "cloth_segmentation", "person_masks"):
+    for stage in ("body_input", "body_registration", "cloth_segmentation", "person_masks"):
         assert by_stage[stage] == {"cached"}, (stage, by_stage)
     assert by_stage["fit_garments"] == {"ran"}
     assert by_stage["mesh_layers"] == {"ran"}  # 7 iterations give other codes than 6

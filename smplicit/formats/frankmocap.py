@@ -22,8 +22,9 @@ pred_vertices_img    (6890, 3)      image-space vertices, pixels; optional
 Image-space vertices follow from model-space ones by ``weak_perspective_to_image``; the reader
 uses it when ``pred_vertices_img`` is missing but ``pred_vertices_smpl`` is present. Pickles
 are read with the restricted unpickler (``smplicit.safe_pickle``): only numpy arrays and plain
-containers load. This module reads and validates; registering a body model to the
-predictions (a full camera, metres) is a later step.
+containers load. This module reads and validates, and lifts image-space points to a metric
+pinhole camera (``assumed_camera``, ``image_points_to_camera``); fitting a body model to them
+is ``smplicit.body.registration``.
 """
 
 from __future__ import annotations
@@ -40,10 +41,14 @@ from smplicit.safe_pickle import RestrictedUnpickler, UnsafePickleError
 
 __all__ = [
     "CROP_SIZE",
+    "LSP_JOINTS",
     "FrankMocapDetection",
     "FrankMocapError",
     "FrankMocapPrediction",
     "UnusableDetection",
+    "assumed_camera",
+    "detection_depth",
+    "image_points_to_camera",
     "parse_frankmocap",
     "read_frankmocap",
     "weak_perspective_to_image",
@@ -54,6 +59,14 @@ CROP_SIZE = 224
 NUM_VERTICES = 6890
 NUM_FACES = 13776
 NUM_JOINTS_IMG = 49
+LSP_JOINTS: dict[int, str] = {
+    25: "right_ankle", 26: "right_knee", 27: "right_hip", 28: "left_hip", 29: "left_knee",
+    30: "left_ankle", 31: "right_wrist", 32: "right_elbow", 33: "right_shoulder",
+    34: "left_shoulder", 35: "left_elbow", 36: "left_wrist",
+}
+"""``pred_joints_img`` rows (the 24 extra joints start at 25, LSP order) -> the SMPL-layout
+joint they stand for. Only limb joints: LSP's neck, head top and face points have no SMPL
+kinematic joint, and the OpenPose-25 block repeats these ones with other definitions."""
 
 
 class FrankMocapError(ValueError):
@@ -146,6 +159,66 @@ class FrankMocapPrediction:
     """Usable detections, in file order."""
     unusable: tuple[UnusableDetection, ...]
     """Entries that are None (or empty), kept with the reason."""
+
+
+def assumed_camera(image_size: tuple[int, int], focal_factor: float):
+    """The pinhole camera FrankMocap's weak perspective is lifted into.
+
+    Weak perspective has no focal length; we assume a long one, ``focal_factor`` times the
+    image's longer side, principal point at the centre, camera at the world origin looking
+    down +Z (OpenCV axes, as FrankMocap's model space: x right, y down). A long focal keeps
+    the perspective of the lifted bodies close to FrankMocap's orthographic one.
+    """
+    from smplicit.camera import Camera
+
+    width, height = (int(v) for v in image_size)
+    if not (math.isfinite(focal_factor) and focal_factor > 0):
+        raise ValueError(f"focal_factor: expected a finite number > 0, got {focal_factor}")
+    focal = focal_factor * max(width, height)
+    return Camera(fx=focal, fy=focal, cx=width / 2, cy=height / 2, width=width, height=height,
+                  R=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), t=(0.0, 0.0, 0.0))
+
+
+def detection_depth(scale: float, bbox_scale_ratio: float, focal: float) -> float:
+    """Depth (metres) at which a pinhole camera of focal length ``focal`` (pixels) has the
+    weak-perspective scale of a detection: ``s * 112 / bbox_scale_ratio = focal / Z``.
+
+    Args:
+        scale: ``pred_camera[0]``, > 0.
+        bbox_scale_ratio: crop pixels per image pixel, > 0.
+        focal: pixels, > 0.
+    """
+    if not (math.isfinite(scale) and scale > 0):
+        raise FrankMocapError(f"pred_camera scale must be a number > 0, got {scale}")
+    return focal * bbox_scale_ratio / (scale * CROP_SIZE / 2)
+
+
+def image_points_to_camera(points_img: np.ndarray, scale: float, bbox_scale_ratio: float,
+                           camera) -> np.ndarray:
+    """Lift FrankMocap image-space points (vertices or joints) into ``camera``'s frame.
+
+    The pixel-scaled relative depth z becomes metres at the detection's depth Z0
+    (``Z0 * (1 + z / f)``), and each point is put on the camera ray through its pixel, so the
+    lifted body projects exactly onto FrankMocap's prediction. FrankMocap's pixel coordinates
+    are indices (pixel centres at integers); ours put centres at +0.5.
+
+    Args:
+        points_img: (N, 3) x, y pixels and pixel-scaled depth (``pred_vertices_img``,
+            ``pred_joints_img``).
+        scale: the detection's ``pred_camera[0]``.
+        bbox_scale_ratio: the detection's ``bbox_scale_ratio``.
+        camera: from :func:`assumed_camera` (identity extrinsics).
+    Returns:
+        (N, 3) float64 metres, camera frame (= world frame of ``assumed_camera``).
+    """
+    points = np.asarray(points_img, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points_img: expected shape (N, 3), got {points.shape}")
+    depth = detection_depth(scale, bbox_scale_ratio, camera.fx) * (1.0 + points[:, 2] / camera.fx)
+    u = points[:, 0] + 0.5
+    v = points[:, 1] + 0.5
+    return np.stack([(u - camera.cx) / camera.fx * depth, (v - camera.cy) / camera.fy * depth,
+                     depth], axis=1)
 
 
 # ---------------------------------------------------------------------------------------------
