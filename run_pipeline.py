@@ -6,7 +6,9 @@ instance_segmentation/; original SMPLicit layout: smpl_prediction/, cloth_segmen
 instance_segmentation/) or given explicitly. Parameters come from the stage dataclasses, then
 ``--config FILE`` (YAML, one section per stage, see configs/default.yaml), then
 ``STAGE.KEY=VALUE`` overrides (``fit_garments.fit.iterations=50``). ``body.KEY=VALUE`` and
-``weights_dir=DIR`` apply to every stage that has them (``body.model=smpl body.smpl_path=F``).
+``garments.KEY=VALUE`` apply to every stage that has them (``body.model=smpl
+body.smpl_path=F``; ``garments.model=official garments.weights_dir=CKPT`` for the official
+checkpoints); ``weights_dir=DIR`` is short for ``garments.weights_dir=DIR``.
 
 Outputs: OUT/<image>/<stage>/<artifact> (see docs/pipeline.md), OUT/report.html,
 OUT/summary.json, OUT/logs/. Exit status 0 when every image completed, 1 when any failed,
@@ -26,13 +28,20 @@ from pipeline.cli import options_from_args
 from pipeline.config import ConfigError, load_configs
 
 
+SHARED = ("body", "garments")
+"""Config sections several stages have: ``body.X=V`` / ``garments.X=V`` set all of them."""
+
+
 def expand_shared_overrides(graph, overrides: list[str]) -> list[str]:
-    """``body.X=V`` / ``weights_dir=V`` -> the same override for every stage that has it."""
+    """``body.X=V`` / ``garments.X=V`` -> the same override for every stage that has it;
+    ``weights_dir=V`` is short for ``garments.weights_dir=V``."""
     out = []
     for item in overrides:
+        if item.startswith("weights_dir="):
+            item = "garments." + item
         key = item.split("=", 1)[0]
         head = key.split(".", 1)[0]
-        if head in ("body", "weights_dir") and head not in graph.names:
+        if head in SHARED and head not in graph.names:
             for stage in graph.stages:
                 fields = {f.name for f in dataclasses.fields(stage.config_cls)}
                 if head in fields:

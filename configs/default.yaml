@@ -1,8 +1,8 @@
 # Every parameter of the pipeline with its default value (the dataclasses in stages/*.py are
 # the source of truth; tests/test_pipeline_e2e.py checks that this file matches them).
 # Use:  python run_pipeline.py --images DIR --out DIR --config my.yaml  [stage.key=value ...]
-# A YAML file only needs the keys it changes. body.* and weights_dir on the command line
-# apply to every stage that has them.
+# A YAML file only needs the keys it changes. body.* and garments.* on the command line
+# apply to every stage that has them (weights_dir=DIR is short for garments.weights_dir=DIR).
 
 body_input:
   min_score: 0.3              # people whose detection score is below this are dropped
@@ -45,7 +45,10 @@ fit_garments:
     model: anny
     smpl_path: ""
     num_betas: 10
-  weights_dir: ""             # folder of <cluster>.pt garment weights ("" = shipped open weights)
+  garments:
+    model: open               # open (our weights, any body) or official (SMPLicit checkpoints; needs body.model: smpl)
+    weights_dir: ""           # open: folder of <cluster>.pt ("" = shipped); official: folder of upperclothes.pth, ...
+    clusters_dir: ""          # official: folder of the cluster .npy files ("" = weights_dir/../clusters)
   fit:                        # the paper's Eq. 2, all garments of a person in one batch
     iterations: 50            # Adam iterations (the original used 200; ours plateaus by ~30)
     lr: 0.05                  # initial learning rate of z (the original: 0.01)
@@ -68,7 +71,10 @@ mesh_layers:
     model: anny
     smpl_path: ""
     num_betas: 10
-  weights_dir: ""             # folder of <cluster>.pt garment weights ("" = shipped open weights)
+  garments:
+    model: open               # open (our weights, any body) or official (SMPLicit checkpoints; needs body.model: smpl)
+    weights_dir: ""           # open: folder of <cluster>.pt ("" = shipped); official: folder of upperclothes.pth, ...
+    clusters_dir: ""          # official: folder of the cluster .npy files ("" = weights_dir/../clusters)
   resolution: 128             # effective marching-cubes grid per axis (narrow band refinement)
   clearance_mm: 3.0           # gap kept between the body and each garment, and between layers
   smooth_iterations: 0        # Laplacian smoothing steps on each garment mesh

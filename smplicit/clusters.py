@@ -40,6 +40,9 @@ class ClusterSpec:
     """Level of the unsigned distance field that is meshed, millimetres (above the learned
     field's floor on the surface, ~2 mm for the shipped weights; raised to half the grid
     cell when the grid is coarser)."""
+    fixed_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    """A box that does not follow the body (official checkpoints): (min, max), metres; its
+    level ``iso_mm`` is then used as it is."""
 
     @property
     def decoder(self) -> DecoderConfig:
@@ -72,12 +75,14 @@ def cluster_box(
     """Sampling/meshing box of a cluster on one body.
 
     Args:
-        spec: the cluster.
+        spec: the cluster (with a ``fixed_box``, that box is returned).
         vertices: (V, 3) body vertices in the cluster's canonical pose.
         region_mask: (V,) bool mask of ``spec.box_region``.
     Returns:
         box_min (3,), box_max (3,) metres, canonical frame.
     """
+    if spec.fixed_box is not None:
+        return (vertices.new_tensor(spec.fixed_box[0]), vertices.new_tensor(spec.fixed_box[1]))
     region = vertices[region_mask]
     lo = region.min(0).values - region.new_tensor(spec.margin_lo)
     hi = region.max(0).values + region.new_tensor(spec.margin_hi)

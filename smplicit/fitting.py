@@ -28,7 +28,6 @@ import torch
 
 from smplicit.body import BodyOutput
 from smplicit.camera import Camera
-from smplicit.clusters import get_spec
 from smplicit.model import GarmentCode, SMPLicit
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 from smplicit.udf_eval import FoldedDecoder
@@ -251,7 +250,7 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     cos = dirs @ camera.R_array[2]  # camera z per unit length along the ray
     world = origin + dirs[:, None, :] * (z / cos[:, None])[..., None]  # (n_rays, S, 3)
     hidden = z > depth[rows, cols][:, None] + cfg.depth_margin
-    spec = get_spec(target.cluster)
+    spec = model.spec(target.cluster)
     with torch.no_grad():
         canon = body.canonical(shape, spec.canonical_pose)
         pts = body.unskin_points(torch.from_numpy(world.reshape(1, -1, 3)).float(), canon,

@@ -86,22 +86,91 @@ class ClusterWeights:
         self.train_config: dict = json.loads(payload.get("train_config", "{}"))
 
 
-class SMPLicit:
-    """Garment models on a body model."""
+@dataclass(frozen=True)
+class GarmentModelConfig:
+    """Which garment weights a pipeline stage uses."""
 
-    def __init__(self, body: BodyModel | None = None, weights_dir: str | Path | None = None):
+    model: str = "open"
+    """``open`` (our weights, any body model) or ``official`` (the official SMPLicit
+    checkpoints: needs ``body.model: smpl``, ``weights_dir`` and ``clusters_dir``)."""
+    weights_dir: str = ""
+    """open: folder of ``<cluster>.pt`` ("" = the shipped ``smplicit/weights``); official: the
+    folder of ``upperclothes.pth``, ``pants.pth``, ``skirts.pth``, ``hair.pth``, ``shoes.pth``."""
+    clusters_dir: str = ""
+    """official: the folder of the cluster ``.npy`` files ("" = ``weights_dir/../clusters``,
+    the official repository's layout)."""
+
+    def __post_init__(self) -> None:
+        if self.model not in ("open", "official"):
+            raise ValueError(f"garments.model must be 'open' or 'official', got {self.model!r}")
+
+
+def build_garment_model(body: BodyModel, cfg: GarmentModelConfig) -> SMPLicit:
+    """The ``SMPLicit`` model a config names, on ``body``."""
+    folder = Path(cfg.weights_dir).expanduser().resolve() if cfg.weights_dir else None
+    clusters = Path(cfg.clusters_dir).expanduser().resolve() if cfg.clusters_dir else None
+    return SMPLicit(body, folder, official=cfg.model == "official", clusters_dir=clusters)
+
+
+class SMPLicit:
+    """Garment models on a body model.
+
+    ``SMPLicit(body, weights_dir)`` loads our open weights (``<cluster>.pt``);
+    ``SMPLicit(smpl_body, checkpoints_dir, official=True, clusters_dir=...)`` loads the
+    official checkpoints and cluster files (``smplicit.official``; SMPL bodies only).
+    """
+
+    def __init__(self, body: BodyModel | None = None, weights_dir: str | Path | None = None,
+                 official: bool = False, clusters_dir: str | Path | None = None):
         self.body = body or build_body_model()
+        self.official = official
+        if official:
+            if not weights_dir:
+                raise ValueError("official SMPLicit needs the folder of the official "
+                                 "checkpoints (upperclothes.pth, ...) as weights_dir")
+            if self.body.name != "smpl":
+                raise ValueError("official SMPLicit checkpoints are defined on SMPL vertices: "
+                                 f"use body.model=smpl (the body model is {self.body.name!r})")
         self.weights_dir = Path(weights_dir) if weights_dir else WEIGHTS_DIR
+        self.clusters_dir = (Path(clusters_dir) if clusters_dir
+                             else self.weights_dir.parent / "clusters")
         self._clusters: dict[str, ClusterWeights] = {}
 
     # -- weights ---------------------------------------------------------------------------
     def cluster(self, name: str) -> ClusterWeights:
         if name not in self._clusters:
-            self._clusters[name] = ClusterWeights(self.weights_dir / f"{get_spec(name).name}.pt")
+            if self.official:
+                from smplicit.official import OfficialClusterWeights
+
+                get_spec(name)  # unknown names fail with the list of clusters
+                self._clusters[name] = OfficialClusterWeights(
+                    name, self.weights_dir, self.clusters_dir, self.body.num_vertices)
+            else:
+                self._clusters[name] = ClusterWeights(
+                    self.weights_dir / f"{get_spec(name).name}.pt")
         return self._clusters[name]
+
+    def weight_files(self) -> dict[str, list[Path]]:
+        """cluster -> the files its weights come from (for cache keys and provenance)."""
+        if self.official:
+            from smplicit.official import OFFICIAL_CLUSTERS
+
+            return {c: [self.weights_dir / OFFICIAL_CLUSTERS[c].checkpoint,
+                        self.clusters_dir / OFFICIAL_CLUSTERS[c].clusters_file]
+                    for c in self.available()}
+        return {c: [self.weights_dir / f"{c}.pt"] for c in self.available()}
+
+    def spec(self, cluster: str) -> ClusterSpec:
+        """The cluster's spec as its weights define it (official: fixed box, official level)."""
+        return self.cluster(cluster).spec
 
     def available(self) -> list[str]:
         """Clusters with a weights file (other ``*.pt`` files in the folder are ignored)."""
+        if self.official:
+            from smplicit.official import OFFICIAL_CLUSTERS
+
+            return sorted(c for c, o in OFFICIAL_CLUSTERS.items()
+                          if (self.weights_dir / o.checkpoint).is_file())
         return sorted(p.stem for p in self.weights_dir.glob("*.pt") if p.stem in CLUSTERS)
 
     # -- latent tools ----------------------------------------------------------------------
@@ -118,13 +187,21 @@ class SMPLicit:
         return [n for c in self.available() for n in self.cluster(c).prototypes]
 
     def mean_code(self, cluster: str) -> GarmentCode:
+        """The mean latent code; the zero code for weights without statistics (official)."""
         lat = self.cluster(cluster).latents
+        if "z_style_mean" not in lat:
+            sizes = self.spec(cluster).decoder
+            return GarmentCode(cluster, torch.zeros(sizes.n_z_cut) if sizes.n_z_cut else None,
+                               torch.zeros(sizes.n_z_style), "zero")
         return GarmentCode(cluster, lat.get("z_cut_mean"), lat["z_style_mean"].clone(), "mean")
 
     def sample(self, cluster: str, generator: torch.Generator | None = None,
                scale: float = 1.0) -> GarmentCode:
         """A random garment: z drawn from the per-dimension latent Gaussian."""
         lat = self.cluster(cluster).latents
+        if "z_style_mean" not in lat:
+            raise ValueError(f"{cluster}: these weights carry no latent statistics to sample "
+                             "from (official checkpoints); give z explicitly")
         zs = lat["z_style_mean"] + scale * lat["z_style_std"] * torch.randn(
             lat["z_style_mean"].shape, generator=generator)
         zc = None
@@ -153,9 +230,12 @@ class SMPLicit:
     # -- evaluation ------------------------------------------------------------------------
     def cluster_verts(self, cluster: str, shape: torch.Tensor) -> torch.Tensor:
         """(B, K, 3) P_beta vertices of bodies of ``shape`` (B, S) in the cluster's pose."""
-        spec = get_spec(cluster)
+        spec = self.spec(cluster)
         canon = self.body.canonical(shape, spec.canonical_pose)
-        idx = self.body.vertex_clusters(spec.encode_region, spec.num_clusters)
+        weights = self.cluster(cluster)
+        idx = getattr(weights, "vertex_indices", None)
+        if idx is None:
+            idx = self.body.vertex_clusters(spec.encode_region, spec.num_clusters)
         return canon.vertices[:, idx]
 
     def folded(self, codes: list[GarmentCode], shape: torch.Tensor) -> FoldedDecoder:
@@ -194,9 +274,11 @@ class SMPLicit:
 
     def box(self, cluster: str, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampling/meshing box (3,), (3,) of a cluster on the body of ``shape`` (1, S)."""
-        spec = get_spec(cluster)
+        spec = self.spec(cluster)
         with torch.no_grad():
             canon = self.body.canonical(shape, spec.canonical_pose).vertices[0]
+        if spec.fixed_box is not None:
+            return cluster_box(spec, canon, None)
         return cluster_box(spec, canon, self.body.region_mask(spec.box_region))
 
     def mesh_iso_mm(self, cluster: str, shape: torch.Tensor, resolution: int = 128) -> float:
@@ -208,16 +290,19 @@ class SMPLicit:
         the learned field saturates. Fitting uses the same level, so that what is fitted is
         what is meshed and rendered.
         """
+        spec = self.spec(cluster)
+        if spec.fixed_box is not None:  # official checkpoints: their own level, as released
+            return spec.iso_mm
         lo, hi = self.box(cluster, shape)
         spacing_mm = float((hi - lo).median()) / resolution * 1000
-        iso_mm = max(get_spec(cluster).iso_mm, 0.55 * spacing_mm)
+        iso_mm = max(spec.iso_mm, 0.55 * spacing_mm)
         return min(iso_mm, 0.7 * UDF_CUTOFF / UDF_UNITS_PER_METRE * 1000)
 
     def pose_mesh(self, mesh: GarmentMesh, shape, pose, transl=None) -> GarmentMesh:
         """Move a canonical garment mesh with its body (closest-vertex skinning)."""
         if len(mesh.vertices) == 0:
             return mesh
-        spec = get_spec(mesh.cluster)
+        spec = self.spec(mesh.cluster)
         with torch.no_grad():
             src = self.body.canonical(shape, spec.canonical_pose)
             dst = self.body(shape, pose, transl)

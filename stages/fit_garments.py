@@ -28,6 +28,7 @@ from pipeline import Stage
 from smplicit.body import BodyConfig
 from smplicit.fitting import FitConfig, GarmentTarget, fit_person
 from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
+from smplicit.model import GarmentModelConfig, build_garment_model
 from stages.common import image_camera, person_bodies
 
 __all__ = ["STAGE", "FitGarmentsConfig", "garment_targets", "run"]
@@ -43,20 +44,19 @@ class FitGarmentsConfig:
 
     body: BodyConfig = field(default_factory=BodyConfig)
     """Body model the estimates are posed with."""
-    weights_dir: str = ""
-    """Folder of garment weights (``<cluster>.pt``); empty = the weights shipped with smplicit."""
+    garments: GarmentModelConfig = field(default_factory=GarmentModelConfig)
+    """Garment weights: ours (``open``, default: the shipped ones) or the official ones."""
     fit: FitConfig = field(default_factory=FitConfig)
     """Fitting parameters (iterations, learning rates, sample points, ...)."""
 
 
-def get_model(body_cfg: BodyConfig, weights_dir: str):
+def get_model(body_cfg: BodyConfig, garments: GarmentModelConfig):
     """The SMPLicit model, built once per process and configuration."""
     from smplicit.body import build_body_model
-    from smplicit.model import SMPLicit
 
-    key = (body_cfg, weights_dir)
+    key = (body_cfg, garments)
     if key not in _MODELS:
-        _MODELS[key] = SMPLicit(build_body_model(body_cfg), weights_dir or None)
+        _MODELS[key] = build_garment_model(build_body_model(body_cfg), garments)
     return _MODELS[key]
 
 
@@ -108,7 +108,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     pm = inputs["person_masks"]
     camera = image_camera(bodies)
-    model = get_model(cfg.body, cfg.weights_dir)
+    model = get_model(cfg.body, cfg.garments)
     body, people = person_bodies(bodies, cfg.body)
     H, W = masks.background.shape
     if people:

@@ -43,7 +43,6 @@ import torch
 
 from pipeline import Stage
 from smplicit.body import BodyConfig, build_body_model
-from smplicit.clusters import get_spec
 from smplicit.formats.label_maps import GARMENT_MODELS
 from smplicit.layers import (
     INNER_LAYERS,
@@ -53,7 +52,13 @@ from smplicit.layers import (
     vertex_normals,
 )
 from smplicit.meshing import MeshResult, laplacian_smooth, mirror_x
-from smplicit.model import WEIGHTS_DIR, GarmentCode, GarmentMesh, SMPLicit
+from smplicit.model import (
+    GarmentCode,
+    GarmentMesh,
+    GarmentModelConfig,
+    SMPLicit,
+    build_garment_model,
+)
 from smplicit.network import DecoderConfig
 from stages.common import PersonBody, image_camera, person_bodies
 from stages.mesh_export import LAYERS, export_bundle, layered_to_npz
@@ -77,8 +82,8 @@ class MeshLayersConfig:
 
     body: BodyConfig = field(default_factory=BodyConfig)
     """Body model the estimates are posed with."""
-    weights_dir: str = ""
-    """Folder of the garment weights ``<cluster>.pt``; empty = the shipped ``smplicit/weights``."""
+    garments: GarmentModelConfig = field(default_factory=GarmentModelConfig)
+    """Garment weights: ours (``open``, default: the shipped ones) or the official ones."""
     resolution: int = 128
     """Cells per axis of each garment's meshing grid (32 * 2^k)."""
     clearance_mm: float = 3.0
@@ -100,37 +105,34 @@ class PersonLayers:
 
 
 # -- the model, once per process ---------------------------------------------------------------
-_MODELS: dict[tuple[BodyConfig, str], tuple[tuple, SMPLicit, dict[str, str]]] = {}
+_MODELS: dict[tuple[BodyConfig, GarmentModelConfig], tuple[tuple, SMPLicit, dict[str, str]]] = {}
 
 
-def _weights_dir(cfg: MeshLayersConfig) -> Path:
-    return Path(cfg.weights_dir).expanduser().resolve() if cfg.weights_dir else WEIGHTS_DIR
+def _signature(files: list[Path]) -> tuple:
+    return tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for p in files if p.is_file())
 
 
-def _signature(folder: Path) -> tuple:
-    files = sorted(folder.glob("*.pt")) if folder.is_dir() else []
-    return tuple((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in files)
-
-
-def _sha256(path: Path) -> str:
+def _sha256(paths: list[Path]) -> str:
     digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
+    for path in paths:
+        with open(path, "rb") as f:
+            for block in iter(lambda f=f: f.read(1 << 20), b""):
+                digest.update(block)
     return digest.hexdigest()
 
 
 def garment_model(cfg: MeshLayersConfig) -> tuple[SMPLicit, dict[str, str]]:
     """The ``SMPLicit`` model of a config, built once per process (rebuilt only when a
-    weights file changes), and the sha256 of each weights file ``{cluster: hex}``."""
-    folder = _weights_dir(cfg)
-    key = (cfg.body, str(folder))
-    signature = _signature(folder)
+    weights file changes), and the sha256 of each cluster's weight files ``{cluster: hex}``."""
+    key = (cfg.body, cfg.garments)
     cached = _MODELS.get(key)
+    probe = build_garment_model(build_body_model(cfg.body), cfg.garments)
+    files = probe.weight_files()
+    signature = _signature([p for paths in files.values() for p in paths])
     if cached is None or cached[0] != signature:
-        model = SMPLicit(build_body_model(cfg.body), folder)
-        hashes = {p.stem: _sha256(p) for p in sorted(folder.glob("*.pt"))}
-        _MODELS[key] = cached = (signature, model, hashes)
+        hashes = {c: _sha256(paths) for c, paths in files.items()
+                  if all(p.is_file() for p in paths)}
+        _MODELS[key] = cached = (signature, probe, hashes)
     return cached[1], cached[2]
 
 
@@ -233,7 +235,7 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
     records, empty = [], []
     for layer in [la for la in LAYERS if la in codes]:
         code, garment = codes[layer]
-        spec = get_spec(code.cluster)
+        spec = model.spec(code.cluster)
         record = {"class": layer, "cluster": code.cluster,
                   "z_cut": None if code.z_cut is None else [float(x) for x in garment["z_cut"]],
                   "z_style": [float(x) for x in garment["z_style"]],
@@ -298,7 +300,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
         "camera": camera.to_dict(), "body_model": body.name, "body": asdict(cfg.body),
         "meshing": {"resolution": cfg.resolution, "clearance_mm": cfg.clearance_mm,
                     "smooth_iterations": cfg.smooth_iterations,
-                    "weights_dir": cfg.weights_dir},
+                    "garments": asdict(cfg.garments)},
         "weights_sha256": {c: hashes.get(c) for c in used},
         "people": people_out,
         "empty_layers": [{"person": p["id"], "layer": la} for p in people_out

@@ -27,6 +27,7 @@ from smplicit.layers import (
     push_outside,
     vertex_normals,
 )
+from smplicit.model import GarmentModelConfig
 from stages.mesh_export import layered_from_npz
 
 CLEARANCE = 0.003
@@ -263,7 +264,8 @@ def stage_run(anny_body, tmp_path_factory):
     write_artifact(inputs["bodies"], "json", bodies)
     write_artifact(inputs["garment_fits"], "json", garment_fits())
     graph = Graph([mesh_layers.STAGE], item_inputs={"bodies": "json", "garment_fits": "json"})
-    cfg = mesh_layers.MeshLayersConfig(weights_dir=str(weights), resolution=RESOLUTION)
+    cfg = mesh_layers.MeshLayersConfig(garments=GarmentModelConfig(weights_dir=str(weights)),
+                                       resolution=RESOLUTION)
     item = Item("one", inputs)
     summary = Runner(graph, root / "out", [item], {"mesh_layers": cfg}).run()
     assert summary.status("one", "mesh_layers") is StageStatus.RAN, summary.table()

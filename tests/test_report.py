@@ -100,7 +100,8 @@ def test_report_from_disk_only_and_unknown_item(run_out):
     assert [f["item"] for f in data["failed"]] == ["broken"]
     assert data["images"]["never_ran"] == {
         "checked": False, "problem": "no render_check output", "mean_iou": None,
-        "num_garments": 0, "num_flagged": 0, "side_view_error": None, "people": {}}
+        "num_garments": 0, "num_flagged": 0, "side_view_error": None, "people": {},
+        "people_left_out": [], "registration": {}}
     assert data["status_counts"] is None and data["timings"]["run_seconds"] is None
     assert data["num_flagged"] == 1
     page = (out / "report.html").read_text()
