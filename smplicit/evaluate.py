@@ -40,10 +40,10 @@ import torch
 
 from smplicit.body import BodyModel
 from smplicit.clusters import CLUSTERS, ClusterSpec, get_spec
-from smplicit.meshing import drop_small_components, mesh_udf
+from smplicit.meshing import drop_small_components
 from smplicit.metrics import chamfer_mm, point_to_surface_mm
 from smplicit.model import ClusterWeights, GarmentCode, SMPLicit
-from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+from smplicit.network import UDF_UNITS_PER_METRE
 from smplicit.train import ClusterModel, fit_codes
 from smplicit.train_data import (
     SHAPE_HI,
@@ -248,13 +248,7 @@ def mesh_raw(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
     ``drop_small_components(v, f, 0.05)`` of the result is exactly what mesh_canonical
     returns (tests/test_model.py checks it), so one meshing serves both the raw validity
     test and the delivered mesh."""
-    with torch.no_grad():
-        folded = model.folded([code], shape)
-        lo, hi = model.box(code.cluster, shape)
-    iso = model.mesh_iso_mm(code.cluster, shape, resolution) / 1000 * UDF_UNITS_PER_METRE
-    mesh = mesh_udf(folded.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution, iso=iso,
-                    lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF, dilate=2,
-                    min_component_ratio=0.0)
+    mesh = model.mesh_canonical(code, shape, resolution, min_component_ratio=0.0)
     return mesh.vertices, mesh.faces
 
 
@@ -686,6 +680,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--prototypes-png", type=Path, default=None,
                     help="also render every prototype of every available cluster here")
     ap.add_argument("--threads", type=int, default=None, help="torch threads")
+    ap.add_argument("--no-project", action="store_true",
+                    help="keep the marching-cubes shell (SMPLicit.project_meshes = False)")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -694,6 +690,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed < MIN_HELD_OUT_SEED:
         ap.error(f"--seed must be >= {MIN_HELD_OUT_SEED} (held-out garments)")
     model = SMPLicit(weights_dir=args.weights_dir)
+    model.project_meshes = not args.no_project
     results = []
     if args.cluster is not None:
         clusters = (model.available() if args.cluster == "all"
