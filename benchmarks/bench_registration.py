@@ -56,7 +56,8 @@ def main() -> None:
         t0 = time.perf_counter()
         read = body_input.run({"body_estimates": data, "image": image},
                               body_input.BodyInputConfig())
-        bodies = body_registration.run(read, body_registration.BodyRegistrationConfig())["bodies"]
+        bodies = body_registration.run(read, body_registration.BodyRegistrationConfig())[
+            "estimated_bodies"]
         seconds.append(time.perf_counter() - t0)
         if not bodies["people"]:
             print(f"trial {trial}: dropped: {bodies['dropped'][0]['reason']}")

@@ -17,8 +17,8 @@ dropped with the reason; the rest go on.
 
 Inputs: ``body_predictions`` (json, ``stages.body_input``), ``image_vertices`` (npz).
 
-Outputs:
-- ``bodies`` (json, format ``smplicit-bodies/1``): as ``body_predictions`` for native input;
+Output ``estimated_bodies`` (json, format ``smplicit-bodies/1``; ``stages.body_refinement``
+then refines them into ``bodies``): as ``body_predictions`` for native input;
   for FrankMocap: ``camera`` (the assumed one), ``registration_required: false``,
   ``people`` with ``id``, ``detection_index``, ``body_model``, ``shape``, ``pose``, ``transl``,
   ``bbox``, ``score`` (1.0), ``registration`` {``surface_residual_mm``,
@@ -112,7 +112,7 @@ def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
     """inputs: ``body_predictions`` (json), ``image_vertices`` (npz); see the module doc."""
     predictions = inputs["body_predictions"]
     if not predictions.get("registration_required"):
-        return {"bodies": predictions}
+        return {"estimated_bodies": predictions}
     width, height = predictions["image_size"]
     camera = assumed_camera((width, height), cfg.focal_factor)
     stored = inputs["image_vertices"]
@@ -153,13 +153,13 @@ def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
     bodies = dict(predictions)
     bodies.update(camera=camera.to_dict(), registration_required=False, people=kept,
                   dropped=dropped, focal_factor=cfg.focal_factor)
-    return {"bodies": bodies}
+    return {"estimated_bodies": bodies}
 
 
 STAGE = Stage(
     name="body_registration", version="1",
     inputs=("body_predictions", "image_vertices"),
-    outputs={"bodies": "json"},
+    outputs={"estimated_bodies": "json"},
     config_cls=BodyRegistrationConfig, run=run,
     description="express every person as a metric body of the pipeline's body model "
                 "(FrankMocap predictions registered; native estimates pass through)",

@@ -111,12 +111,16 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
     model = get_model(cfg.body, cfg.garments)
     body, people = person_bodies(bodies, cfg.body)
     H, W = masks.background.shape
+    # Depth and visibility of the bodies as they are here (body_refinement may have moved
+    # them since person_masks rendered its visibility).
     if people:
         faces = body.faces.numpy()
-        depth = render_index([RenderMesh(f"p{p.id}", p.posed.vertices[0].numpy(), faces)
-                              for p in people], camera).depth
+        index = render_index([RenderMesh(f"p{p.id}", p.posed.vertices[0].numpy(), faces)
+                              for p in people], camera)
+        depth, nearest = index.depth, index.mesh_index
     else:
         depth = np.full((H, W), np.inf, np.float32)
+        nearest = np.full((H, W), -1, np.int32)
     ids = [int(i) for i in pm["ids"]]
     owned = np.asarray(pm["owned"], bool)
     out_people, curves_all = [], {}
@@ -128,7 +132,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
         available = set(model.available())
         no_weights = [t for t in targets if t.cluster not in available]
         targets = [t for t in targets if t.cluster in available]
-        visible = np.asarray(pm["body_visible"][idx], bool)
+        visible = nearest == people.index(person)
         fits, debug = fit_person(model, person.shape, person.posed, targets, camera, depth,
                                  visible, cfg.fit)
         out_people.append({
@@ -159,7 +163,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="fit_garments", version="1",
+    name="fit_garments", version="2",
     inputs=("bodies", "garment_masks", "person_masks"),
     outputs={"garment_fits": "json"},
     debug_outputs={"fit_curves": "png", "fit_points": "png"},

@@ -11,7 +11,8 @@ covers (loose clothes, hair) to the closest body silhouette within ``assign_radi
 Pixels of other people are *unknown* for a person's fitting, never negative: the fitting
 stage reads ``owned`` and the other people's masks from this artifact.
 
-Inputs: ``bodies`` (json), ``garment_masks`` (npz), ``instances`` (npz).
+Inputs: ``estimated_bodies`` (json, ``stages.body_registration``), ``garment_masks`` (npz),
+``instances`` (npz).
 Outputs: ``person_masks`` (npz): ``ids`` (P,) int32, ``owned`` (P, H, W) bool,
 ``body_visible`` (P, H, W) bool, ``matched_instance`` (P,) int32 (0: derived),
 ``match_iou`` (P,) float32; debug ``person_masks_preview`` (png).
@@ -96,7 +97,7 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     from smplicit.render.render import render_index
     from smplicit.render.scene import RenderMesh
 
-    bodies = inputs["bodies"]
+    bodies = inputs["estimated_bodies"]
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     instances = inputs["instances"]
     H, W = masks.background.shape
@@ -150,7 +151,7 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
 
 STAGE = Stage(
     name="person_masks", version="1",
-    inputs=("bodies", "garment_masks", "instances"),
+    inputs=("estimated_bodies", "garment_masks", "instances"),
     outputs={"person_masks": "npz"},
     debug_outputs={"person_masks_preview": "png"},
     config_cls=PersonMasksConfig, run=run,

@@ -4,7 +4,7 @@ Not a per-item stage: it runs after the ``Runner`` over the whole ``OUT`` folder
 
 - ``OUT/<item>/render_check/render_check.json`` (and the ``overlay`` / ``side_view`` PNGs
   beside it, shown by relative path),
-- ``OUT/<item>/body_registration/bodies.json``: the people left out (FrankMocap entries with
+- ``OUT/<item>/body_registration/estimated_bodies.json``: the people left out (FrankMocap entries with
   no prediction, scores under the threshold, failed registrations) with their reasons, and
   the registration residuals of the people kept,
 - ``OUT/<item>/manifest.json`` (``pipeline.cache.Manifest``): failed and skipped stages with
@@ -87,7 +87,7 @@ def _check_paths(out_dir: Path, item: str) -> dict[str, Path]:
 
 
 def _collect_people(out_dir: Path, report: ItemReport) -> None:
-    path = artifact_path(out_dir / report.item, BODIES_STAGE.name, "bodies", "json")
+    path = artifact_path(out_dir / report.item, BODIES_STAGE.name, "estimated_bodies", "json")
     if not path.is_file():
         return
     try:

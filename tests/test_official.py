@@ -190,8 +190,9 @@ def test_pipeline_runs_with_smpl_and_official_checkpoints(official_files, smpl,
     goes through the official checkpoints, and the parameters record which files."""
     import json
 
-    import run_pipeline
     from conftest import FAST
+
+    import run_pipeline
     from smplicit.synth.original_layout import write_original_layout
     from smplicit.synth.scenes import SceneConfig, generate_scene, write_scene
 
@@ -211,7 +212,7 @@ def test_pipeline_runs_with_smpl_and_official_checkpoints(official_files, smpl,
         "body.model=smpl", f"body.smpl_path={synthetic_smpl_path}", "garments.model=official",
         f"garments.weights_dir={ckpt}"])
     assert code == 0
-    bodies = json.loads((out / "smpl_0/body_registration/bodies.json").read_text())
+    bodies = json.loads((out / "smpl_0/body_registration/estimated_bodies.json").read_text())
     assert {p["body_model"] for p in bodies["people"]} == {"smpl"}
     assert all(p["registration"]["method"].startswith("smpl parameters") for p in
                bodies["people"])

@@ -70,6 +70,15 @@ def test_run_cache_and_partial_rerun(tiny_dataset, tmp_path):
         assert (item / rel).exists(), rel
     check = json.loads((item / "render_check" / "render_check.json").read_text())
     assert check["people"], check
+    # The scene evaluator scores every meshed garment against the rebuilt ground truth.
+    from smplicit.evaluate_scenes import evaluate_run
+
+    scores = evaluate_run(tiny_dataset, out, samples=2000)
+    truth = sum(len(p["garments"]) for i in (0, 1) for p in json.loads(
+        (tiny_dataset / "gt" / f"tiny_{i}" / "index.json").read_text())["people"])
+    assert len(scores["garments"]) + len(scores["missing"]) == truth
+    assert scores["garments"] and all(0 < g["chamfer_mm"] < 200 for g in scores["garments"])
+    assert scores["mean_iou"] == json.loads((out / "summary.json").read_text())["mean_iou"]
     # A second run does no work.
     results = []
     orig = Runner.run
@@ -91,7 +100,8 @@ def test_run_cache_and_partial_rerun(tiny_dataset, tmp_path):
     by_stage = {}
     for r in results:
         by_stage.setdefault(r.stage, set()).add(r.status.value)
-    for stage in ("body_input", "body_registration", "cloth_segmentation", "person_masks"):
+    for stage in ("body_input", "body_registration", "cloth_segmentation", "person_masks",
+                  "body_refinement"):
         assert by_stage[stage] == {"cached"}, (stage, by_stage)
     assert by_stage["fit_garments"] == {"ran"}
     assert by_stage["mesh_layers"] == {"ran"}  # 7 iterations give other codes than 6

@@ -46,7 +46,7 @@ def _stage(data: bytes, **cfg):
     image = np.zeros((CAMERA.height, CAMERA.width, 3), np.uint8)
     read = body_input.run({"body_estimates": data, "image": image}, body_input.BodyInputConfig())
     config = body_registration.BodyRegistrationConfig(**cfg)
-    return body_registration.run(read, config)["bodies"], config
+    return body_registration.run(read, config)["estimated_bodies"], config
 
 
 def _lift_known(verts, joints, entry, camera):
@@ -182,7 +182,7 @@ def test_original_layout_with_18_detections_runs_end_to_end(anny_body, tmp_path)
     code = run_pipeline.main(["--images", str(original / "images"), "--out", str(out),
                               "--no-progress", *FAST, "body_registration.fit.iterations=60"])
     assert code == 0
-    bodies = json.loads((out / "crowd/body_registration/bodies.json").read_text())
+    bodies = json.loads((out / "crowd/body_registration/estimated_bodies.json").read_text())
     assert len(bodies["people"]) == 16
     summary = json.loads((out / "summary.json").read_text())
     left = {(p["detection_index"], p["reason"].split(":")[0]) for p in summary["people_left_out"]}

@@ -71,8 +71,6 @@ class SceneConfig:
     """Samples per pixel of the RGB render."""
     fov_deg: tuple[float, float] = (38.0, 50.0)
     """Range of the camera's vertical field of view."""
-    min_visible_fraction: float = 0.25
-    """A person whose body is visible on less of its projected area is redrawn."""
 
 
 @dataclass
@@ -357,11 +355,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=384)
     ap.add_argument("--max-people", type=int, default=4)
     ap.add_argument("--pose-noise-deg", type=float, default=3.0)
+    ap.add_argument("--shape-noise", type=float, default=0.03)
+    ap.add_argument("--transl-noise", type=float, default=0.02, help="metres")
     ap.add_argument("--no-gt-meshes", action="store_true",
                     help="write the ground truth as JSON only (meshes rebuilt on demand)")
     args = ap.parse_args(argv)
     cfg = SceneConfig(width=args.width, height=args.height, max_people=args.max_people,
-                      pose_noise_deg=args.pose_noise_deg)
+                      pose_noise_deg=args.pose_noise_deg, shape_noise=args.shape_noise,
+                      transl_noise=args.transl_noise)
     body = build_body_model()
     t0 = time.perf_counter()
     for i in range(args.num):

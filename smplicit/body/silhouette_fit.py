@@ -1,0 +1,136 @@
+"""Refine a body estimate so that its projection agrees with the person's segmentation.
+
+Body estimators are a few degrees off per joint; along a kinematic chain that moves feet
+and head by centimetres, which costs small garments (shoes, hair) most of their overlap.
+This fit moves the pose and translation (not the shape) with two image terms, both in
+pixels and both differentiable through the projection of the body's vertices:
+
+- outside: every vertex projected onto a background pixel pays that pixel's distance to the
+  nearest non-background pixel (a distance transform, sampled bilinearly). Pixels of other
+  people and unowned labelled pixels are not background: the body may be hidden there.
+- cover: every "cover" pixel (the person's skin and body-hugging garments: loose ones, a
+  skirt, a coat, hair, may stand off the body) pays its distance to the nearest projected
+  vertex (KD-tree in 2D; the index carries no gradient, the distance does).
+
+Both terms are divided by the person's height in the image / 100 (pixels of the cover
+mask's extent), so they are in "percent of the person" and the priors mean the same at every
+resolution: ``pose_prior * |theta - theta_0|^2`` and ``transl_prior * |t - t_0|^2`` (depth is
+barely observable in one image, so the translation is held more firmly along the camera axis).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.ndimage import distance_transform_edt
+from scipy.spatial import cKDTree
+
+from smplicit.body.base import BodyModel
+from smplicit.camera import Camera, project_points
+
+__all__ = ["SilhouetteFitConfig", "SilhouetteFitResult", "refine_to_silhouette"]
+
+
+@dataclass(frozen=True)
+class SilhouetteFitConfig:
+    """How a body is moved onto its silhouette."""
+
+    iterations: int = 60
+    """Adam iterations (0 turns the refinement off)."""
+    lr: float = 0.01
+    """Adam learning rate (radians; the translation's is ``lr`` metres)."""
+    outside_weight: float = 1.0
+    """Weight of the outside term (mean distance, % of the person's height)."""
+    cover_weight: float = 1.0
+    """Weight of the cover term (mean distance, % of the person's height)."""
+    cover_pixels: int = 3000
+    """Cover pixels drawn once per person."""
+    pose_prior: float = 5.0
+    """Weight of |pose - estimate|^2 (radians^2, summed over joints)."""
+    transl_prior: float = 200.0
+    """Weight of |transl - estimate|^2 across the image plane (metres^2)."""
+    depth_prior: float = 2000.0
+    """Weight of the squared translation change along the camera axis (metres^2)."""
+    seed: int = 0
+
+
+@dataclass
+class SilhouetteFitResult:
+    """The refined parameters and the image terms before and after (mean pixels)."""
+
+    pose: torch.Tensor
+    """(1, 24, 3)."""
+    transl: torch.Tensor
+    """(1, 3)."""
+    outside_px: tuple[float, float]
+    cover_px: tuple[float, float]
+
+
+def _sample(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples of an (H, W) image at pixel positions uv (N, 2) (x, y; centres at
+    +0.5), zero outside."""
+    H, W = image.shape
+    grid = torch.stack([uv[:, 0] / W * 2 - 1, uv[:, 1] / H * 2 - 1], -1)[None, None]
+    return F.grid_sample(image[None, None], grid, align_corners=False, padding_mode="border")[
+        0, 0, 0]
+
+
+def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tensor,
+                         transl: torch.Tensor, camera: Camera, background: np.ndarray,
+                         cover: np.ndarray, cfg: SilhouetteFitConfig | None = None,
+                         ) -> SilhouetteFitResult:
+    """Refine one person's pose and translation against the image (see the module doc).
+
+    Args:
+        body: the body model; shape (1, S), pose (1, 24, 3), transl (1, 3): the estimate.
+        camera: the image's camera.
+        background: (H, W) bool, pixels where no body may project.
+        cover: (H, W) bool, pixels the body should reach.
+        cfg: settings.
+    Returns:
+        The refined parameters (the estimate itself when there is nothing to fit).
+    """
+    cfg = cfg or SilhouetteFitConfig()
+    pose0, transl0 = pose.detach().clone(), transl.detach().clone()
+    ys, xs = np.nonzero(cover)
+    if cfg.iterations <= 0 or len(xs) < 20:
+        return SilhouetteFitResult(pose0, transl0, (0.0, 0.0), (0.0, 0.0))
+    outside = torch.from_numpy(distance_transform_edt(background).astype(np.float32))
+    rng = np.random.default_rng(cfg.seed)
+    pick = rng.choice(len(xs), size=min(cfg.cover_pixels, len(xs)), replace=False)
+    cover_uv = torch.from_numpy(np.stack([xs[pick] + 0.5, ys[pick] + 0.5], 1).astype(
+        np.float32))
+    axis = torch.tensor(camera.R_array[2], dtype=torch.float32)  # the camera's depth axis
+    per_cent = max(float(ys.max() - ys.min() + 1), 1.0) / 100.0  # pixels per % of the height
+
+    pose_p = pose0.clone().requires_grad_(True)
+    transl_p = transl0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([pose_p, transl_p], lr=cfg.lr)
+    with torch.no_grad():
+        shape = shape.detach()
+    history = []
+    for it in range(cfg.iterations + 1):
+        out = body(shape, pose_p, transl_p)
+        uv, _ = project_points(out.vertices, camera)
+        uv = uv[0]
+        d_out = _sample(outside, uv)
+        tree = cKDTree(uv.detach().numpy())
+        _, nn = tree.query(cover_uv.numpy(), workers=-1)
+        d_cov = (cover_uv - uv[torch.from_numpy(nn)]).norm(dim=-1)
+        out_px, cov_px = d_out.mean(), torch.sqrt(d_cov**2 + 1.0).mean() - 1.0
+        history.append((float(out_px.detach()), float(cov_px.detach())))
+        if it == cfg.iterations:
+            break
+        dt = transl_p - transl0
+        along = (dt @ axis) ** 2
+        loss = ((cfg.outside_weight * out_px + cfg.cover_weight * cov_px) / per_cent
+                + cfg.pose_prior * ((pose_p - pose0) ** 2).sum()
+                + cfg.transl_prior * ((dt**2).sum() - along.sum()) + cfg.depth_prior * along.sum())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return SilhouetteFitResult(pose_p.detach(), transl_p.detach(),
+                               (history[0][0], history[-1][0]), (history[0][1], history[-1][1]))
