@@ -221,3 +221,23 @@ def test_pipeline_runs_with_smpl_and_official_checkpoints(official_files, smpl,
     fitted = {g["cluster"] for p in params["people"] for g in p["garments"]}
     assert fitted and set(params["weights_sha256"]) == fitted
     assert all(len(h) == 64 for h in params["weights_sha256"].values())
+
+
+def test_projection_lands_on_the_zero_level(official_files, smpl):
+    """``project_to_surface`` on the slab field: points outside move onto |y - y0| = 20 mm
+    (Newton on a distance converges in one step), steps are clipped, points inside stay."""
+    from smplicit.model import project_to_surface
+
+    ckpt, _ = official_files
+    model = SMPLicit(smpl, ckpt, official=True)
+    shape = torch.zeros(1, 10)
+    code = model.mean_code("upper")
+    folded = model.folded([code], shape)
+    y0 = float(model.cluster_verts("upper", shape)[0, :, 1].mean())
+    points = np.array([[0.1, y0 + 0.025, 0.0], [-0.2, y0 - 0.030, 0.1], [0.0, y0 + 0.010, 0.0],
+                       [0.0, y0 + 0.2, 0.0]], np.float32)
+    moved = project_to_surface(folded, points, max_step=0.02)
+    assert moved[:2, 1] - y0 == pytest.approx([0.020, -0.020], abs=1e-5)
+    assert np.allclose(moved[:, [0, 2]], points[:, [0, 2]], atol=1e-6)  # along the gradient
+    assert moved[2, 1] == pytest.approx(points[2, 1])  # inside the slab: field < 0, no step
+    assert moved[3, 1] - y0 == pytest.approx(0.2 - 2 * 0.02, abs=1e-5)  # two clipped steps
