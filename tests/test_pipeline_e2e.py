@@ -162,3 +162,22 @@ def test_every_stage_config_has_docstring_defaults():
     for stage in build_graph().stages:
         assert dataclasses.is_dataclass(stage.config_cls)
         assert stage.config_cls.__dataclass_params__.frozen, stage.name
+
+
+def test_shared_overrides_reach_every_stage_that_has_them():
+    import run_pipeline
+    from stages.graph import build_graph
+
+    graph = build_graph()
+    out = run_pipeline.expand_shared_overrides(
+        graph, ["body.model=smpl", "weights_dir=/w", "garments.model=official",
+                "fit_garments.fit.iterations=3"])
+    assert sorted(o for o in out if o.endswith("body.model=smpl")) == [
+        "body_refinement.body.model=smpl", "body_registration.body.model=smpl",
+        "fit_garments.body.model=smpl", "mesh_layers.body.model=smpl",
+        "person_masks.body.model=smpl"]
+    assert sorted(o for o in out if "weights_dir" in o) == [
+        "fit_garments.garments.weights_dir=/w", "mesh_layers.garments.weights_dir=/w"]
+    assert sorted(o for o in out if "garments.model" in o) == [
+        "fit_garments.garments.model=official", "mesh_layers.garments.model=official"]
+    assert "fit_garments.fit.iterations=3" in out
