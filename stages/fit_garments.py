@@ -9,7 +9,9 @@ Per person and garment class c (upper, coat, pants, skirt, hair, shoes) with at 
 Then ``smplicit.fitting.fit_person`` runs the paper's Eq. 2 for all of the person's garments
 at once. A coat uses the upper-body model and starts from the open-jacket prototype.
 
-Inputs: ``bodies`` (json), ``garment_masks`` (npz), ``person_masks`` (npz).
+Inputs: ``bodies`` (json, refined by ``stages.body_refinement``), ``garment_masks`` (npz),
+``person_masks`` (npz: which pixels each person owns; the bodies' depth and visibility are
+rendered here, from the refined bodies).
 Outputs: ``garment_fits`` (json, format ``smplicit-garment-fits/1``); debug ``fit_curves``
 (png, loss per iteration) and ``fit_points`` (png, projected sample points: green on the
 garment's pixels, red elsewhere).

@@ -109,8 +109,7 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
     pose_p = pose0.clone().requires_grad_(True)
     transl_p = transl0.clone().requires_grad_(True)
     opt = torch.optim.Adam([pose_p, transl_p], lr=cfg.lr)
-    with torch.no_grad():
-        shape = shape.detach()
+    shape = shape.detach()  # the shape is not refined
     history = []
     for it in range(cfg.iterations + 1):
         out = body(shape, pose_p, transl_p)
