@@ -27,7 +27,6 @@ from pipeline import Runner
 from pipeline.cli import options_from_args
 from pipeline.config import ConfigError, load_configs
 
-
 SHARED = ("body", "garments")
 """Config sections several stages have: ``body.X=V`` / ``garments.X=V`` set all of them."""
 
