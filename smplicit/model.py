@@ -84,6 +84,8 @@ class ClusterWeights:
         self.latents: dict[str, torch.Tensor] = payload["latents"]
         self.prototypes: dict = json.loads(payload["prototypes"])
         self.train_config: dict = json.loads(payload.get("train_config", "{}"))
+        self.vertex_indices: torch.Tensor | None = None
+        """P_beta's body vertices when fixed by a file (official); None: chosen on the body."""
 
 
 @dataclass(frozen=True)
@@ -266,7 +268,7 @@ class SMPLicit:
         spec = self.spec(cluster)
         canon = self.body.canonical(shape, spec.canonical_pose)
         weights = self.cluster(cluster)
-        idx = getattr(weights, "vertex_indices", None)
+        idx = weights.vertex_indices
         if idx is None:
             idx = self.body.vertex_clusters(spec.encode_region, spec.num_clusters)
         return canon.vertices[:, idx]

@@ -127,14 +127,14 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
     owned = np.asarray(pm["owned"], bool)
     out_people, curves_all = [], {}
     points_img = np.full((H, W, 3), 255, np.uint8)
-    for person in people:
+    available = set(model.available())
+    for k, person in enumerate(people):
         t0 = time.perf_counter()
         idx = ids.index(person.id)
         targets = garment_targets(masks, owned, idx, cfg.fit.min_pixels)
-        available = set(model.available())
         no_weights = [t for t in targets if t.cluster not in available]
         targets = [t for t in targets if t.cluster in available]
-        visible = nearest == people.index(person)
+        visible = nearest == k
         fits, debug = fit_person(model, person.shape, person.posed, targets, camera, depth,
                                  visible, cfg.fit)
         out_people.append({

@@ -151,15 +151,17 @@ def register_bodies(body: BodyModel, targets: list[RegistrationTarget],
     with torch.no_grad():
         rest = body(shape0[:1]).vertices[0].numpy()
     model_idx = torch.as_tensor(farthest_point_sampling(rest, min(cfg.model_points, len(rest))))
-    target_pts, target_trees = [], []
+    target_pts, target_all, target_trees = [], [], []
     for t in targets:
         if t.vertices is None:
             target_pts.append(None)
+            target_all.append(None)
             target_trees.append(None)
             continue
         v = np.asarray(t.vertices, dtype=np.float32)
         pick = rng.choice(len(v), size=min(cfg.target_points, len(v)), replace=False)
         target_pts.append(torch.from_numpy(v[pick]))
+        target_all.append(torch.from_numpy(v))
         target_trees.append(cKDTree(v))
     joint_t = [torch.tensor(t.joints, dtype=torch.float32) for t in targets]
     joint_i = [torch.as_tensor(t.joint_index, dtype=torch.long) for t in targets]
@@ -180,8 +182,7 @@ def register_bodies(body: BodyModel, targets: list[RegistrationTarget],
             if target_pts[b] is not None:
                 m = model[b]
                 _, nn = target_trees[b].query(m.detach().numpy(), workers=-1)
-                tv = torch.from_numpy(np.asarray(target_trees[b].data, np.float32)[nn])
-                d_mt = (m - tv).norm(dim=-1).mean()
+                d_mt = (m - target_all[b][torch.from_numpy(nn)]).norm(dim=-1).mean()
                 _, nn2 = cKDTree(m.detach().numpy()).query(target_pts[b].numpy(), workers=-1)
                 d_tm = (target_pts[b] - m[torch.from_numpy(nn2)]).norm(dim=-1).mean()
                 loss = loss + d_mt + d_tm
