@@ -94,7 +94,8 @@ def test_anny_registration_recovers_a_known_body(anny_body, one_thread, with_ver
                            torch.tensor([person["transl"]]))
     vertex_mm = np.linalg.norm(fitted.vertices[0].numpy() - known_v, axis=1).mean() * 1000
     joint_mm = np.linalg.norm(fitted.joints[0].numpy() - known_j, axis=1).mean() * 1000
-    # Measured: 7.8 mm / 6.4 mm with vertices; joints alone 24 mm / 9.6 mm.
+    # Measured (benchmarks/bench_registration.py, 4 trials): 6.0 mm / 4.7 mm with vertices;
+    # joints alone 20.7 mm / 9.5 mm.
     assert joint_mm <= 20.0, joint_mm
     registration = person["registration"]
     if with_vertices:
