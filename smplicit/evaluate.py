@@ -52,6 +52,7 @@ from smplicit.train_data import (
     body_geometry,
     body_region_points,
     garment_vertices,
+    probe_surface_points,
     udf_samples,
 )
 
@@ -91,6 +92,11 @@ class EvalConfig:
     """(c): a body vertex is covered when the garment mesh is within this distance, metres."""
     chamfer_samples: int = 50_000
     """Surface samples per mesh for ``chamfer_mm``."""
+    probe_fraction: float | None = None
+    """Share of each held-out garment's UDF samples around other garments of the cluster on
+    its body (``SamplingConfig.probe_fraction``); None: as the weights were trained."""
+    probe_garments: int = 3
+    """Other garments drawn on each held-out body as probe surfaces."""
 
 
 # -- data ----------------------------------------------------------------------------------
@@ -125,9 +131,12 @@ def random_shape(rng: np.random.Generator) -> torch.Tensor:
 
 def held_out_garments(body: BodyModel, spec: ClusterSpec, n: int, seed: int,
                       sampling: SamplingConfig | None = None,
-                      max_tries: int = 10) -> list[HeldOutGarment]:
+                      max_tries: int = 10, probe_garments: int = 3) -> list[HeldOutGarment]:
     """n procedural garments of a cluster, garment i from ``default_rng(seed + i)``, sampled
-    like the training set (``SamplingConfig()`` by default)."""
+    like the training set (``SamplingConfig()`` by default). With
+    ``sampling.probe_fraction > 0`` the probe surfaces are ``probe_garments`` more garments
+    of the cluster on the same body, drawn from a stream of their own (so the garment is the
+    one of a probe-free run)."""
     from smplicit.cut_encoder import OcclusionImager
     from smplicit.synth.garments import sample_garment
 
@@ -149,7 +158,19 @@ def held_out_garments(body: BodyModel, spec: ClusterSpec, n: int, seed: int,
         v, f = garment_vertices(garment, spec)
         body_pts = (body_region_points(body, spec, shape) if sampling.body_fraction > 0
                     else None)
-        pts, d = udf_samples(v, f, lo, hi, sampling, rng, body_points=body_pts)
+        probes = None
+        if sampling.probe_fraction > 0:
+            probe_rng = np.random.default_rng([seed + i, 1])
+            others = []
+            while len(others) < probe_garments:
+                try:
+                    others.append(garment_vertices(sample_garment(body, shape, spec.name,
+                                                                  probe_rng), spec))
+                except ValueError:
+                    continue
+            probes = probe_surface_points(others, 4096, probe_rng)
+        pts, d = udf_samples(v, f, lo, hi, sampling, rng, body_points=body_pts,
+                             probe_points=probes)
         out.append(HeldOutGarment(seed + i, garment.kind, _plain(asdict(garment.params)), shape,
                                   v, f, cverts, pts, d, imager(garment.covered_body_vertices)))
     return out
@@ -497,8 +518,13 @@ def evaluate_cluster(cfg: EvalConfig, weights_path: Path | None = None,
     t_all = time.perf_counter()
     t0 = time.perf_counter()
     # The garments are sampled like the weights' training set (body_fraction included).
-    sampling = SamplingConfig(body_fraction=weights.train_config.get("body_fraction", 0.0))
-    garments = held_out_garments(model.body, spec, cfg.n_garments, cfg.seed, sampling)
+    probe = cfg.probe_fraction
+    if probe is None:
+        probe = weights.train_config.get("probe_fraction", 0.0)
+    sampling = SamplingConfig(body_fraction=weights.train_config.get("body_fraction", 0.0),
+                              probe_fraction=probe)
+    garments = held_out_garments(model.body, spec, cfg.n_garments, cfg.seed, sampling,
+                                 probe_garments=cfg.probe_garments)
     timing["data_seconds"] = time.perf_counter() - t0
     log(f"{cfg.cluster}: {len(garments)} held-out garments ({timing['data_seconds']:.0f} s), "
         f"fitting z ({cfg.fit_steps} steps)")
@@ -680,6 +706,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--prototypes-png", type=Path, default=None,
                     help="also render every prototype of every available cluster here")
     ap.add_argument("--threads", type=int, default=None, help="torch threads")
+    ap.add_argument("--probe-fraction", type=float, default=None,
+                    help="share of UDF samples around other garments of the cluster "
+                    "(default: as the weights were trained)")
     ap.add_argument("--no-project", action="store_true",
                     help="keep the marching-cubes shell (SMPLicit.project_meshes = False)")
     args = ap.parse_args(argv)
@@ -707,7 +736,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg = EvalConfig(cluster=c, n_garments=args.n, seed=args.seed,
                              fit_steps=args.fit_steps, resolutions=args.resolutions,
                              n_samples=args.samples, sample_resolution=args.sample_resolution,
-                             pca_components=args.pca_components)
+                             pca_components=args.pca_components,
+                             probe_fraction=args.probe_fraction)
             try:
                 results.append(evaluate_cluster(cfg, args.weights, model))
             except FileNotFoundError as exc:

@@ -38,6 +38,7 @@ from smplicit.train_data import (
     body_region_points,
     garment_vertices,
     make_training_set,
+    probe_surface_points,
     udf_samples,
 )
 from smplicit.udf_eval import FoldedDecoder
@@ -56,6 +57,10 @@ class TrainConfig:
     absent (``SamplingConfig.body_fraction``). Without them the decoder puts surface on every
     arm whatever the code (measured: upper held-out Chamfer 40.9 mm at 0, 8.2 mm at 0.25).
     The shipped upper, hair and shoes weights use 0.25; pants and skirt were trained with 0."""
+    probe_fraction: float = 0.0
+    """Fraction of training points around the other garments of the same body
+    (``SamplingConfig.probe_fraction``): where a garment of the cluster could have surface
+    but this one has none (a short cut under long hair, a hem above a longer one)."""
     steps: int = 700
     """Optimisation steps."""
     batch_garments: int = 12
@@ -258,17 +263,23 @@ def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0,
     region = body_region_points(body, spec, shape) if sampling.body_fraction > 0 else None
     imager = OcclusionImager(body, spec)
     rng = np.random.default_rng(seed)
-    names, samples, occlusions = [], [], []
+    names, meshes, occlusions = [], [], []
     for name, params in PROTOTYPES.items():
         if params.cluster != cluster:
             continue
         g = make_garment(body, shape, cluster, params)
-        v, f = garment_vertices(g, spec)
-        samples.append(udf_samples(v, f, lo, hi, sampling, rng, region))
+        meshes.append(garment_vertices(g, spec))
         occlusions.append(imager(g.covered_body_vertices))
         names.append(name)
     if not names:
         return {}
+    samples = []
+    for j, (v, f) in enumerate(meshes):
+        probes = None
+        if sampling.probe_fraction > 0:  # the other prototypes of the cluster are the probes
+            others = [m for k, m in enumerate(meshes) if k != j] or [(v, f)]
+            probes = probe_surface_points(others, 4096, rng)
+        samples.append(udf_samples(v, f, lo, hi, sampling, rng, region, probes))
     n = len(names)
     # All prototypes of the cluster are fitted in one batch.
     z_cut, z_style = fit_codes(
@@ -310,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--body-fraction", type=float, default=TrainConfig.body_fraction,
                     help="share of UDF samples around the body surface (0.25 recommended)")
+    ap.add_argument("--probe-fraction", type=float, default=TrainConfig.probe_fraction,
+                    help="share of UDF samples around the other garments of the same body")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--garments-folder", type=Path, default=None,
                     help="train on your own garments (see train_data.load_garment_folder)")
@@ -317,12 +330,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.manual_seed(args.seed)
     cfg = TrainConfig(cluster=args.cluster, steps=args.steps, n_garments=args.n_garments,
-                      seed=args.seed, body_fraction=args.body_fraction)
+                      seed=args.seed, body_fraction=args.body_fraction,
+                      probe_fraction=args.probe_fraction)
     body = build_body_model()
     spec = get_spec(cfg.cluster)
-    sampling = SamplingConfig(body_fraction=cfg.body_fraction)
+    sampling = SamplingConfig(body_fraction=cfg.body_fraction, probe_fraction=cfg.probe_fraction)
     # The cache name holds every data parameter that varies (the legacy name for the default).
     body_tag = f"_body{cfg.body_fraction:g}" if cfg.body_fraction else ""
+    body_tag += f"_probe{cfg.probe_fraction:g}" if cfg.probe_fraction else ""
     data_path = args.out / f"train_data_{cfg.cluster}_{cfg.n_garments}_{cfg.seed}{body_tag}.npz"
     t0 = time.perf_counter()
     if args.garments_folder is not None:

@@ -52,6 +52,14 @@ class SamplingConfig:
     0.25 measured far better on upper (docs/garment_models.md)."""
     body_sigma: float = 0.015
     """Std of the offsets around the body surface, metres."""
+    probe_fraction: float = 0.0
+    """Fraction of points around the surfaces of *other* garments of the cluster on the same
+    body (``probe_sigma``), taken from the coarse share. A thin spurious sheet (long hair on a
+    short cut, a hem below the true one) fills a tiny share of the box, so uniform points
+    hardly see it; points where other garments of the cluster have surface do. 0 is the
+    recipe of weights trained before probes existed."""
+    probe_sigma: float = 0.004
+    """Std of the offsets around the probe surfaces, metres."""
 
 
 @dataclass
@@ -113,22 +121,29 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int,
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
-def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, body_points=None):
+def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, body_points=None,
+                probe_points=None):
     """Points (M, 3) and their clipped UDF (M,) in network units around one garment.
 
     body_points (P, 3): the body vertices of the cluster's region (``body_region_points``),
-    needed when ``cfg.body_fraction > 0``. With ``body_fraction = 0`` the draws (and so the
-    samples for a given rng) are exactly those of the original recipe."""
+    needed when ``cfg.body_fraction > 0``. probe_points (Q, 3): points on the surfaces of
+    other garments of the cluster (``probe_surface_points``), needed when
+    ``cfg.probe_fraction > 0``. With both fractions 0 the draws (and so the samples for a
+    given rng) are exactly those of the original recipe."""
     m = cfg.points_per_garment
     n_uni = int(m * cfg.uniform_fraction)
     n_fine = int(m * cfg.fine_fraction)
     n_body = int(m * cfg.body_fraction)
-    n_coarse = m - n_uni - n_fine - n_body
+    n_probe = int(m * cfg.probe_fraction)
+    n_coarse = m - n_uni - n_fine - n_body - n_probe
     if n_coarse < 0:
         raise ValueError(f"SamplingConfig fractions exceed 1: {cfg}")
     if n_body and body_points is None:
         raise ValueError("SamplingConfig.body_fraction > 0 needs body_points (the body "
                          "vertices of the cluster's region, body_region_points)")
+    if n_probe and (probe_points is None or len(probe_points) == 0):
+        raise ValueError("SamplingConfig.probe_fraction > 0 needs probe_points (points on "
+                         "other garments of the cluster, probe_surface_points)")
     surface = sample_surface(vertices, faces, n_fine + n_coarse, rng)
     sigma = np.r_[np.full(n_fine, cfg.fine_sigma), np.full(n_coarse, cfg.coarse_sigma)]
     parts = [rng.uniform(box_min, box_max, (n_uni, 3)),
@@ -137,6 +152,10 @@ def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, bod
         body_points = np.asarray(body_points)
         anchor = body_points[rng.integers(len(body_points), size=n_body)]
         parts.append(anchor + rng.normal(size=(n_body, 3)) * cfg.body_sigma)
+    if n_probe:
+        probe_points = np.asarray(probe_points)
+        anchor = probe_points[rng.integers(len(probe_points), size=n_probe)]
+        parts.append(anchor + rng.normal(size=(n_probe, 3)) * cfg.probe_sigma)
     pts = np.concatenate(parts).astype(np.float32)
     d = unsigned_distance(pts, vertices, faces) * UDF_UNITS_PER_METRE
     return pts, np.minimum(d, UDF_CUTOFF).astype(np.float32)
@@ -159,6 +178,17 @@ def body_region_points(body: BodyModel, spec: ClusterSpec, shape: torch.Tensor) 
     return verts[body.region_mask(spec.encode_region)].numpy()
 
 
+def probe_surface_points(meshes, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) points uniform by area on the union of ``meshes`` ((vertices, faces) pairs):
+    the probe surfaces of ``SamplingConfig.probe_fraction``."""
+    verts, faces, offset = [], [], 0
+    for v, f in meshes:
+        verts.append(np.asarray(v, np.float64))
+        faces.append(np.asarray(f) + offset)
+        offset += len(v)
+    return sample_surface(np.concatenate(verts), np.concatenate(faces), n, rng)
+
+
 def garment_vertices(garment, spec: ClusterSpec):
     """The surface a cluster model learns: shoes learn the left shoe only (mirrored later)."""
     if spec.name == "shoes":
@@ -179,30 +209,54 @@ def make_training_set(body: BodyModel, spec: ClusterSpec, n_garments: int, seed:
     params = []
     t0 = time.perf_counter()
     failures = []
+    group: list = []  # the garments of the current body: (garment, v, f)
+
+    def new_body():
+        shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
+        return (shape, *body_geometry(body, spec, shape))
+
+    def flush_group(shape, cverts, lo, hi):
+        # Sampled once the body's group is complete: each garment's probes are the others.
+        region = body_region_points(body, spec, shape) if cfg.body_fraction > 0 else None
+        for j, (g, v, f) in enumerate(group):
+            probes = None
+            if cfg.probe_fraction > 0:
+                others = [(ov, of) for k, (_, ov, of) in enumerate(group) if k != j]
+                probes = probe_surface_points(others or [(v, f)], 4096, rng)
+            pts, d = udf_samples(v, f, lo, hi, cfg, rng, region, probes)
+            for k, val in (("cluster_verts", cverts),
+                           ("occlusion", imager(g.covered_body_vertices)),
+                           ("points", pts), ("udf", d), ("shape", shape[0].numpy()),
+                           ("box_min", lo), ("box_max", hi)):
+                out[k].append(np.asarray(val, dtype=np.float32))
+            params.append({"kind": g.kind, **_plain(asdict(g.params))})
+        group.clear()
+
+    current = None  # (shape, cluster verts, box min, box max) of the current body
     for i in range(n_garments):
         if i % garments_per_shape == 0:
-            shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
-            cverts, lo, hi = body_geometry(body, spec, shape)
+            if group:
+                flush_group(*current)
+            current = new_body()
         while True:
             try:
-                g = sample_garment(body, shape, spec.name, rng)
+                g = sample_garment(body, current[0], spec.name, rng)
                 break
             except ValueError as exc:  # a generator corner case: new body, keep going
-                failures.append((shape[0].tolist(), str(exc)))
-                print(f"  {spec.name}: garment failed on shape {shape[0].tolist()}: {exc}")
-                shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
-                cverts, lo, hi = body_geometry(body, spec, shape)
-        v, f = garment_vertices(g, spec)
-        region = body_region_points(body, spec, shape) if cfg.body_fraction > 0 else None
-        pts, d = udf_samples(v, f, lo, hi, cfg, rng, region)
-        for k, val in (("cluster_verts", cverts), ("occlusion", imager(g.covered_body_vertices)),
-                       ("points", pts), ("udf", d), ("shape", shape[0].numpy()),
-                       ("box_min", lo), ("box_max", hi)):
-            out[k].append(np.asarray(val, dtype=np.float32))
-        params.append({"kind": g.kind, **_plain(asdict(g.params))})
+                shape = current[0][0].tolist()
+                failures.append((shape, str(exc)))
+                print(f"  {spec.name}: garment failed on shape {shape}: {exc}")
+                if group:  # the garments already made keep their own body
+                    flush_group(*current)
+                current = new_body()
+        group.append((g, *garment_vertices(g, spec)))
+        if cfg.probe_fraction == 0:  # no probes: sample at once, the original rng stream
+            flush_group(*current)
         if log_every and (i + 1) % log_every == 0:
             print(f"  {spec.name}: {i + 1}/{n_garments} garments "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    if group:
+        flush_group(*current)
     return GarmentSamples(**{k: np.stack(v) for k, v in out.items()}, params=params)
 
 

@@ -263,3 +263,22 @@ def test_shell_fraction_joins_nested_sheets_but_not_far_blobs():
     expected = (len(outer.faces) + len(inner.faces)) / len(f)
     assert shell_fraction(v, f, gap=0.01) == pytest.approx(expected)
     assert shell_fraction(v, f, gap=0.001) == pytest.approx(largest)
+
+
+def test_held_out_probes_keep_the_garment_and_probe_other_garments(anny_body):
+    """Probes leave the held-out garment (its body, its parameters, its mesh) as in a
+    probe-free run, and the probe points read the
+    distance to it from other garments' surfaces (not ~0, as on itself)."""
+    import numpy as np
+
+    from smplicit.clusters import get_spec
+    from smplicit.evaluate import held_out_garments
+    from smplicit.train_data import SamplingConfig
+
+    spec = get_spec("hair")
+    plain = held_out_garments(anny_body, spec, 1, 1000, SamplingConfig(points_per_garment=512))
+    cfg = SamplingConfig(points_per_garment=512, probe_fraction=0.25, probe_sigma=1e-4)
+    probed = held_out_garments(anny_body, spec, 1, 1000, cfg, probe_garments=2)
+    a, b = plain[0], probed[0]
+    assert a.params == b.params and np.array_equal(a.vertices, b.vertices)
+    assert np.mean(b.udf[-128:] > 0.005) > 0.5  # probe points lie off this garment

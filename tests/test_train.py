@@ -193,3 +193,52 @@ def test_body_samples_are_opt_in_and_lie_around_the_body(anny_body):
     assert np.mean(d[-250:] >= 0.1 - 1e-6) > 0.9  # far from the sheet: clipped at the cut-off
     with pytest.raises(ValueError, match="body_points"):
         udf_samples(v, f, lo, hi, with_body, np.random.default_rng(0))
+
+
+def test_probe_samples_lie_around_other_garments_with_the_true_distance(anny_body):
+    """probe_fraction > 0 puts that share of the points around the probe surfaces (other
+    garments of the cluster), each with its true distance to *this* garment: a sheet where a
+    longer garment would be reads the cut-off."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from smplicit.train_data import probe_surface_points
+
+    v = np.array([[-0.1, 0.0, 0.2], [0.1, 0.0, 0.2], [0.0, 0.2, 0.2]], np.float32)
+    f = np.array([[0, 1, 2]])
+    # The "other garment": the same sheet 5 cm lower, out of the cut-off's reach.
+    probe_mesh = (v - np.array([0.0, 0.25, 0.0], np.float32), f)
+    rng = np.random.default_rng(0)
+    probes = probe_surface_points([probe_mesh], 500, rng)
+    assert probes.shape == (500, 3)
+    assert np.all(np.abs(probes[:, 2] - 0.2) < 1e-6)  # on the probe sheet
+    lo, hi = np.array([-0.3, -0.4, 0.0]), np.array([0.3, 0.3, 0.4])
+    cfg = SamplingConfig(points_per_garment=1000, probe_fraction=0.3)
+    pts, d = udf_samples(v, f, lo, hi, cfg, np.random.default_rng(0), probe_points=probes)
+    near_probe = cKDTree(probes).query(pts[-300:])[0]
+    assert np.median(near_probe) < 3 * cfg.probe_sigma
+    assert np.all(d[-300:] >= 0.1 - 1e-6)  # the true distance to this sheet, clipped
+    with pytest.raises(ValueError, match="probe_points"):
+        udf_samples(v, f, lo, hi, cfg, np.random.default_rng(0))
+
+
+def test_training_set_probes_come_from_the_other_garment_of_each_body(anny_body):
+    """The garments of one body probe each other. With probes at sigma 0.1 mm a garment's
+    probe points read its distance to the *other* garment's surface (millimetres to
+    centimetres); a garment alone on its body falls back to probing itself (~0)."""
+    import numpy as np
+
+    spec = get_spec("hair")
+    cfg = SamplingConfig(points_per_garment=1024, probe_fraction=0.25, probe_sigma=1e-4)
+    pair = make_training_set(anny_body, spec, 2, seed=3, cfg=cfg, log_every=0,
+                             garments_per_shape=2)
+    alone = make_training_set(anny_body, spec, 2, seed=3, cfg=cfg, log_every=0,
+                              garments_per_shape=1)
+    assert np.array_equal(pair.shape[0], pair.shape[1])  # one body, two garments
+    assert not np.array_equal(alone.shape[0], alone.shape[1])
+    n_probe = 256
+    assert pair.params[0] != pair.params[1]
+    for i in range(2):
+        # Network units: 0.005 = 0.5 mm, beyond any 0.1 mm offset (~5 sigma).
+        assert np.mean(pair.udf[i, -n_probe:] > 0.005) > 0.5  # off this garment
+        assert np.all(alone.udf[i, -n_probe:] < 0.005)  # on itself
