@@ -71,10 +71,19 @@ def _significant_value(value: Any) -> Any:
 
 
 def significant_config(stage: Stage, cfg: Any) -> dict[str, Any]:
-    """The config fields of ``cfg`` that enter ``stage``'s cache key, as plain data."""
+    """The config fields of ``cfg`` that enter ``stage``'s cache key, as plain data.
+
+    A config whose fields name files (a label scheme, a palette) gives their content with a
+    ``cache_content()`` method; it enters the key as ``_content``, so that editing such a
+    file in place reruns the stage."""
     if stage.significant is not None:
-        return {name: _significant_value(getattr(cfg, name)) for name in stage.significant}
-    return _significant_value(cfg)
+        out = {name: _significant_value(getattr(cfg, name)) for name in stage.significant}
+    else:
+        out = _significant_value(cfg)
+    content = getattr(cfg, "cache_content", None)
+    if callable(content):
+        out = {**out, "_content": content()}
+    return out
 
 
 def stage_key(stage: Stage, cfg: Any, input_hashes: Mapping[str, str]) -> str:

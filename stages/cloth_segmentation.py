@@ -14,8 +14,8 @@ Outputs:
   ``present`` false, ``instance_map`` (0, 0), ``ids`` and ``areas`` empty.
 - debug ``labels_preview`` (png): the label map in colour.
 
-Known limit: the cache key holds the scheme's name, not its content; after editing a scheme
-file in place, rerun with ``--force``.
+The cache key holds the scheme's and the palette's content (``cache_content``), not only
+their names: editing a scheme file in place reruns this stage and what follows.
 """
 
 from __future__ import annotations
@@ -50,6 +50,18 @@ class ClothSegmentationConfig:
     """YAML palette of RGB colour-coded maps ({palette: {index: [r, g, b]}}); None: the scheme's."""
     min_region_area: int = DEFAULT_MIN_AREA
     """Regions of one garment class under this many pixels are dropped as noise; 0 keeps all."""
+
+    def cache_content(self) -> dict[str, Any]:
+        """What the scheme and palette files say, for the cache key (see
+        ``pipeline.cache.significant_config``); an unreadable file is left to ``run``'s error."""
+        try:
+            scheme = load_scheme(self.scheme)
+            palette = load_palette(self.palette) if self.palette is not None else None
+        except (LabelMapError, OSError) as exc:
+            return {"unreadable": str(exc)}
+        return {"labels": scheme.labels, "maps_to": scheme.maps_to,
+                "occluders": scheme.occluders, "palette": scheme.palette if palette is None
+                else palette}
 
 
 def _check_size(array: np.ndarray, what: str, height: int, width: int) -> None:

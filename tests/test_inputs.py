@@ -585,3 +585,22 @@ def test_input_stages_run_over_discovered_items(tmp_path):
     assert (tmp_path / "out/b/cloth_segmentation/debug/labels_preview.png").is_file()
     bodies = read_artifact(tmp_path / "out/b/body_input/body_predictions.json", "json")
     assert bodies["image"] == "b.jpg" and len(bodies["people"]) == 1
+
+
+def test_editing_a_label_scheme_in_place_changes_the_cache_key(tmp_path):
+    """The cloth_segmentation key holds the scheme's content, not only its path."""
+    from pipeline.cache import stage_key
+    from smplicit.formats.label_maps import SCHEME_DIR
+    from stages.cloth_segmentation import STAGE, ClothSegmentationConfig
+
+    path = tmp_path / "mine.yaml"
+    text = (SCHEME_DIR / "cihp.yaml").read_text()
+    path.write_text(text)
+    cfg = ClothSegmentationConfig(scheme=str(path))
+    hashes = {name: "h" for name in STAGE.inputs}
+    before = stage_key(STAGE, cfg, hashes)
+    assert stage_key(STAGE, cfg, hashes) == before
+    assert "  hair:  [hat, sunglasses, scarf, glove]" in text
+    path.write_text(text.replace("  hair:  [hat, sunglasses, scarf, glove]",
+                                 "  hair:  [hat, sunglasses, scarf]"))
+    assert stage_key(STAGE, cfg, hashes) != before
