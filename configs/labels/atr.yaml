@@ -29,9 +29,9 @@ labels:
 # As in cihp.yaml; plus the belt (over the waist of tops, pants and skirts) and the bag
 # (carried in front of the torso and hips).
 occluders:
-  upper: [hair, scarf, belt, bag, left-arm, right-arm]
-  coat:  [hair, scarf, belt, bag, left-arm, right-arm]
-  pants: [upper, skirt, shoes, belt, bag, left-arm, right-arm]
-  skirt: [upper, belt, bag, left-arm, right-arm]
-  hair:  [hat, sunglasses, scarf, left-arm, right-arm]
+  upper: [hair, scarf, belt, bag]
+  coat:  [hair, scarf, belt, bag]
+  pants: [upper, skirt, shoes, belt, bag]
+  skirt: [upper, belt, bag]
+  hair:  [hat, sunglasses, scarf]
   shoes: [pants, skirt]

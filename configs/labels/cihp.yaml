@@ -44,13 +44,17 @@ labels:
 # - upper and coat over pants and skirt (untucked tops, long coats hide the waistband).
 # - pants and skirt over shoes (trouser hems, long skirts); shoes over pants too (boots over
 #   tucked-in trousers).
-# - arms (bare hands are labelled arm) and gloves over everything held in front of the body;
-#   a scarf over the upper garments and the hair; hat and sunglasses over the hair.
-# Torso-skin, face and legs are never listed: where they show, the garment is not there.
+# - gloves over everything held in front of the body; a scarf over the upper garments and
+#   the hair; hat and sunglasses over the hair.
+# Skin (arms, torso, face, legs) is never listed: where it shows, the garment is not there.
+# An arm held in front of the body hides what is behind it, but the fit drops every sample
+# point behind a body surface (its depth test), so an arm pixel only says "no garment in
+# front of this arm": listing arms made every bare arm unknown to the upper garment, and
+# the fitted sleeves ran to the wrists (demo_0103).
 occluders:
-  upper: [coat, hair, scarf, glove, left-arm, right-arm]
-  coat:  [hair, scarf, glove, left-arm, right-arm]
-  pants: [upper, coat, skirt, shoes, glove, left-arm, right-arm]
-  skirt: [upper, coat, glove, left-arm, right-arm]
-  hair:  [hat, sunglasses, scarf, glove, left-arm, right-arm]
+  upper: [coat, hair, scarf, glove]
+  coat:  [hair, scarf, glove]
+  pants: [upper, coat, skirt, shoes, glove]
+  skirt: [upper, coat, glove]
+  hair:  [hat, sunglasses, scarf, glove]
   shoes: [pants, skirt]
