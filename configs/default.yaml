@@ -77,7 +77,9 @@ fit_garments:
     positive_rays: 350        # rays through pixels of the garment (random subset)
     negative_rays: 250        # rays through negative pixels near the person
     samples_per_ray: 16       # stratified points per ray, in a depth band around the body
-    boundary_band_px: 10      # half of the negative rays come from within this distance of the garment
+    boundary_band_px: 10      # band_fraction of the negative rays come from within this distance of the garment
+    band_fraction: 0.5        # share of negative rays in that band around the garment's outline
+    person_fraction: 0.0      # share through the person's own other pixels (skin past a sleeve, a shirt inside an open jacket)
     depth_margin: 0.005       # metres behind a body surface at which a point counts as hidden
     min_pixels: 30            # garments with fewer pixels on the person are not fitted
     init_from_prototypes: true  # start from the cluster's best prototype (a coat: the open jacket)

@@ -63,7 +63,15 @@ class FitConfig:
     samples_per_ray: int = 16
     """Stratified points per ray."""
     boundary_band_px: int = 10
-    """Half of the negative rays come from pixels within this distance of the garment."""
+    """``band_fraction`` of the negative rays come from pixels within this distance of the
+    garment."""
+    band_fraction: float = 0.5
+    """Share of the negative rays in the band around the garment's outline."""
+    person_fraction: float = 0.0
+    """Share of the negative rays through the person's own pixels of other classes
+    (``GarmentTarget.person_negative``: the skin below a short sleeve, the T-shirt between
+    the sides of an open jacket): where the garment is surely absent yet a wrong code puts
+    it. The rest of the negative rays go anywhere near the person."""
     depth_margin: float = 0.005
     """A point counts as hidden when it is this far (metres) behind a body's surface."""
     min_pixels: int = 30
@@ -79,13 +87,16 @@ class FitConfig:
 class GarmentTarget:
     """What the image says about one garment of one person.
 
-    positive, negative: (H, W) bool; pixels in neither are unknown.
+    positive, negative: (H, W) bool; pixels in neither are unknown. person_negative
+    (H, W) bool or None: the negative pixels that belong to the person (other classes, skin),
+    sampled apart with ``FitConfig.person_fraction``.
     """
 
     garment_class: str
     cluster: str
     positive: np.ndarray
     negative: np.ndarray
+    person_negative: np.ndarray | None = None
 
 
 @dataclass
@@ -217,21 +228,27 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     pad = 25
     box = np.zeros_like(target.negative)
     box[max(ys.min() - pad, 0):ys.max() + pad, max(xs.min() - pad, 0):xs.max() + pad] = True
-    # Half of the negative rays from a band around the garment's outline, where the
-    # silhouette is decided; the other half anywhere near the person.
+    # Negative rays: a share from a band around the garment's outline, where the silhouette
+    # is decided; a share through the person's own other pixels (where a wrong sleeve or a
+    # closed jacket shows); the rest anywhere near the person.
     from scipy.ndimage import binary_dilation
 
     band = binary_dilation(target.positive, iterations=cfg.boundary_band_px) & target.negative
+    own = (np.zeros_like(band) if target.person_negative is None or cfg.person_fraction <= 0
+           else target.person_negative & target.negative & ~band)
     pick = rng.permutation(len(pos_r))[: cfg.positive_rays]
     pos_r, pos_c = pos_r[pick], pos_c[pick]
-    picked = []
-    for region, n in ((band, cfg.negative_rays // 2), (target.negative & box & ~band,
-                                                        cfg.negative_rays - cfg.negative_rays // 2)):
+    n_band = round(cfg.negative_rays * cfg.band_fraction)
+    n_own = min(round(cfg.negative_rays * cfg.person_fraction), int(own.sum()))
+    groups = ((band, n_band), (own, n_own),
+              (target.negative & box & ~band & ~own, cfg.negative_rays - n_band - n_own))
+    neg_r, neg_c = [], []
+    for region, n in groups:
         rr, cc = np.nonzero(region)
-        sel = rng.permutation(len(rr))[:n]
-        picked.append((rr[sel], cc[sel]))
-    neg_r = np.r_[picked[0][0], picked[1][0]]
-    neg_c = np.r_[picked[0][1], picked[1][1]]
+        sel = rng.permutation(len(rr))[:max(n, 0)]
+        neg_r.append(rr[sel])
+        neg_c.append(cc[sel])
+    neg_r, neg_c = np.concatenate(neg_r), np.concatenate(neg_c)
     rows, cols = np.r_[pos_r, neg_r], np.r_[pos_c, neg_c]
     n_rays, S = len(rows), cfg.samples_per_ray
     ref = _reference_depth(depth, body_visible)[rows, cols]

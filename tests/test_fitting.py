@@ -58,3 +58,37 @@ def test_fit_recovers_a_known_upper_garment(anny_body):
     # the rays see). Issue 5's bar is 0.9; this guards against regressions below 0.85.
     assert iou(after, garment) >= 0.85, (iou(before, garment), iou(after, garment))
     assert iou(after, garment) > iou(before, garment)
+
+
+def test_person_fraction_sends_negative_rays_through_the_persons_other_pixels(anny_body):
+    """``FitConfig.person_fraction`` of the negative rays go through
+    ``GarmentTarget.person_negative`` (here the visible skin: where a wrong sleeve would be);
+    without it they fall there only as often as the skin's share of the negative pixels."""
+    from smplicit.fitting import build_problem
+
+    model = SMPLicit(anny_body)
+    shape = anny_body.default_shape(1)
+    pose = torch.zeros(1, 24, 3)
+    camera = Camera.look_at((0.0, 0.0, 2.6), (0.0, 0.0, 0.0), fov_y_deg=50, width=160,
+                            height=160)
+    garment, body_visible, depth, posed = silhouettes(
+        model, shape, pose, [model.prototype("t-shirt")], camera)
+    skin = body_visible & ~garment
+    target = GarmentTarget("upper", "upper", positive=garment, negative=~garment,
+                           person_negative=skin)
+
+    def rays_on_skin(fraction: float) -> tuple[int, int]:
+        cfg = FitConfig(negative_rays=200, person_fraction=fraction)
+        problem = build_problem(model, shape, posed, target, camera, depth, body_visible,
+                                cfg, np.random.default_rng(0))
+        neg = ~problem.is_positive.numpy()
+        ray = problem.pixel.numpy()[neg]
+        _, first = np.unique(ray, return_index=True)
+        col, row = np.floor(problem.uv[neg][first]).astype(int).T
+        return int(skin[row, col].sum()), len(first)
+
+    on_skin, n_rays = rays_on_skin(0.4)
+    off_skin_default, _ = rays_on_skin(0.0)
+    # Rays whose points are all hidden by the body are dropped, hence the slack.
+    assert on_skin >= 0.35 * n_rays, (on_skin, n_rays)
+    assert on_skin > off_skin_default + 30, (on_skin, off_skin_default)
