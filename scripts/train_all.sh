@@ -1,10 +1,16 @@
 #!/usr/bin/env bash
-# Train and export the shipped weights of every garment cluster, one after the other.
-# Usage: bash scripts/train_all.sh [STEPS]   (writes runs/<cluster>/ and smplicit/weights/)
+# Train and export the shipped weights of every garment cluster, one after the other, with
+# the recipe each shipped file was trained with (its train_config says the same).
+# Usage: bash scripts/train_all.sh   (writes runs/<cluster>/ and smplicit/weights/)
+# Times on 2 CPU cores: docs/garment_models.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-STEPS=${1:-700}
-for c in upper pants skirt hair shoes; do
-  python -m smplicit.train --cluster "$c" --out "runs/$c" --steps "$STEPS" \
-    --export "smplicit/weights/$c.pt"
-done
+train() {  # cluster steps garments body-fraction probe-fraction
+  python -m smplicit.train --cluster "$1" --out "runs/$1" --steps "$2" --n-garments "$3" \
+    --body-fraction "$4" --probe-fraction "$5" --export "smplicit/weights/$1.pt"
+}
+train upper 2500 640 0.15 0.15
+train pants 1000 320 0.25 0
+train skirt 2000 480 0.15 0.15
+train hair  2000 640 0.15 0.15
+train shoes 2500 480 0.25 0

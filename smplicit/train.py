@@ -52,15 +52,17 @@ class TrainConfig:
     """Garment cluster: upper, pants, skirt, hair or shoes."""
     n_garments: int = 320
     """Procedural training garments."""
-    body_fraction: float = 0.25
+    body_fraction: float = 0.15
     """Fraction of training points drawn around the body surface, where a garment may be
     absent (``SamplingConfig.body_fraction``). Without them the decoder puts surface on every
     arm whatever the code (measured: upper held-out Chamfer 40.9 mm at 0, 8.2 mm at 0.25).
-    The shipped upper, hair and shoes weights use 0.25; pants and skirt were trained with 0."""
-    probe_fraction: float = 0.0
+    The shipped hair, skirt and upper weights use 0.15 (with probes), pants and shoes 0.25
+    without probes (scripts/train_all.sh gives each cluster's recipe)."""
+    probe_fraction: float = 0.15
     """Fraction of training points around the other garments of the same body
     (``SamplingConfig.probe_fraction``): where a garment of the cluster could have surface
-    but this one has none (a short cut under long hair, a hem above a longer one)."""
+    but this one has none (a short cut under long hair, a hem above a longer one). Measured
+    on hair, 700 steps: held-out Chamfer 35.2 mm without, 5.96 mm with 0.15."""
     steps: int = 700
     """Optimisation steps."""
     batch_garments: int = 12

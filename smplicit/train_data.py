@@ -266,18 +266,22 @@ def _plain(d: dict) -> dict:
 
 
 def samples_from_meshes(body: BodyModel, spec: ClusterSpec, meshes, seed: int = 0,
-                        cfg: SamplingConfig = SamplingConfig()) -> GarmentSamples:
+                        cfg: SamplingConfig = SamplingConfig(),
+                        probe_garments: int = 3) -> GarmentSamples:
     """Training samples of user garments: ``meshes`` is a list of
     (vertices (V,3), faces (F,3), shape (S,), covered_body_vertices or None), each mesh in
     the cluster's canonical pose on the body of that shape. Without covered vertices, U is
-    computed from the body vertices within 3 cm of the garment."""
+    computed from the body vertices within 3 cm of the garment. With
+    ``cfg.probe_fraction > 0`` each garment's probes are up to ``probe_garments`` other
+    garments of the list (all lie in the same canonical frame; a single garment probes
+    itself)."""
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(seed)
     imager = OcclusionImager(body, spec)
     out = {k: [] for k in ("cluster_verts", "occlusion", "points", "udf", "shape",
                            "box_min", "box_max")}
-    for v, f, shape, covered in meshes:
+    for i, (v, f, shape, covered) in enumerate(meshes):
         shape_t = torch.as_tensor(np.asarray(shape, dtype=np.float32))[None]
         cverts, lo, hi = body_geometry(body, spec, shape_t)
         if covered is None:
@@ -286,8 +290,14 @@ def samples_from_meshes(body: BodyModel, spec: ClusterSpec, meshes, seed: int = 
             d, _ = cKDTree(np.asarray(v)).query(bv, k=1)
             covered = np.flatnonzero(d < 0.03)
         region = body_region_points(body, spec, shape_t) if cfg.body_fraction > 0 else None
+        probes = None
+        if cfg.probe_fraction > 0:
+            others = [j for j in range(len(meshes)) if j != i]
+            pick = rng.permutation(others)[:probe_garments] if others else [i]
+            probes = probe_surface_points([(meshes[j][0], meshes[j][1]) for j in pick], 4096,
+                                          rng)
         pts, d = udf_samples(np.asarray(v, np.float32), np.asarray(f), np.minimum(lo, v.min(0)),
-                             np.maximum(hi, v.max(0)), cfg, rng, region)
+                             np.maximum(hi, v.max(0)), cfg, rng, region, probes)
         for k, val in (("cluster_verts", cverts), ("occlusion", imager(covered)), ("points", pts),
                        ("udf", d), ("shape", shape_t[0].numpy()), ("box_min", lo),
                        ("box_max", hi)):

@@ -242,3 +242,38 @@ def test_training_set_probes_come_from_the_other_garment_of_each_body(anny_body)
         # Network units: 0.005 = 0.5 mm, beyond any 0.1 mm offset (~5 sigma).
         assert np.mean(pair.udf[i, -n_probe:] > 0.005) > 0.5  # off this garment
         assert np.all(alone.udf[i, -n_probe:] < 0.005)  # on itself
+
+
+def test_user_garment_folder_is_read_and_sampled_with_probes(anny_body, tmp_path):
+    """The documented folder format (NAME.obj + NAME.json with the body shape) trains like
+    the procedural set; a missing JSON or shape is an error naming the file."""
+    import json
+
+    import numpy as np
+    import trimesh
+
+    from smplicit.synth.garments import sample_garment
+    from smplicit.train_data import load_garment_folder, samples_from_meshes
+
+    spec = get_spec("upper")
+    shape = anny_body.default_shape(1)
+    for i in range(2):
+        g = sample_garment(anny_body, shape, "upper", i)
+        trimesh.Trimesh(g.vertices, g.faces, process=False).export(tmp_path / f"g{i}.obj")
+        (tmp_path / f"g{i}.json").write_text(json.dumps({"shape": shape[0].tolist()}))
+    meshes = load_garment_folder(tmp_path)
+    assert len(meshes) == 2 and meshes[0][3] is None
+    cfg = SamplingConfig(points_per_garment=1024, body_fraction=0.1, probe_fraction=0.25,
+                         probe_sigma=1e-4)
+    data = samples_from_meshes(anny_body, spec, meshes, seed=0, cfg=cfg)
+    assert data.points.shape == (2, 1024, 3) and data.occlusion.shape[0] == 2
+    assert data.occlusion.sum() > 0  # U from the body vertices near each mesh
+    assert np.all((data.udf >= 0) & (data.udf <= 0.1 + 1e-6))
+    # Each garment's probe points lie on the other garment: off this one for the most part.
+    assert np.mean(data.udf[:, -256:] > 0.005) > 0.3
+    (tmp_path / "g1.json").unlink()
+    with pytest.raises(FileNotFoundError, match="g1.obj"):
+        load_garment_folder(tmp_path)
+    (tmp_path / "g1.json").write_text("{}")
+    with pytest.raises(ValueError, match="g1.json: missing 'shape'"):
+        load_garment_folder(tmp_path)
