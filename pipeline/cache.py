@@ -62,28 +62,29 @@ def _insignificant(cfg: Any) -> frozenset[str]:
     return NOT_SIGNIFICANT | frozenset(getattr(type(cfg), "NOT_SIGNIFICANT", ()))
 
 
+def _with_content(cfg: Any, out: dict[str, Any]) -> dict[str, Any]:
+    content = getattr(cfg, "cache_content", None)
+    return {**out, "_content": content()} if callable(content) else out
+
+
 def _significant_value(value: Any) -> Any:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         skip = _insignificant(value)
-        return {f.name: _significant_value(getattr(value, f.name))
-                for f in dataclasses.fields(value) if f.name not in skip}
+        return _with_content(value, {f.name: _significant_value(getattr(value, f.name))
+                                     for f in dataclasses.fields(value) if f.name not in skip})
     return to_dict(value)
 
 
 def significant_config(stage: Stage, cfg: Any) -> dict[str, Any]:
     """The config fields of ``cfg`` that enter ``stage``'s cache key, as plain data.
 
-    A config whose fields name files (a label scheme, a palette) gives their content with a
-    ``cache_content()`` method; it enters the key as ``_content``, so that editing such a
-    file in place reruns the stage."""
+    A config (or a config inside it) whose fields name files (a label scheme, garment
+    weights) gives what they hold with a ``cache_content()`` method; it enters the key as
+    ``_content``, so that replacing such a file in place reruns the stage."""
     if stage.significant is not None:
-        out = {name: _significant_value(getattr(cfg, name)) for name in stage.significant}
-    else:
-        out = _significant_value(cfg)
-    content = getattr(cfg, "cache_content", None)
-    if callable(content):
-        out = {**out, "_content": content()}
-    return out
+        return _with_content(cfg, {name: _significant_value(getattr(cfg, name))
+                                   for name in stage.significant})
+    return _significant_value(cfg)
 
 
 def stage_key(stage: Stage, cfg: Any, input_hashes: Mapping[str, str]) -> str:

@@ -162,13 +162,15 @@ def held_out_garments(body: BodyModel, spec: ClusterSpec, n: int, seed: int,
         if sampling.probe_fraction > 0:
             probe_rng = np.random.default_rng([seed + i, 1])
             others = []
-            while len(others) < probe_garments:
+            for _ in range(probe_garments * max_tries):  # corner cases: draw another
+                if len(others) == probe_garments:
+                    break
                 try:
                     others.append(garment_vertices(sample_garment(body, shape, spec.name,
                                                                   probe_rng), spec))
                 except ValueError:
                     continue
-            probes = probe_surface_points(others, 4096, probe_rng)
+            probes = probe_surface_points(others or [(v, f)], 4096, probe_rng)
         pts, d = udf_samples(v, f, lo, hi, sampling, rng, body_points=body_pts,
                              probe_points=probes)
         out.append(HeldOutGarment(seed + i, garment.kind, _plain(asdict(garment.params)), shape,

@@ -106,6 +106,38 @@ class GarmentModelConfig:
         if self.model not in ("open", "official"):
             raise ValueError(f"garments.model must be 'open' or 'official', got {self.model!r}")
 
+    def folders(self) -> tuple[Path, Path]:
+        """(weights folder, official cluster-files folder) this config names, resolved."""
+        weights = Path(self.weights_dir).expanduser().resolve() if self.weights_dir else WEIGHTS_DIR
+        clusters = (Path(self.clusters_dir).expanduser().resolve() if self.clusters_dir
+                    else weights.parent / "clusters")
+        return weights, clusters
+
+    def cache_content(self) -> dict[str, str]:
+        """Content hash of every weights file (and official cluster file) this config can
+        load, for the pipeline's cache keys: retrained weights under the same folder rerun
+        fitting and meshing."""
+        weights, clusters = self.folders()
+        files = [*sorted(weights.glob("*.pt")), *sorted(weights.glob("*.pth"))]
+        if self.model == "official":
+            files += sorted(clusters.glob("*.npy"))
+        return {f"{f.parent.name}/{f.name}": _file_sha256(f) for f in files if f.is_file()}
+
+
+_SHA_CACHE: dict[tuple[str, int, int], str] = {}
+
+
+def _file_sha256(path: Path) -> str:
+    """sha256 of a file, remembered per (path, size, mtime) within the process (the cache
+    keys of every item ask again)."""
+    from pipeline.artifacts import sha256_file
+
+    st = path.stat()
+    key = (str(path), st.st_size, st.st_mtime_ns)
+    if key not in _SHA_CACHE:
+        _SHA_CACHE[key] = sha256_file(path)
+    return _SHA_CACHE[key]
+
 
 def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int = 2,
                        max_step: float = 0.006) -> np.ndarray:
@@ -139,8 +171,7 @@ def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int =
 
 def build_garment_model(body: BodyModel, cfg: GarmentModelConfig) -> SMPLicit:
     """The ``SMPLicit`` model a config names, on ``body``."""
-    folder = Path(cfg.weights_dir).expanduser().resolve() if cfg.weights_dir else None
-    clusters = Path(cfg.clusters_dir).expanduser().resolve() if cfg.clusters_dir else None
+    folder, clusters = cfg.folders()
     return SMPLicit(body, folder, official=cfg.model == "official", clusters_dir=clusters)
 
 

@@ -488,3 +488,24 @@ def test_nested_config_coercion_and_significant_fields():
     assert stage_key(stage, cfg, hashes) != \
            stage_key(stage, dataclasses.replace(cfg, size=(9, 9)), hashes)
     assert stage_key(stage, cfg, hashes) != stage_key(stage, cfg, {"note": "1" * 64})
+
+
+def test_replacing_garment_weights_in_place_reruns_fitting_and_meshing(tmp_path):
+    """fit_garments' and mesh_layers' keys hold the content of the weights they load."""
+    from pipeline.cache import stage_key
+    from smplicit.model import GarmentModelConfig
+    from stages.fit_garments import STAGE as FIT
+    from stages.fit_garments import FitGarmentsConfig
+    from stages.mesh_layers import STAGE as MESH
+    from stages.mesh_layers import MeshLayersConfig
+
+    (tmp_path / "upper.pt").write_bytes(b"first weights")
+    garments = GarmentModelConfig(weights_dir=str(tmp_path))
+    for stage, cfg in ((FIT, FitGarmentsConfig(garments=garments)),
+                       (MESH, MeshLayersConfig(garments=garments))):
+        hashes = {name: "h" for name in stage.inputs}
+        before = stage_key(stage, cfg, hashes)
+        assert stage_key(stage, cfg, hashes) == before
+        (tmp_path / "upper.pt").write_bytes(b"retrained weights")
+        assert stage_key(stage, cfg, hashes) != before, stage.name
+        (tmp_path / "upper.pt").write_bytes(b"first weights")
