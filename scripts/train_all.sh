@@ -9,7 +9,7 @@ train() {  # cluster steps garments body-fraction probe-fraction
   python -m smplicit.train --cluster "$1" --out "runs/$1" --steps "$2" --n-garments "$3" \
     --body-fraction "$4" --probe-fraction "$5" --export "smplicit/weights/$1.pt"
 }
-train upper 2500 640 0.15 0.15
+train upper 4000 960 0.15 0.15
 train pants 1000 320 0.25 0
 train skirt 2000 480 0.15 0.15
 train hair  2000 640 0.15 0.15
