@@ -48,8 +48,8 @@ class SamplingConfig:
     body_fraction: float = 0.0
     """Fraction of points around the body surface of the cluster's region (``body_sigma``),
     taken from the coarse share: where a garment may be absent (a sleeveless top's arms) they
-    are the only samples saying "no surface here". 0 is the recipe of the shipped weights;
-    0.25 measured far better on upper (docs/garment_models.md)."""
+    are the only samples saying "no surface here". 0 is the original recipe; the shipped
+    weights use 0.15 or 0.25 (``TrainConfig.body_fraction``, docs/garment_models.md)."""
     body_sigma: float = 0.015
     """Std of the offsets around the body surface, metres."""
     probe_fraction: float = 0.0
@@ -57,7 +57,8 @@ class SamplingConfig:
     body (``probe_sigma``), taken from the coarse share. A thin spurious sheet (long hair on a
     short cut, a hem below the true one) fills a tiny share of the box, so uniform points
     hardly see it; points where other garments of the cluster have surface do. 0 is the
-    recipe of weights trained before probes existed."""
+    original recipe; the shipped hair, skirt and upper weights use 0.15
+    (``TrainConfig.probe_fraction``)."""
     probe_sigma: float = 0.004
     """Std of the offsets around the probe surfaces, metres."""
 
