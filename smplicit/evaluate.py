@@ -46,6 +46,7 @@ from smplicit.model import ClusterWeights, GarmentCode, SMPLicit
 from smplicit.network import UDF_UNITS_PER_METRE
 from smplicit.train import ClusterModel, fit_codes
 from smplicit.train_data import (
+    PROBE_POOL,
     SHAPE_HI,
     SHAPE_LO,
     SamplingConfig,
@@ -170,7 +171,7 @@ def held_out_garments(body: BodyModel, spec: ClusterSpec, n: int, seed: int,
                                                                   probe_rng), spec))
                 except ValueError:
                     continue
-            probes = probe_surface_points(others or [(v, f)], 4096, probe_rng)
+            probes = probe_surface_points(others or [(v, f)], PROBE_POOL, probe_rng)
         pts, d = udf_samples(v, f, lo, hi, sampling, rng, body_points=body_pts,
                              probe_points=probes)
         out.append(HeldOutGarment(seed + i, garment.kind, _plain(asdict(garment.params)), shape,

@@ -32,6 +32,7 @@ from smplicit.clusters import get_spec
 from smplicit.cut_encoder import CutEncoder, OcclusionImager
 from smplicit.network import GarmentDecoder
 from smplicit.train_data import (
+    PROBE_POOL,
     GarmentSamples,
     SamplingConfig,
     body_geometry,
@@ -280,7 +281,7 @@ def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0,
         probes = None
         if sampling.probe_fraction > 0:  # the other prototypes of the cluster are the probes
             others = [m for k, m in enumerate(meshes) if k != j] or [(v, f)]
-            probes = probe_surface_points(others, 4096, rng)
+            probes = probe_surface_points(others, PROBE_POOL, rng)
         samples.append(udf_samples(v, f, lo, hi, sampling, rng, region, probes))
     n = len(names)
     # All prototypes of the cluster are fitted in one batch.

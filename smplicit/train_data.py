@@ -179,6 +179,11 @@ def body_region_points(body: BodyModel, spec: ClusterSpec, shape: torch.Tensor) 
     return verts[body.region_mask(spec.encode_region)].numpy()
 
 
+PROBE_POOL = 4096
+"""Points drawn on a garment's probe surfaces; its probe share of the UDF samples picks
+from them (``udf_samples``)."""
+
+
 def probe_surface_points(meshes, n: int, rng: np.random.Generator) -> np.ndarray:
     """(n, 3) points uniform by area on the union of ``meshes`` ((vertices, faces) pairs):
     the probe surfaces of ``SamplingConfig.probe_fraction``."""
@@ -223,7 +228,7 @@ def make_training_set(body: BodyModel, spec: ClusterSpec, n_garments: int, seed:
             probes = None
             if cfg.probe_fraction > 0:
                 others = [(ov, of) for k, (_, ov, of) in enumerate(group) if k != j]
-                probes = probe_surface_points(others or [(v, f)], 4096, rng)
+                probes = probe_surface_points(others or [(v, f)], PROBE_POOL, rng)
             pts, d = udf_samples(v, f, lo, hi, cfg, rng, region, probes)
             for k, val in (("cluster_verts", cverts),
                            ("occlusion", imager(g.covered_body_vertices)),
@@ -295,8 +300,8 @@ def samples_from_meshes(body: BodyModel, spec: ClusterSpec, meshes, seed: int = 
         if cfg.probe_fraction > 0:
             others = [j for j in range(len(meshes)) if j != i]
             pick = rng.permutation(others)[:probe_garments] if others else [i]
-            probes = probe_surface_points([(meshes[j][0], meshes[j][1]) for j in pick], 4096,
-                                          rng)
+            probes = probe_surface_points([(meshes[j][0], meshes[j][1]) for j in pick],
+                                          PROBE_POOL, rng)
         pts, d = udf_samples(np.asarray(v, np.float32), np.asarray(f), np.minimum(lo, v.min(0)),
                              np.maximum(hi, v.max(0)), cfg, rng, region, probes)
         for k, val in (("cluster_verts", cverts), ("occlusion", imager(covered)), ("points", pts),

@@ -81,7 +81,7 @@ def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,
         unknown = others | unowned_labelled | masks.occluded[k]
         negative = ((mine & ~masks.masks[k]) | masks.background) & ~unknown
         targets.append(GarmentTarget(cls, GARMENT_MODELS.get(cls, cls), positive, negative,
-                                     person_negative=mine & ~masks.masks[k] & negative))
+                                     person_negative=mine & negative))
     return targets
 
 
