@@ -82,7 +82,11 @@ fit_garments:
     person_fraction: 0.0      # share through the person's own other pixels (skin past a sleeve, a shirt inside an open jacket)
     depth_margin: 0.005       # metres behind a body surface at which a point counts as hidden
     min_pixels: 30            # garments with fewer pixels on the person are not fitted
-    init_from_prototypes: true  # start from the cluster's best prototype (a coat: the open jacket)
+    init_from_prototypes: true  # score the cluster's prototypes as starts too (a coat always starts from the open jacket)
+    search_codes: 128         # codes drawn from the latent statistics, scored with the mean and the prototypes as starts
+    search_ray_fraction: 0.3  # share of the rays the search ranks those codes on (forward only)
+    race_starts: 4            # the best-ranked starts run Adam side by side ...
+    race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     seed: 0                   # seed of the sample points
 
 mesh_layers:

@@ -10,10 +10,17 @@ points; pixels of other people and of classes that may lie over the garment (a c
 T-shirt) contribute nothing; plus lambda |z|^2. The default ``silhouette`` objective hinges the
 same per-ray minima at the level that is meshed (see ``_loss`` for why).
 
+Starts: Adam from a single start only refines the cut it starts from (from a T-shirt it
+never reaches a crop top: the hinges give no gradient towards a cut far away), so each
+garment first ranks the mean, the prototypes and ``search_codes`` draws from the latent
+statistics on a share of its rays, the best ``race_starts`` run Adam side by side for
+``race_iterations``, and the best of those goes on alone.
+
 The canonical points never move while z changes, so everything of the decoder that does not
 depend on z (fc0_query, fc1_query and fc0's point columns) is computed once per garment; each
-iteration runs only fc0's bias, fc1..fc4 over the points. Per-pixel minima are one
-``scatter_reduce`` (no loop over pixels).
+iteration runs only fc0's bias, fc1..fc4 over the points, without gradient, and once more
+with gradient at each ray's nearest point (the only one a minimum's gradient reaches).
+Per-pixel minima are one ``scatter_reduce`` (no loop over pixels).
 
 Shoes: the model describes the left shoe; points of the right foot (x < 0 in the canonical
 frame) are evaluated at their mirror image, which is how the right shoe is meshed too.
@@ -77,8 +84,20 @@ class FitConfig:
     min_pixels: int = 30
     """Garments with fewer pixels of their class on the person are not fitted."""
     init_from_prototypes: bool = True
-    """Start each garment from its cluster's best prototype (by initial loss); a coat always
-    starts from the open jacket."""
+    """Score the cluster's prototypes as starting codes too; a coat always starts from the
+    open jacket."""
+    search_codes: int = 128
+    """Codes drawn from the cluster's latent statistics and scored with the mean and the
+    prototypes before Adam starts from the best of all (not for coats, shoes (no z_cut),
+    nor weights without statistics). Adam from one start only refines: from a T-shirt it never finds a
+    crop top, and the per-ray hinges give no gradient towards a cut far away."""
+    search_ray_fraction: float = 0.3
+    """Share of each garment's rays the search screens its codes on (forward only)."""
+    race_starts: int = 4
+    """The best-ranked starts run Adam side by side (one batch); a start's initial score
+    predicts its final loss badly, so a short race decides."""
+    race_iterations: int = 10
+    """Iterations of the race; then each garment goes on from its best start alone."""
     seed: int = 0
     """Seed of the sample points."""
 
@@ -140,10 +159,12 @@ def _point_features(net, cluster_verts: torch.Tensor, points: torch.Tensor) -> t
 
 
 def _trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor) -> torch.Tensor:
-    """UDF (B, N) in network units from precomputed point features (N, 312); grads to z."""
+    """UDF (B, N) in network units from precomputed point features, (N, 312) shared by the
+    B codes or (B, N, 312) one set per code; grads to z."""
     f = FoldedDecoder.from_network(net, cluster_verts.expand(z_style.shape[0], -1, -1),
                                    z_cut, z_style)
-    h = torch.relu(features[None] + f.biases[2][:, None, :])
+    h = torch.relu((features if features.dim() == 3 else features[None])
+                   + f.biases[2][:, None, :])
     for w_t, b in zip(f.weights_t[3:], f.biases[3:]):
         h = torch.relu(h @ w_t + b[:, None, :])
     return h @ f.out_weight + f.out_bias
@@ -161,30 +182,64 @@ def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
     field whose floor on the surface is ~2 mm, Eq. 2's |C| term instead rewards fattening the
     field everywhere (measured: the true code scored worse than a wrong, longer garment).
     """
-    pos = problem.is_positive
+    B, n_rays = u.shape[0], int(problem.pixel.max()) + 1
+    mins = torch.full((B, n_rays), float("inf")).scatter_reduce(
+        1, problem.pixel.expand(B, -1), u.abs(), reduce="amin", include_self=True)
+    ray_pos = _ray_is_positive(problem, n_rays)
+    seen = torch.isfinite(mins[0])  # rays with a point; the same for every code
+    if cfg.objective != "paper":
+        return _hinges(mins[:, seen], ray_pos[seen], problem, cfg)
+    terms = u.new_zeros(B)
+    if (seen & ray_pos).any():
+        terms = terms + mins[:, seen & ray_pos].mean(1)
+    neg = ~problem.is_positive
+    if neg.any():
+        terms = terms + cfg.negative_weight * (u[:, neg] - UDF_CUTOFF).abs().mean(1)
+    return terms
+
+
+def _ray_is_positive(problem: _Problem, n_rays: int) -> torch.Tensor:
+    ray_pos = torch.zeros(n_rays, dtype=torch.bool)
+    ray_pos[problem.pixel[problem.is_positive]] = True
+    return ray_pos
+
+
+def _hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: _Problem,
+            cfg: FitConfig) -> torch.Tensor:
+    """The silhouette objective (see ``_loss``) from per-ray minima: mins (B, R) of |C|,
+    ray_pos (R,) bool -> (B,)."""
     iso = problem.iso_mm / 1000 * UDF_UNITS_PER_METRE
+    terms = mins.new_zeros(mins.shape[0])
+    if ray_pos.any():
+        terms = terms + torch.relu(mins[:, ray_pos] - 0.7 * iso).mean(1)
+    if (~ray_pos).any():
+        terms = terms + cfg.negative_weight * torch.relu(1.3 * iso - mins[:, ~ray_pos]).mean(1)
+    return terms
+
+
+def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig) -> torch.Tensor:
+    """``_loss`` of B codes (B,), with gradients to z. For the silhouette objective only each
+    ray's nearest point carries a gradient (that of its minimum), so all points are evaluated
+    without gradient, and only the nearest point of every ray again with it: the same value
+    and gradient at about a third of the cost."""
+    if cfg.objective == "paper":
+        return _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, problem.features),
+                     problem, cfg)
+    B, N = z_style.shape[0], len(problem.pixel)
     n_rays = int(problem.pixel.max()) + 1
-    losses = []
-    for row in u:
-        mins = torch.full((n_rays,), float("inf")).scatter_reduce(
-            0, problem.pixel, row.abs(), reduce="amin", include_self=True)
-        ray_pos = torch.zeros(n_rays, dtype=torch.bool)
-        ray_pos[problem.pixel[pos]] = True
-        seen = torch.isfinite(mins)
-        terms = row.new_zeros(())
-        if cfg.objective == "paper":
-            if (seen & ray_pos).any():
-                terms = terms + mins[seen & ray_pos].mean()
-            if (~pos).any():
-                terms = terms + cfg.negative_weight * (row[~pos] - UDF_CUTOFF).abs().mean()
-        else:
-            if (seen & ray_pos).any():
-                terms = terms + torch.relu(mins[seen & ray_pos] - 0.7 * iso).mean()
-            if (seen & ~ray_pos).any():
-                terms = terms + cfg.negative_weight * torch.relu(
-                    1.3 * iso - mins[seen & ~ray_pos]).mean()
-        losses.append(terms)
-    return torch.stack(losses)
+    pixel = problem.pixel.expand(B, -1)
+    with torch.no_grad():
+        u = _trunk(net, problem.cluster_verts, z_cut, z_style, problem.features).abs()
+        mins = torch.full((B, n_rays), float("inf")).scatter_reduce(
+            1, pixel, u, reduce="amin", include_self=True)
+        point = torch.arange(N).expand(B, -1)
+        nearest = torch.where(u == mins.gather(1, pixel), point, N)
+        nearest = torch.full((B, n_rays), N).scatter_reduce(1, pixel, nearest, reduce="amin",
+                                                            include_self=True)
+        seen = torch.isfinite(mins[0])
+    u_near = _trunk(net, problem.cluster_verts, z_cut, z_style,
+                    problem.features[nearest[:, seen]])
+    return _hinges(u_near.abs(), _ray_is_positive(problem, n_rays)[seen], problem, cfg)
 
 
 def pixel_rays(camera: Camera, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -290,14 +345,74 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     )
 
 
-def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig) -> list[GarmentCode]:
+def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
+                seed: int) -> list[GarmentCode]:
+    """Starting codes of one garment: the open jacket for a coat; otherwise the mean, the
+    prototypes and ``cfg.search_codes`` draws from the latent statistics (seeded)."""
     weights = model.cluster(target.cluster)
     if target.garment_class == "coat" and "open-jacket" in weights.prototypes:
         return [model.prototype("open-jacket")]
     cands = [model.mean_code(target.cluster)]
     if cfg.init_from_prototypes:
         cands += [model.prototype(n) for n in weights.prototypes]
+    # The search is over cuts (lengths, sleeves): a cluster without z_cut (shoes: 4 style
+    # numbers) keeps the mean and its prototypes, and its fit stays cheap.
+    if cfg.search_codes > 0 and "z_cut_std" in weights.latents:
+        gen = torch.Generator().manual_seed(seed)
+        for i in range(cfg.search_codes):
+            code = model.sample(target.cluster, generator=gen)
+            cands.append(GarmentCode(code.cluster, code.z_cut, code.z_style, f"search{i}"))
     return cands
+
+
+def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
+    """The problem restricted to a random share of its rays (all of a kept ray's points)."""
+    n_rays = int(problem.pixel.max()) + 1
+    if fraction >= 1.0 or n_rays < 20:
+        return problem
+    gen = torch.Generator().manual_seed(seed)
+    keep_ray = torch.rand(n_rays, generator=gen) < fraction
+    keep = keep_ray[problem.pixel]
+    if not (keep & problem.is_positive).any():
+        return problem
+    # Renumber the kept rays densely: _loss sizes its per-ray minima by the largest index.
+    new_index = torch.cumsum(keep_ray.long(), 0) - 1
+    return _Problem(problem.target, problem.canon_points[keep], new_index[problem.pixel[keep]],
+                    problem.is_positive[keep], problem.features[keep], problem.cluster_verts,
+                    problem.uv[keep.numpy()], problem.iso_mm)
+
+
+def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
+            chunk: int = 8) -> torch.Tensor:
+    """Data term of each candidate code on ``problem`` (len(cands),), forward only."""
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(cands), chunk):
+            part = cands[i:i + chunk]
+            zs = torch.stack([c.z_style for c in part])
+            zc = None if part[0].z_cut is None else torch.stack([c.z_cut for c in part])
+            out.append(_loss(_trunk(net, problem.cluster_verts, zc, zs, problem.features),
+                             problem, cfg))
+    return torch.cat(out)
+
+
+def _best_starts(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
+                 seed: int) -> tuple[list[int], float]:
+    """Indices of the ``cfg.race_starts`` best starting codes, best first, and the best's
+    data term on all the rays. More candidates than that are ranked on a share of the rays
+    (``cfg.search_ray_fraction``): the race that follows decides among the best anyway."""
+    scored = problem if len(cands) <= cfg.race_starts else _subset(
+        problem, cfg.search_ray_fraction, seed)
+    ranked = _losses(net, scored, cands, cfg).argsort()[:max(cfg.race_starts, 1)]
+    starts = [int(i) for i in ranked]
+    return starts, float(_losses(net, problem, [cands[starts[0]]], cfg)[0])
+
+
+def _stack(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
+    z_style = torch.stack([c.z_style for c in codes]).clone().requires_grad_(True)
+    z_cut = (None if codes[0].z_cut is None
+             else torch.stack([c.z_cut for c in codes]).clone().requires_grad_(True))
+    return z_cut, z_style
 
 
 def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
@@ -317,41 +432,50 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
     problems = [build_problem(model, shape, posed, t, camera, depth, body_visible, cfg, rng)
                 for t in targets]
     fits, state = [], []
-    for problem in problems:
+    for g, problem in enumerate(problems):
         if problem is None:
             continue
         net = model.cluster(problem.target.cluster).decoder
         for p in net.parameters():
             p.requires_grad_(False)
-        cands = _candidates(model, problem.target, cfg)
-        with torch.no_grad():
-            zs = torch.stack([c.z_style for c in cands])
-            zc = None if cands[0].z_cut is None else torch.stack([c.z_cut for c in cands])
-            init_losses = _loss(_trunk(net, problem.cluster_verts, zc, zs, problem.features),
-                                problem, cfg)
-        best = int(init_losses.argmin())
-        z_style = zs[best].clone()[None].requires_grad_(True)
-        z_cut = None if zc is None else zc[best].clone()[None].requires_grad_(True)
-        state.append((problem, net, z_cut, z_style, cands[best].name, float(init_losses[best])))
-    params = [t for s in state for t in (s[2], s[3]) if t is not None]
-    curves = [[] for _ in state]
-    if params:
-        opt = torch.optim.Adam(params, lr=cfg.lr)
+        cands = _candidates(model, problem.target, cfg, seed=cfg.seed * 1000 + g)
+        starts, init_loss = _best_starts(net, problem, cands, cfg, seed=cfg.seed * 1000 + g)
+        z_cut, z_style = _stack([cands[i] for i in starts])
+        state.append([problem, net, z_cut, z_style, [cands[i].name for i in starts], init_loss])
+    curves: list[list[float]] = [[] for _ in state]
+
+    def params() -> list[torch.Tensor]:
+        return [t for s in state for t in (s[2], s[3]) if t is not None]
+
+    last: list[np.ndarray] = []  # each garment's data term per start, latest iteration
+    if state:
+        opt = torch.optim.Adam(params(), lr=cfg.lr)
         decay = (cfg.final_lr / cfg.lr) ** (1.0 / max(cfg.iterations - 1, 1))
         for it in range(cfg.iterations):
-            for g in opt.param_groups:
-                g["lr"] = cfg.lr * decay**it
-            total = 0.0
+            if it == cfg.race_iterations and any(s[3].shape[0] > 1 for s in state):
+                # The race is over: each garment goes on from its best start alone.
+                for k, s in enumerate(state):
+                    b = int(np.argmin(last[k])) if last else 0  # race_iterations 0
+                    s[2] = None if s[2] is None else s[2][b:b + 1].detach().requires_grad_(True)
+                    s[3] = s[3][b:b + 1].detach().requires_grad_(True)
+                    s[4] = s[4][b:b + 1]
+                opt = torch.optim.Adam(params(), lr=cfg.lr)
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr * decay**it
+            total, last = 0.0, []
             for k, (problem, net, z_cut, z_style, _, _) in enumerate(state):
-                u = _trunk(net, problem.cluster_verts, z_cut, z_style, problem.features)
-                data = _loss(u, problem, cfg)[0]
-                reg = (z_style**2).sum() + ((z_cut**2).sum() if z_cut is not None else 0.0)
-                total = total + data + cfg.lambda_z * reg
-                curves[k].append(data.item())
+                data = _data_term(net, problem, z_cut, z_style, cfg)  # (B,) one per start
+                reg = (z_style**2).sum(1) + ((z_cut**2).sum(1) if z_cut is not None else 0.0)
+                total = total + (data + cfg.lambda_z * reg).sum()
+                last.append(data.detach().numpy())
+                curves[k].append(float(data.detach().min()))
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()
-    for k, (problem, net, z_cut, z_style, init_name, init_loss) in enumerate(state):
+    for k, (problem, net, z_cut, z_style, names, init_loss) in enumerate(state):
+        b = int(np.argmin(last[k])) if cfg.iterations else 0  # a race that never ended
+        z_cut = None if z_cut is None else z_cut[b:b + 1]
+        z_style, init_name = z_style[b:b + 1], names[b]
         for p in net.parameters():
             p.requires_grad_(True)
         fits.append(GarmentFit(

@@ -92,3 +92,61 @@ def test_person_fraction_sends_negative_rays_through_the_persons_other_pixels(an
     # Rays whose points are all hidden by the body are dropped, hence the slack.
     assert on_skin >= 0.35 * n_rays, (on_skin, n_rays)
     assert on_skin > off_skin_default + 30, (on_skin, off_skin_default)
+
+
+def _upper_case(model, anny_body, truth):
+    shape = anny_body.default_shape(1)
+    pose = torch.zeros(1, 24, 3)
+    pose[0, 16, 2], pose[0, 17, 2] = -0.5, 0.5
+    camera = Camera.look_at((0.0, 0.0, 2.6), (0.0, 0.0, 0.0), fov_y_deg=50, width=160,
+                            height=160)
+    garment, body_visible, depth, posed = silhouettes(model, shape, pose, [truth], camera)
+    target = GarmentTarget("upper", "upper", positive=garment, negative=~garment)
+    return shape, pose, camera, garment, body_visible, depth, posed, target
+
+
+def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
+    """A crop top ("top"): Adam from the mean code stays near a longer cut; ranking sampled
+    codes first and racing the best few reaches it."""
+    model = SMPLicit(anny_body)
+    shape, pose, camera, garment, visible, depth, posed, target = _upper_case(
+        model, anny_body, model.prototype("top"))
+    ious = {}
+    for name, cfg in (("mean only", FitConfig(search_codes=0, init_from_prototypes=False,
+                                              race_starts=1)),
+                      ("search", FitConfig(init_from_prototypes=False))):
+        fit = fit_person(model, shape, posed, [target], camera, depth, visible, cfg)[0][0]
+        code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
+        ious[name] = iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
+        if name == "search":
+            assert fit.init.startswith("search"), fit.init  # a drawn code won the race
+    # Measured: 0.84 from the mean alone, 0.92 with the search.
+    assert ious["search"] >= 0.9 and ious["search"] > ious["mean only"] + 0.04, ious
+
+
+def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
+    """``_data_term`` evaluates with gradient only each ray's nearest point; value and
+    gradient must equal those of the loss over every point."""
+    from smplicit.fitting import _data_term, _loss, _stack, _trunk, build_problem
+
+    model = SMPLicit(anny_body)
+    shape, _, camera, _, visible, depth, posed, target = _upper_case(
+        model, anny_body, model.prototype("t-shirt"))
+    cfg = FitConfig()
+    problem = build_problem(model, shape, posed, target, camera, depth, visible, cfg,
+                            np.random.default_rng(0))
+    net = model.cluster("upper").decoder
+    gen = torch.Generator().manual_seed(3)
+    codes = [model.sample("upper", generator=gen) for _ in range(3)]
+    fast_cut, fast_style = _stack(codes)
+    fast = _data_term(net, problem, fast_cut, fast_style, cfg)
+    fast.sum().backward()
+    full_cut, full_style = _stack(codes)
+    full = _loss(_trunk(net, problem.cluster_verts, full_cut, full_style, problem.features),
+                 problem, cfg)
+    full.sum().backward()
+    assert float(full.min()) > 0  # the codes differ from the truth: there is a gradient
+    torch.testing.assert_close(fast, full, rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(fast_style.grad, full_style.grad, rtol=1e-4, atol=1e-8)
+    torch.testing.assert_close(fast_cut.grad, full_cut.grad, rtol=1e-4, atol=1e-8)
+    assert float(full_style.grad.abs().max()) > 0
