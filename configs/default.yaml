@@ -84,6 +84,7 @@ fit_garments:
     min_pixels: 30            # garments with fewer pixels on the person are not fitted
     init_from_prototypes: true  # score the cluster's prototypes as starts too (a coat always starts from the open jacket)
     search_codes: 128         # codes drawn from the latent statistics, scored with the mean and the prototypes as starts
+    search_clusters: [upper, pants, skirt]  # clusters searched (hair: its hidden length behind the back is not seen; shoes: no z_cut)
     search_ray_fraction: 0.3  # share of the rays the search ranks those codes on (forward only)
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone

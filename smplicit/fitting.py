@@ -88,14 +88,18 @@ class FitConfig:
     open jacket."""
     search_codes: int = 128
     """Codes drawn from the cluster's latent statistics and scored with the mean and the
-    prototypes before Adam starts from the best of all (not for coats, shoes (no z_cut),
-    nor weights without statistics). Adam from one start only refines: from a T-shirt it never finds a
+    prototypes before Adam starts from the best of all (clusters in ``search_clusters``; not
+    for coats, nor weights without statistics). Adam from one start only refines: from a T-shirt it never finds a
     crop top, and the per-ray hinges give no gradient towards a cut far away."""
+    search_clusters: tuple[str, ...] = ("upper", "pants", "skirt")
+    """Clusters whose starts are searched. Not hair: from the front its length behind the
+    back is hidden, and a search picks any length that matches the front (measured on the
+    fresh exact-body set: hair 3D 20 -> 30 mm); nor shoes (no z_cut; 0.96 IoU already)."""
     search_ray_fraction: float = 0.3
     """Share of each garment's rays the search screens its codes on (forward only)."""
     race_starts: int = 4
-    """The best-ranked starts run Adam side by side (one batch); a start's initial score
-    predicts its final loss badly, so a short race decides."""
+    """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
+    on); a start's initial score predicts its final loss badly, so a short race decides."""
     race_iterations: int = 10
     """Iterations of the race; then each garment goes on from its best start alone."""
     seed: int = 0
@@ -346,23 +350,24 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
 
 
 def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
-                seed: int) -> list[GarmentCode]:
+                seed: int) -> tuple[list[GarmentCode], bool]:
     """Starting codes of one garment: the open jacket for a coat; otherwise the mean, the
-    prototypes and ``cfg.search_codes`` draws from the latent statistics (seeded)."""
+    prototypes and, for ``cfg.search_clusters``, ``cfg.search_codes`` draws from the latent
+    statistics (seeded). Also whether draws were added (only then do starts race)."""
     weights = model.cluster(target.cluster)
     if target.garment_class == "coat" and "open-jacket" in weights.prototypes:
-        return [model.prototype("open-jacket")]
+        return [model.prototype("open-jacket")], False
     cands = [model.mean_code(target.cluster)]
     if cfg.init_from_prototypes:
         cands += [model.prototype(n) for n in weights.prototypes]
-    # The search is over cuts (lengths, sleeves): a cluster without z_cut (shoes: 4 style
-    # numbers) keeps the mean and its prototypes, and its fit stays cheap.
-    if cfg.search_codes > 0 and "z_cut_std" in weights.latents:
+    if (cfg.search_codes > 0 and target.cluster in cfg.search_clusters
+            and "z_style_std" in weights.latents):
         gen = torch.Generator().manual_seed(seed)
         for i in range(cfg.search_codes):
             code = model.sample(target.cluster, generator=gen)
             cands.append(GarmentCode(code.cluster, code.z_cut, code.z_style, f"search{i}"))
-    return cands
+        return cands, True
+    return cands, False
 
 
 def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
@@ -397,12 +402,15 @@ def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
 
 
 def _best_starts(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
-                 seed: int) -> tuple[list[int], float]:
-    """Indices of the ``cfg.race_starts`` best starting codes, best first, and the best's
-    data term on all the rays. More candidates than that are ranked on a share of the rays
-    (``cfg.search_ray_fraction``): the race that follows decides among the best anyway."""
-    scored = problem if len(cands) <= cfg.race_starts else _subset(
-        problem, cfg.search_ray_fraction, seed)
+                 searched: bool, seed: int) -> tuple[list[int], float]:
+    """Indices of the starting codes, best first, and the best's data term on all the rays.
+    Without a search: the one best candidate on all the rays. With one: the
+    ``cfg.race_starts`` best on a share of the rays (``cfg.search_ray_fraction``); the race
+    that follows decides among them."""
+    if not searched:
+        losses = _losses(net, problem, cands, cfg)
+        return [int(losses.argmin())], float(losses.min())
+    scored = _subset(problem, cfg.search_ray_fraction, seed)
     ranked = _losses(net, scored, cands, cfg).argsort()[:max(cfg.race_starts, 1)]
     starts = [int(i) for i in ranked]
     return starts, float(_losses(net, problem, [cands[starts[0]]], cfg)[0])
@@ -438,10 +446,15 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         net = model.cluster(problem.target.cluster).decoder
         for p in net.parameters():
             p.requires_grad_(False)
-        cands = _candidates(model, problem.target, cfg, seed=cfg.seed * 1000 + g)
-        starts, init_loss = _best_starts(net, problem, cands, cfg, seed=cfg.seed * 1000 + g)
+        cands, searched = _candidates(model, problem.target, cfg, seed=cfg.seed * 1000 + g)
+        starts, init_loss = _best_starts(net, problem, cands, cfg, searched,
+                                         seed=cfg.seed * 1000 + g)
         z_cut, z_style = _stack([cands[i] for i in starts])
-        state.append([problem, net, z_cut, z_style, [cands[i].name for i in starts], init_loss])
+        # The race runs on the rays the search ranked with: it only has to tell starts apart.
+        race = (problem if len(starts) == 1
+                else _subset(problem, cfg.search_ray_fraction, seed=cfg.seed * 1000 + g))
+        state.append([problem, net, z_cut, z_style, [cands[i].name for i in starts], init_loss,
+                      race])
     curves: list[list[float]] = [[] for _ in state]
 
     def params() -> list[torch.Tensor]:
@@ -463,8 +476,9 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             for group in opt.param_groups:
                 group["lr"] = cfg.lr * decay**it
             total, last = 0.0, []
-            for k, (problem, net, z_cut, z_style, _, _) in enumerate(state):
-                data = _data_term(net, problem, z_cut, z_style, cfg)  # (B,) one per start
+            for k, (problem, net, z_cut, z_style, _, _, race) in enumerate(state):
+                on = race if z_style.shape[0] > 1 else problem
+                data = _data_term(net, on, z_cut, z_style, cfg)  # (B,) one per start
                 reg = (z_style**2).sum(1) + ((z_cut**2).sum(1) if z_cut is not None else 0.0)
                 total = total + (data + cfg.lambda_z * reg).sum()
                 last.append(data.detach().numpy())
@@ -472,7 +486,7 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()
-    for k, (problem, net, z_cut, z_style, names, init_loss) in enumerate(state):
+    for k, (problem, net, z_cut, z_style, names, init_loss, _) in enumerate(state):
         b = int(np.argmin(last[k])) if cfg.iterations else 0  # a race that never ended
         z_cut = None if z_cut is None else z_cut[b:b + 1]
         z_style, init_name = z_style[b:b + 1], names[b]
