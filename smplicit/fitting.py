@@ -457,24 +457,29 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
                       race])
     curves: list[list[float]] = [[] for _ in state]
 
-    def params() -> list[torch.Tensor]:
-        return [t for s in state for t in (s[2], s[3]) if t is not None]
+    def adam(s: list) -> torch.optim.Adam:
+        return torch.optim.Adam([t for t in (s[2], s[3]) if t is not None], lr=cfg.lr)
 
+    # One Adam per garment (Adam is per element, so this equals one over all codes): ending a
+    # race restarts only the optimiser of the garment that raced.
+    opts = [adam(s) for s in state]
     last: list[np.ndarray] = []  # each garment's data term per start, latest iteration
     if state:
-        opt = torch.optim.Adam(params(), lr=cfg.lr)
         decay = (cfg.final_lr / cfg.lr) ** (1.0 / max(cfg.iterations - 1, 1))
         for it in range(cfg.iterations):
-            if it == cfg.race_iterations and any(s[3].shape[0] > 1 for s in state):
+            if it == cfg.race_iterations:
                 # The race is over: each garment goes on from its best start alone.
                 for k, s in enumerate(state):
+                    if s[3].shape[0] == 1:
+                        continue
                     b = int(np.argmin(last[k])) if last else 0  # race_iterations 0
                     s[2] = None if s[2] is None else s[2][b:b + 1].detach().requires_grad_(True)
                     s[3] = s[3][b:b + 1].detach().requires_grad_(True)
                     s[4] = s[4][b:b + 1]
-                opt = torch.optim.Adam(params(), lr=cfg.lr)
-            for group in opt.param_groups:
-                group["lr"] = cfg.lr * decay**it
+                    opts[k] = adam(s)
+            for opt in opts:
+                for group in opt.param_groups:
+                    group["lr"] = cfg.lr * decay**it
             total, last = 0.0, []
             for k, (problem, net, z_cut, z_style, _, _, race) in enumerate(state):
                 on = race if z_style.shape[0] > 1 else problem
@@ -483,9 +488,11 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
                 total = total + (data + cfg.lambda_z * reg).sum()
                 last.append(data.detach().numpy())
                 curves[k].append(float(data.detach().min()))
-            opt.zero_grad(set_to_none=True)
+            for opt in opts:
+                opt.zero_grad(set_to_none=True)
             total.backward()
-            opt.step()
+            for opt in opts:
+                opt.step()
     for k, (problem, net, z_cut, z_style, names, init_loss, _) in enumerate(state):
         b = int(np.argmin(last[k])) if cfg.iterations else 0  # a race that never ended
         z_cut = None if z_cut is None else z_cut[b:b + 1]
