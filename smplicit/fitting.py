@@ -87,10 +87,10 @@ class FitConfig:
     """Score the cluster's prototypes as starting codes too; a coat always starts from the
     open jacket."""
     search_codes: int = 128
-    """Codes drawn from the cluster's latent statistics and scored with the mean and the
-    prototypes before Adam starts from the best of all (clusters in ``search_clusters``; not
-    for coats, nor weights without statistics). Adam from one start only refines: from a T-shirt it never finds a
-    crop top, and the per-ray hinges give no gradient towards a cut far away."""
+    """Codes drawn from the cluster's latent statistics, ranked with the mean and the
+    prototypes as starting codes (clusters in ``search_clusters``; not for coats, nor for
+    weights without statistics). Adam from one start only refines: from a T-shirt it never
+    finds a crop top, and the per-ray hinges give no gradient towards a cut far away."""
     search_clusters: tuple[str, ...] = ("upper", "pants", "skirt")
     """Clusters whose starts are searched. Not hair: from the front its length behind the
     back is hidden, and a search picks any length that matches the front (measured on the
