@@ -225,7 +225,8 @@ def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig) -> torch.
     """``_loss`` of B codes (B,), with gradients to z. For the silhouette objective only each
     ray's nearest point carries a gradient (that of its minimum), so all points are evaluated
     without gradient, and only the nearest point of every ray again with it: the same value
-    and gradient at about a third of the cost."""
+    and gradient in two thirds of the time (measured: 0.13 vs 0.19 s a step, 3 codes, 9600
+    points)."""
     if cfg.objective == "paper":
         return _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, problem.features),
                      problem, cfg)
