@@ -402,19 +402,41 @@ def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
     return torch.cat(out)
 
 
-def _best_starts(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
-                 searched: bool, seed: int) -> tuple[list[int], float]:
+def _best_starts(net, problem: _Problem, ranking: _Problem | None,
+                 cands: list[GarmentCode], cfg: FitConfig) -> tuple[list[int], float]:
     """Indices of the starting codes, best first, and the best's data term on all the rays.
-    Without a search: the one best candidate on all the rays. With one: the
-    ``cfg.race_starts`` best on a share of the rays (``cfg.search_ray_fraction``); the race
-    that follows decides among them."""
-    if not searched:
+    Without a search (``ranking`` None): the one best candidate on all the rays. With one:
+    the ``cfg.race_starts`` best on the ``ranking`` share of the rays; the race that follows
+    (on the same rays) decides among them."""
+    if ranking is None:
         losses = _losses(net, problem, cands, cfg)
         return [int(losses.argmin())], float(losses.min())
-    scored = _subset(problem, cfg.search_ray_fraction, seed)
-    ranked = _losses(net, scored, cands, cfg).argsort()[:max(cfg.race_starts, 1)]
+    ranked = _losses(net, ranking, cands, cfg).argsort()[:max(cfg.race_starts, 1)]
     starts = [int(i) for i in ranked]
     return starts, float(_losses(net, problem, [cands[starts[0]]], cfg)[0])
+
+
+@dataclass
+class _GarmentState:
+    """One garment during the fit: its codes (B starts while racing, then 1)."""
+
+    problem: _Problem
+    net: torch.nn.Module
+    z_cut: torch.Tensor | None  # (B, n_z_cut)
+    z_style: torch.Tensor  # (B, n_z_style)
+    names: list[str]  # (B,) where each start came from
+    init_loss: float
+    race: _Problem  # the rays the starts race on (the problem itself without a race)
+
+    def params(self) -> list[torch.Tensor]:
+        return [t for t in (self.z_cut, self.z_style) if t is not None]
+
+    def keep(self, b: int) -> None:
+        """End the race: go on from start ``b`` alone."""
+        self.z_cut = (None if self.z_cut is None
+                      else self.z_cut[b:b + 1].detach().requires_grad_(True))
+        self.z_style = self.z_style[b:b + 1].detach().requires_grad_(True)
+        self.names = self.names[b:b + 1]
 
 
 def _stack(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
@@ -448,44 +470,36 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         for p in net.parameters():
             p.requires_grad_(False)
         cands, searched = _candidates(model, problem.target, cfg, seed=cfg.seed * 1000 + g)
-        starts, init_loss = _best_starts(net, problem, cands, cfg, searched,
-                                         seed=cfg.seed * 1000 + g)
+        # A search ranks its codes, and the best race, on one share of the rays: the race
+        # only has to tell starts apart.
+        ranking = (_subset(problem, cfg.search_ray_fraction, seed=cfg.seed * 1000 + g)
+                   if searched else None)
+        starts, init_loss = _best_starts(net, problem, ranking, cands, cfg)
         z_cut, z_style = _stack([cands[i] for i in starts])
-        # The race runs on the rays the search ranked with: it only has to tell starts apart.
-        race = (problem if len(starts) == 1
-                else _subset(problem, cfg.search_ray_fraction, seed=cfg.seed * 1000 + g))
-        state.append([problem, net, z_cut, z_style, [cands[i].name for i in starts], init_loss,
-                      race])
+        state.append(_GarmentState(problem, net, z_cut, z_style, [cands[i].name for i in starts],
+                                   init_loss, problem if len(starts) == 1 else ranking))
     curves: list[list[float]] = [[] for _ in state]
-
-    def adam(s: list) -> torch.optim.Adam:
-        return torch.optim.Adam([t for t in (s[2], s[3]) if t is not None], lr=cfg.lr)
-
     # One Adam per garment (Adam is per element, so this equals one over all codes): ending a
     # race restarts only the optimiser of the garment that raced.
-    opts = [adam(s) for s in state]
+    opts = [torch.optim.Adam(s.params(), lr=cfg.lr) for s in state]
     last: list[np.ndarray] = []  # each garment's data term per start, latest iteration
     if state:
         decay = (cfg.final_lr / cfg.lr) ** (1.0 / max(cfg.iterations - 1, 1))
         for it in range(cfg.iterations):
-            if it == cfg.race_iterations:
-                # The race is over: each garment goes on from its best start alone.
+            if it == cfg.race_iterations:  # the race is over
                 for k, s in enumerate(state):
-                    if s[3].shape[0] == 1:
-                        continue
-                    b = int(np.argmin(last[k])) if last else 0  # race_iterations 0
-                    s[2] = None if s[2] is None else s[2][b:b + 1].detach().requires_grad_(True)
-                    s[3] = s[3][b:b + 1].detach().requires_grad_(True)
-                    s[4] = s[4][b:b + 1]
-                    opts[k] = adam(s)
+                    if s.z_style.shape[0] > 1:
+                        s.keep(int(np.argmin(last[k])) if last else 0)  # last: [] at it 0
+                        opts[k] = torch.optim.Adam(s.params(), lr=cfg.lr)
             for opt in opts:
                 for group in opt.param_groups:
                     group["lr"] = cfg.lr * decay**it
             total, last = 0.0, []
-            for k, (problem, net, z_cut, z_style, _, _, race) in enumerate(state):
-                on = race if z_style.shape[0] > 1 else problem
-                data = _data_term(net, on, z_cut, z_style, cfg)  # (B,) one per start
-                reg = (z_style**2).sum(1) + ((z_cut**2).sum(1) if z_cut is not None else 0.0)
+            for k, s in enumerate(state):
+                on = s.race if s.z_style.shape[0] > 1 else s.problem
+                data = _data_term(s.net, on, s.z_cut, s.z_style, cfg)  # (B,) one per start
+                reg = (s.z_style**2).sum(1) + ((s.z_cut**2).sum(1) if s.z_cut is not None
+                                               else 0.0)
                 total = total + (data + cfg.lambda_z * reg).sum()
                 last.append(data.detach().numpy())
                 curves[k].append(float(data.detach().min()))
@@ -494,21 +508,20 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             total.backward()
             for opt in opts:
                 opt.step()
-    for k, (problem, net, z_cut, z_style, names, init_loss, _) in enumerate(state):
+    for k, s in enumerate(state):
         b = int(np.argmin(last[k])) if cfg.iterations else 0  # a race that never ended
-        z_cut = None if z_cut is None else z_cut[b:b + 1]
-        z_style, init_name = z_style[b:b + 1], names[b]
-        for p in net.parameters():
+        for p in s.net.parameters():
             p.requires_grad_(True)
         fits.append(GarmentFit(
-            garment_class=problem.target.garment_class, cluster=problem.target.cluster,
-            z_cut=None if z_cut is None else z_cut[0].detach().tolist(),
-            z_style=z_style[0].detach().tolist(),
-            loss=curves[k][-1] if curves[k] else init_loss, initial_loss=init_loss,
-            init=init_name, iterations=cfg.iterations, num_points=len(problem.pixel),
-            num_positive_pixels=int(problem.target.positive.sum()),
+            garment_class=s.problem.target.garment_class, cluster=s.problem.target.cluster,
+            z_cut=None if s.z_cut is None else s.z_cut[b].detach().tolist(),
+            z_style=s.z_style[b].detach().tolist(),
+            loss=curves[k][-1] if curves[k] else s.init_loss, initial_loss=s.init_loss,
+            init=s.names[b], iterations=cfg.iterations, num_points=len(s.problem.pixel),
+            num_positive_pixels=int(s.problem.target.positive.sum()),
         ))
-    debug = {"curves": {s[0].target.garment_class: c for s, c in zip(state, curves)},
-             "points": {s[0].target.garment_class: (s[0].uv, s[0].is_positive.numpy())
+    debug = {"curves": {s.problem.target.garment_class: c for s, c in zip(state, curves)},
+             "points": {s.problem.target.garment_class: (s.problem.uv,
+                                                          s.problem.is_positive.numpy())
                         for s in state}}
     return fits, debug
