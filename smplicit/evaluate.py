@@ -9,8 +9,9 @@ What is measured, per cluster:
     ``SMPLicit.mesh_canonical`` and compared with the true mesh (``metrics.chamfer_mm``):
     mean bidirectional surface distance and both one-sided means, in mm;
 (b) validity of random garments: z drawn by ``SMPLicit.sample`` must mesh to a non-empty
-    surface whose largest connected component holds >= 90 % of the faces (measured on the
-    raw marching-cubes mesh, before the small-component filter of ``mesh_canonical``);
+    surface whose largest connected component holds >= 90 % of the faces, measured on the
+    raw marching-cubes mesh and on the mesh ``mesh_canonical`` delivers (small components
+    and the second sheet of a closed shell dropped);
 (c) latent directions: the mean code moved along each of the first z_cut PCA directions by
     -2..2 std; at each step the covered fraction of the body's arm and leg vertices
     (within ``cover_radius`` of the garment mesh, canonical pose) and the garment's lowest
@@ -40,11 +41,11 @@ import torch
 
 from smplicit.body import BodyModel
 from smplicit.clusters import CLUSTERS, ClusterSpec, get_spec
-from smplicit.meshing import drop_small_components
+from smplicit.meshing import drop_nested_sheets, drop_small_components, sheets_along_largest
 from smplicit.metrics import chamfer_mm, point_to_surface_mm
 from smplicit.model import ClusterWeights, GarmentCode, SMPLicit
-from smplicit.network import UDF_UNITS_PER_METRE
-from smplicit.train import ClusterModel, fit_codes
+from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+from smplicit.train import ClusterModel, SurfaceQuery, fit_codes
 from smplicit.train_data import (
     PROBE_POOL,
     SHAPE_HI,
@@ -77,6 +78,9 @@ class EvalConfig:
     """Garment i uses ``default_rng(seed + i)`` for its body shape and its parameters."""
     fit_steps: int = 300
     """Adam steps of ``fit_codes`` on z."""
+    query_surface: bool = True
+    """Scan fitting: the fit also asks the true garment's distance where it puts surface
+    (``train.SurfaceQuery``); False fits the fixed UDF samples only."""
     resolutions: tuple[int, ...] = (128,)
     """Grid resolutions at which each fit is meshed in (a)."""
     n_samples: int = 40
@@ -246,34 +250,31 @@ def shell_fraction(vertices: np.ndarray, faces: np.ndarray, gap: float) -> float
     The meshed shell of a nearly closed garment (a shoe whose opening the iso level closes)
     is two nested sheets, ~2 iso apart and not connected: one surface, two components. A
     component whose median vertex lies within ``gap`` metres of the largest is counted with
-    it. vertices (V, 3), faces (F, 3)."""
+    it (``meshing.sheets_along_largest``). vertices (V, 3), faces (F, 3)."""
     if len(faces) == 0:
         return 0.0
-    _, face_labels = _face_components(faces, len(vertices))
-    counts = np.bincount(face_labels)
-    main = int(counts.argmax())
-    others = [c for c in np.flatnonzero(counts) if c != main]
-    kept = counts[main]
-    if others:
-        vert_label = np.full(len(vertices), -1)
-        vert_label[faces.ravel()] = np.repeat(face_labels, 3)
-        idx = np.flatnonzero(np.isin(vert_label, others))
-        d_mm = point_to_surface_mm(vertices[idx], vertices, faces[face_labels == main])
-        for c in others:
-            if np.median(d_mm[vert_label[idx] == c]) < gap * 1000:
-                kept += counts[c]
-    return float(kept / len(faces))
+    face_labels, along = sheets_along_largest(vertices, faces, gap)
+    return float(along[face_labels].mean())
 
 
 def mesh_raw(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
              resolution: int) -> tuple[np.ndarray, np.ndarray]:
-    """``SMPLicit.mesh_canonical`` without its small-component filter: (V, 3), (F, 3).
+    """``SMPLicit.mesh_canonical`` without its component filters: (V, 3), (F, 3).
 
-    ``drop_small_components(v, f, 0.05)`` of the result is exactly what mesh_canonical
-    returns (tests/test_model.py checks it), so one meshing serves both the raw validity
-    test and the delivered mesh."""
-    mesh = model.mesh_canonical(code, shape, resolution, min_component_ratio=0.0)
+    ``delivered_mesh(model, code.cluster, shape, resolution, v, f)`` of the result is exactly what
+    mesh_canonical returns (tests/test_model.py checks it), so one meshing serves both the
+    raw validity test and the delivered mesh."""
+    mesh = model.mesh_canonical(code, shape, resolution, min_component_ratio=0.0,
+                                drop_sheets=False)
     return mesh.vertices, mesh.faces
+
+
+def delivered_mesh(model: SMPLicit, cluster: str, shape: torch.Tensor, resolution: int,
+              vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The filters of ``mesh_canonical`` on a ``mesh_raw`` mesh: components under 5 % of the
+    largest dropped, then the sheets nested along it."""
+    v, f = drop_small_components(vertices, faces, 0.05)
+    return drop_nested_sheets(v, f, model.sheet_gap(cluster, shape, resolution))
 
 
 # -- (a) reconstruction --------------------------------------------------------------------
@@ -302,6 +303,20 @@ class ReconstructionScore:
     """Coverage of the body by the reconstruction."""
 
 
+def surface_query(model: SMPLicit, cluster: str,
+                  garments: list[HeldOutGarment]) -> SurfaceQuery:
+    """The held-out garments' exact distance fields, asked in their cluster boxes."""
+    boxes = [model.box(cluster, g.shape) for g in garments]
+
+    def udf(i: int, points: np.ndarray) -> np.ndarray:
+        g = garments[i]
+        d = point_to_surface_mm(points, g.vertices, g.faces) / 1000 * UDF_UNITS_PER_METRE
+        return np.minimum(d, UDF_CUTOFF)
+
+    return SurfaceQuery(torch.stack([b[0] for b in boxes]), torch.stack([b[1] for b in boxes]),
+                        udf)
+
+
 def evaluate_reconstruction(model: SMPLicit, weights: ClusterWeights,
                             garments: list[HeldOutGarment], cfg: EvalConfig,
                             timing: dict) -> list[ReconstructionScore]:
@@ -316,7 +331,9 @@ def evaluate_reconstruction(model: SMPLicit, weights: ClusterWeights,
     occlusion = stack("occlusion") if net.cut_encoder is not None else None
     t0 = time.perf_counter()
     z_cut, z_style = fit_codes(net, cverts, points, udf, occlusion=occlusion,
-                               steps=cfg.fit_steps, z_cut0=z_cut0, z_style0=z_style0)
+                               steps=cfg.fit_steps, z_cut0=z_cut0, z_style0=z_style0,
+                               query=surface_query(model, cfg.cluster, garments) if cfg.query_surface
+                               else None)
     timing["fit_seconds"] = time.perf_counter() - t0
     timing["fit_seconds_per_garment"] = timing["fit_seconds"] / max(G, 1)
     scores = []
@@ -357,11 +374,11 @@ class ValidityResult:
     """Fraction of codes giving a non-empty raw mesh whose largest component holds enough
     faces (strict: every floater counts)."""
     valid_fraction_delivered: float
-    """The same on the mesh ``mesh_canonical`` delivers (components < 5 % of the largest
-    dropped)."""
+    """The same on the mesh ``mesh_canonical`` delivers (``delivered_mesh``: components
+    under 5 % of the largest dropped, then the second sheet of a closed shell)."""
     valid_fraction_shell: float
     """The same on the raw mesh, counting the nested sheets of one closed shell as one
-    surface (``shell_fraction``, gap 2 iso + one cell)."""
+    surface (``shell_fraction``, gap ``SMPLicit.sheet_gap``)."""
     empty: int
     largest_component: list[float]
     """Per code: fraction of the raw mesh's faces in its largest component (0 when empty)."""
@@ -374,9 +391,7 @@ class ValidityResult:
 def evaluate_validity(model: SMPLicit, cfg: EvalConfig) -> ValidityResult:
     shape = model.body.default_shape(1)
     gen = torch.Generator().manual_seed(cfg.seed)
-    lo, hi = model.box(cfg.cluster, shape)
-    cell = float((hi - lo).max()) / cfg.sample_resolution
-    gap = 2 * model.mesh_iso_mm(cfg.cluster, shape, cfg.sample_resolution) / 1000 + cell
+    gap = model.sheet_gap(cfg.cluster, shape, cfg.sample_resolution)
     fractions, delivered, shells, comps, empty, seconds = [], [], [], [], 0, []
     for _ in range(cfg.n_samples):
         code = model.sample(cfg.cluster, generator=gen)
@@ -384,7 +399,7 @@ def evaluate_validity(model: SMPLicit, cfg: EvalConfig) -> ValidityResult:
         v, f = mesh_raw(model, code, shape, cfg.sample_resolution)
         seconds.append(time.perf_counter() - t0)
         n_comp, frac = largest_component_fraction(f, len(v))
-        v2, f2 = drop_small_components(v, f, 0.05)
+        v2, f2 = delivered_mesh(model, cfg.cluster, shape, cfg.sample_resolution, v, f)
         empty += len(f) == 0
         fractions.append(frac)
         delivered.append(largest_component_fraction(f2, len(v2))[1])
@@ -452,7 +467,7 @@ def evaluate_directions(model: SMPLicit, cfg: EvalConfig) -> list[DirectionSweep
         rows = {"arms": [], "legs": [], "min_y": [], "faces": []}
         for a in cfg.pca_steps:
             v, f = mesh_raw(model, model.pca_edit(base, c, a), shape, cfg.sample_resolution)
-            v, f = drop_small_components(v, f, 0.05)  # the mesh mesh_canonical delivers
+            v, f = delivered_mesh(model, cfg.cluster, shape, cfg.sample_resolution, v, f)
             cov = coverage(model.body, spec, shape, v, f, cfg.cover_radius)
             for k in ("arms", "legs", "min_y"):
                 rows[k].append(getattr(cov, k))
@@ -712,6 +727,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--probe-fraction", type=float, default=None,
                     help="share of UDF samples around other garments of the cluster "
                     "(default: as the weights were trained)")
+    ap.add_argument("--fixed-samples", action="store_true",
+                    help="fit z to the fixed UDF samples only (no SurfaceQuery)")
     ap.add_argument("--no-project", action="store_true",
                     help="keep the marching-cubes shell (SMPLicit.project_meshes = False)")
     args = ap.parse_args(argv)
@@ -740,7 +757,8 @@ def main(argv: list[str] | None = None) -> int:
                              fit_steps=args.fit_steps, resolutions=args.resolutions,
                              n_samples=args.samples, sample_resolution=args.sample_resolution,
                              pca_components=args.pca_components,
-                             probe_fraction=args.probe_fraction)
+                             probe_fraction=args.probe_fraction,
+                             query_surface=not args.fixed_samples)
             try:
                 results.append(evaluate_cluster(cfg, args.weights, model))
             except FileNotFoundError as exc:

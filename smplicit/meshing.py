@@ -38,6 +38,8 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import connected_components
 from skimage import measure
 
+from smplicit.metrics import point_to_surface_mm
+
 DEFAULT_ISO_METRES = 0.004
 """Default iso level for a metric UDF in metres: a 4 mm half-thickness shell."""
 DEFAULT_CHUNK = 65536
@@ -298,7 +300,57 @@ def drop_small_components(
     face_labels = labels[faces[:, 0]]  # (F,)
     face_counts = np.bincount(face_labels)
     keep_faces = face_counts[face_labels] >= min_ratio * face_counts.max()
-    faces = faces[keep_faces]
+    return _keep_faces(verts, faces, keep_faces)
+
+
+def sheets_along_largest(
+    verts: np.ndarray, faces: np.ndarray, gap: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which connected components lie along the largest one: the nested sheets of a shell.
+
+    The iso-shell of a closed surface (a shoe whose opening the field closes) is two sheets,
+    ~2 iso apart, that share no vertex: one surface, two components. A component whose median
+    vertex lies within ``gap`` (the field's length units) of the largest component's surface
+    is a sheet of it. verts (V, 3), faces (F, 3) -> (F,) component label of every face and a
+    bool per component: True for the largest and the sheets along it.
+    """
+    _, labels = connected_components(_vertex_adjacency(len(verts), faces), directed=False)
+    face_labels = labels[faces[:, 0]]  # (F,)
+    counts = np.bincount(face_labels)
+    main = int(counts.argmax())
+    along = np.zeros(len(counts), bool)
+    along[main] = True
+    others = np.flatnonzero((counts > 0) & ~along)
+    if len(others):
+        vert_label = np.full(len(verts), -1)
+        vert_label[faces.ravel()] = np.repeat(face_labels, 3)
+        idx = np.flatnonzero(np.isin(vert_label, others))
+        dist = point_to_surface_mm(verts[idx], verts, faces[face_labels == main]) / 1000
+        for c in others:
+            along[c] = np.median(dist[vert_label[idx] == c]) < gap
+    return face_labels, along
+
+
+def drop_nested_sheets(
+    verts: np.ndarray, faces: np.ndarray, gap: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the components lying along the largest one (``sheets_along_largest``).
+
+    Once the shell is projected onto the surface its two sheets coincide: the second one is a
+    duplicate of surface the mesh already has (it z-fights in renders and makes one garment
+    two components). verts (V, 3), faces (F, 3) -> (V', 3), (F', 3), unreferenced vertices
+    removed.
+    """
+    if len(faces) == 0:
+        return verts, faces
+    face_labels, along = sheets_along_largest(verts, faces, gap)
+    main = int(np.bincount(face_labels).argmax())
+    keep = ~along[face_labels] | (face_labels == main)
+    return _keep_faces(verts, faces, keep)
+
+
+def _keep_faces(verts: np.ndarray, faces: np.ndarray, keep: np.ndarray):
+    faces = faces[keep]
     used = np.unique(faces)
     remap = np.full(len(verts), -1, np.int64)
     remap[used] = np.arange(len(used))

@@ -324,7 +324,8 @@ class SMPLicit:
     # -- meshing ---------------------------------------------------------------------------
     def mesh_canonical(self, code: GarmentCode, shape: torch.Tensor, resolution: int = 128,
                        iso_mm: float | None = None, project: bool | None = None,
-                       min_component_ratio: float = 0.05) -> GarmentMesh:
+                       min_component_ratio: float = 0.05,
+                       drop_sheets: bool = True) -> GarmentMesh:
         """Mesh a garment in its canonical pose on the body of ``shape`` (1, S).
 
         project: move the vertices of the marching-cubes shell (the level ``iso_mm``) down the
@@ -332,8 +333,10 @@ class SMPLicit:
         model's ``project_meshes``.
         min_component_ratio: components with fewer faces than this share of the largest one's
         are dropped (0 keeps every floater).
+        drop_sheets: drop the second sheet of a closed shell (``meshing.drop_nested_sheets``
+        within ``sheet_gap``), after the projection has laid it onto the first.
         """
-        from smplicit.meshing import mesh_udf
+        from smplicit.meshing import drop_nested_sheets, mesh_udf
 
         with torch.no_grad():
             folded = self.folded([code], shape)
@@ -347,7 +350,20 @@ class SMPLicit:
         vertices = mesh.vertices
         if (self.project_meshes if project is None else project) and len(vertices):
             vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000)
-        return GarmentMesh(code.cluster, code.name, vertices, mesh.faces)
+        faces = mesh.faces
+        if drop_sheets:
+            vertices, faces = drop_nested_sheets(
+                vertices, faces, self.sheet_gap(code.cluster, shape, resolution, iso_mm))
+        return GarmentMesh(code.cluster, code.name, vertices, faces)
+
+    def sheet_gap(self, cluster: str, shape: torch.Tensor, resolution: int,
+                  iso_mm: float | None = None) -> float:
+        """Metres within which a component is a sheet of the largest (``drop_nested_sheets``):
+        the two sheets of a shell at level iso are 2 iso apart, give or take a grid cell."""
+        lo, hi = self.box(cluster, shape)
+        if iso_mm is None:
+            iso_mm = self.mesh_iso_mm(cluster, shape, resolution)
+        return 2 * iso_mm / 1000 + float((hi - lo).max()) / resolution
 
     def box(self, cluster: str, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampling/meshing box (3,), (3,) of a cluster on the body of ``shape`` (1, S)."""

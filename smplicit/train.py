@@ -20,6 +20,7 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -194,13 +195,43 @@ def _save_checkpoint(path, model, codes, opt, step, history, cfg):
     tmp.replace(path)
 
 
+@dataclass(frozen=True, eq=False)
+class SurfaceQuery:
+    """The true garments' distance fields, for fits that may ask them anywhere (scan fitting).
+
+    Fixed UDF samples hardly see spurious surface: 12 cm of extra hem under a mini skirt
+    fills ~1 % of the box, so it adds ~0.02 mm to the samples' mean L1, and fits from other
+    starts with hems 3-13 cm apart reach the same L1. Asking the true distance where the fit
+    currently puts surface makes that surface cost what it costs in the Chamfer distance.
+    """
+
+    box_min: torch.Tensor
+    """(G, 3) metres: where to look for the fit's surface, per garment."""
+    box_max: torch.Tensor
+    """(G, 3)."""
+    udf: Callable[[int, np.ndarray], np.ndarray]
+    """(garment index, (N, 3) metres) -> (N,) true distance in network units, clipped at
+    the cut-off like the samples."""
+    every: int = 50
+    """Steps between two queries."""
+    candidates: int = 131_072
+    """Uniform points per garment and query; those the fit puts within ``band`` are asked."""
+    band: float = 0.04
+    """Network units (4 mm): how close to the fit's surface a candidate must be."""
+    batch: int = 1024
+    """Queried points per garment and step, drawn from all queries so far."""
+
+
 def fit_codes(model: ClusterModel, cluster_verts, points, udf, occlusion=None, steps: int = 300,
-              lr: float = 1e-2, lambda_z: float = 1e-4, z_cut0=None, z_style0=None):
+              lr: float = 1e-2, lambda_z: float = 1e-4, z_cut0=None, z_style0=None,
+              query: SurfaceQuery | None = None):
     """Optimise z (z_cut and z_style) alone for G garments against their UDF samples.
 
     cluster_verts (G, K, 3), points (G, M, 3), udf (G, M) network units. Starts from the cut
-    encoder's z_cut when ``occlusion`` is given, else from ``z_cut0`` or zero. Returns
-    (z_cut (G, n_cut) or None, z_style (G, n_style)).
+    encoder's z_cut when ``occlusion`` is given, else from ``z_cut0`` or zero. With ``query``
+    the loss adds the L1 on points asked of the true fields near the fit's own surface
+    (``SurfaceQuery``), a second term of the same weight. Returns (z_cut (G, n_cut) or None,
+    z_style (G, n_style)).
     """
     G = points.shape[0]
     dec = model.spec.decoder
@@ -221,6 +252,7 @@ def fit_codes(model: ClusterModel, cluster_verts, points, udf, occlusion=None, s
         p.requires_grad_(False)
     gen = torch.Generator().manual_seed(0)
     n = min(2048, points.shape[1])
+    asked = [(torch.zeros(0, 3), torch.zeros(0)) for _ in range(G)]  # per garment
     for step in range(steps):
         for group in opt.param_groups:
             group["lr"] = lr * (0.1 ** (step / steps))
@@ -230,12 +262,47 @@ def fit_codes(model: ClusterModel, cluster_verts, points, udf, occlusion=None, s
         pred = model.udf(cluster_verts, z_cut, z_style, pts)
         reg = (z_style**2).sum(1).mean() + ((z_cut**2).sum(1).mean() if z_cut is not None else 0)
         loss = (pred - target).abs().mean() + lambda_z * reg
+        if query is not None:
+            if step % query.every == 0:
+                asked = _ask(model, query, cluster_verts, z_cut, z_style, asked, gen)
+            if all(len(a[0]) for a in asked):
+                q_pts, q_udf = _draw_asked(asked, query.batch, gen)
+                q_pred = model.udf(cluster_verts, z_cut, z_style, q_pts)
+                loss = loss + (q_pred - q_udf).abs().mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
     for p in model.parameters():
         p.requires_grad_(True)
     return (None if z_cut is None else z_cut.detach()), z_style.detach()
+
+
+def _ask(model: ClusterModel, query: SurfaceQuery, cluster_verts, z_cut, z_style, asked, gen,
+         chunk: int = 32_768):
+    """Add to each garment's asked points the candidates within the band of its fit."""
+    out = []
+    for g, (old_pts, old_udf) in enumerate(asked):
+        lo, hi = query.box_min[g], query.box_max[g]
+        cand = lo + (hi - lo) * torch.rand(query.candidates, 3, generator=gen)
+        zc = None if z_cut is None else z_cut[g : g + 1].detach()
+        with torch.no_grad():
+            pred = torch.cat([model.udf(cluster_verts[g : g + 1], zc, z_style[g : g + 1].detach(),
+                                        cand[None, a : a + chunk])[0]
+                              for a in range(0, len(cand), chunk)])
+        near = cand[pred < query.band]
+        d = torch.as_tensor(query.udf(g, near.numpy()), dtype=torch.float32)
+        out.append((torch.cat([old_pts, near]), torch.cat([old_udf, d])))
+    return out
+
+
+def _draw_asked(asked, batch: int, gen):
+    """(G, batch, 3), (G, batch): a draw with replacement from each garment's asked points."""
+    pts, udf = [], []
+    for a_pts, a_udf in asked:
+        j = torch.randint(len(a_pts), (batch,), generator=gen)
+        pts.append(a_pts[j])
+        udf.append(a_udf[j])
+    return torch.stack(pts), torch.stack(udf)
 
 
 def latent_summary(model: ClusterModel, data: GarmentSamples, codes: torch.Tensor) -> dict:

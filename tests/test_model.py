@@ -212,15 +212,14 @@ def test_generate_writes_a_layered_glb(model, anny_body, tmp_path):
 
 
 def test_evaluation_meshing_matches_mesh_canonical(model, anny_body):
-    """evaluate.mesh_raw + the 5 % component filter is exactly SMPLicit.mesh_canonical."""
-    from smplicit.evaluate import largest_component_fraction, mesh_raw
-    from smplicit.meshing import drop_small_components
+    """evaluate.mesh_raw + evaluate.delivered_mesh is exactly SMPLicit.mesh_canonical."""
+    from smplicit.evaluate import delivered_mesh, largest_component_fraction, mesh_raw
 
     shape = anny_body.default_shape(1)
     code = model.prototype("shoe")
     v, f = mesh_raw(model, code, shape, 32)
     delivered = model.mesh_canonical(code, shape, resolution=32)
-    v2, f2 = drop_small_components(v, f, 0.05)
+    v2, f2 = delivered_mesh(model, "shoes", shape, 32, v, f)
     assert len(f2) > 0
     assert np.array_equal(v2, delivered.vertices) and np.array_equal(f2, delivered.faces)
     n, frac = largest_component_fraction(f, len(v))
@@ -263,6 +262,27 @@ def test_shell_fraction_joins_nested_sheets_but_not_far_blobs():
     expected = (len(outer.faces) + len(inner.faces)) / len(f)
     assert shell_fraction(v, f, gap=0.01) == pytest.approx(expected)
     assert shell_fraction(v, f, gap=0.001) == pytest.approx(largest)
+
+
+def test_nested_sheets_are_dropped_and_far_components_kept():
+    import trimesh
+
+    from smplicit.meshing import drop_nested_sheets
+
+    outer = trimesh.creation.icosphere(3, radius=0.10)
+    inner = trimesh.creation.icosphere(2, radius=0.094)  # the inner sheet of a 3 mm shell
+    blob = trimesh.creation.icosphere(1, radius=0.02)
+    blob.apply_translation([0.5, 0.0, 0.0])
+    mesh = trimesh.util.concatenate([outer, inner, blob])
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    v2, f2 = drop_nested_sheets(v, f, gap=0.01)
+    assert len(f2) == len(outer.faces) + len(blob.faces)  # the inner sheet went, the blob not
+    assert np.linalg.norm(v2, axis=1).max() > 0.5  # the blob's vertices are still referenced
+    assert set(np.unique(f2)) == set(range(len(v2)))
+    radii = np.linalg.norm(v2[np.unique(f2[: len(outer.faces)])], axis=1)
+    assert np.allclose(radii, 0.10, atol=1e-6)  # what is left of the sphere is the outer one
+    _, f3 = drop_nested_sheets(v, f, gap=0.001)  # sheets 6 mm apart: not within 1 mm
+    assert len(f3) == len(f)
 
 
 def test_held_out_probes_keep_the_garment_and_probe_other_garments(anny_body):
