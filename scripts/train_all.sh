@@ -11,6 +11,6 @@ train() {  # cluster steps garments body-fraction probe-fraction
 }
 train upper 4000 960 0.15 0.15
 train pants 1000 320 0.25 0
-train skirt 2000 480 0.15 0.15
+train skirt 4000 640 0.15 0.15
 train hair  2000 640 0.15 0.15
 train shoes 2500 480 0.25 0

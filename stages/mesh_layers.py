@@ -3,7 +3,8 @@
 Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers come first):
 
 1. ``SMPLicit.mesh_canonical``: the garment's iso-shell in its cluster's canonical pose on
-   this person's body (optionally Laplacian-smoothed).
+   this person's body, projected onto the learned surface, small components and the
+   second sheet of a closed shell dropped (optionally Laplacian-smoothed).
 2. Layer resolution in that canonical pose (``smplicit.layers``): the garment is pushed out
    of this person's canonical body to ``clearance_mm``, and out of its inner garment layers
    (a coat out of the upper garment, a skirt out of the pants) to their offset +
@@ -311,7 +312,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="mesh_layers", version="1",
+    name="mesh_layers", version="2",  # 2: closed shells keep one sheet
     inputs=("bodies", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     config_cls=MeshLayersConfig, run=run,
