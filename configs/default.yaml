@@ -47,13 +47,13 @@ body_refinement:              # each body's pose and translation moved onto its 
     num_betas: 10
   cover_classes: [upper, pants, shoes]  # body-hugging classes the body should reach (with skin)
   fit:
-    iterations: 60            # Adam iterations (0 = keep the estimates)
+    iterations: 100           # Adam iterations (0 = keep the estimates)
     lr: 0.01                  # radians / metres
     outside_weight: 1.0       # weight of "no vertex on background" (mean distance, % of the person's height)
     cover_weight: 1.0         # weight of "skin and cover classes reached" (same units)
     cover_pixels: 3000        # cover pixels drawn per person
-    pose_prior: 5.0           # weight of |pose - estimate|^2 (radians^2)
-    transl_prior: 200.0       # weight of the translation change across the image (metres^2)
+    pose_prior: 2.0           # weight of |pose - estimate|^2 (radians^2)
+    transl_prior: 30.0        # weight of the translation change across the image (metres^2)
     depth_prior: 2000.0       # ... along the camera axis (barely observable in one image)
     seed: 0
 

@@ -38,7 +38,7 @@ __all__ = ["SilhouetteFitConfig", "SilhouetteFitResult", "refine_to_silhouette"]
 class SilhouetteFitConfig:
     """How a body is moved onto its silhouette."""
 
-    iterations: int = 60
+    iterations: int = 100
     """Adam iterations (0 turns the refinement off)."""
     lr: float = 0.01
     """Adam learning rate (radians; the translation's is ``lr`` metres)."""
@@ -48,10 +48,17 @@ class SilhouetteFitConfig:
     """Weight of the cover term (mean distance, % of the person's height)."""
     cover_pixels: int = 3000
     """Cover pixels drawn once per person."""
-    pose_prior: float = 5.0
+    pose_prior: float = 2.0
     """Weight of |pose - estimate|^2 (radians^2, summed over joints)."""
-    transl_prior: float = 200.0
-    """Weight of |transl - estimate|^2 across the image plane (metres^2)."""
+    transl_prior: float = 30.0
+    """Weight of |transl - estimate|^2 across the image plane (metres^2).
+
+    ``iterations``, ``pose_prior`` and this were tuned together (session 5) on the mean 2D
+    vertex error to the true bodies, on three synthetic sets: noisy estimates (fresh set,
+    demo) and exact ones, where every pixel moved is drift. From 60 / 5 / 200 to 100 / 2 /
+    30: noisy 3.45 -> 2.54 px, demo 4.23 -> 3.77 px, exact 0.44 -> 0.60 px. Weaker priors
+    (100 / 0.5 / 10) fit the noisy bodies a little better (2.50, 3.67 px) but drift 1.09 px
+    on exact ones, which cost their garments 0.03 IoU and 4 mm."""
     depth_prior: float = 2000.0
     """Weight of the squared translation change along the camera axis (metres^2)."""
     seed: int = 0
