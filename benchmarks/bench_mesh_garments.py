@@ -13,23 +13,15 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from smplicit.model import SMPLicit  # noqa: E402
+from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
-
-def best_time(fn, repeats: int):
-    result, best = None, float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = fn()
-        best = min(best, time.perf_counter() - t0)
-    return result, best
+from smplicit.model import SMPLicit
 
 
 def main() -> None:
@@ -47,10 +39,10 @@ def main() -> None:
     for name in model.prototype_names():
         code = model.prototype(name)
         model.mesh_canonical(code, shape, args.resolution)  # warm-up: body, folding caches
-        mesh, dt = best_time(lambda: model.mesh_canonical(code, shape, args.resolution),
+        mesh, dt = best_time(lambda code=code: model.mesh_canonical(code, shape, args.resolution),
                              args.repeats)
         _, dt_shell = best_time(
-            lambda: model.mesh_canonical(code, shape, args.resolution, project=False),
+            lambda code=code: model.mesh_canonical(code, shape, args.resolution, project=False),
             args.repeats)
         times.append(dt)
         print(f"{code.cluster:6s} {name:14s} {dt:6.2f} s  ({dt_shell:5.2f} s unprojected)  "

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -31,6 +30,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]  # the tests' builders and their
 
 from test_meshing import UPPER_BOX, CountingField, chamfer, tshirt_udf
 from test_network import make_case
+from timing import best_time  # benchmarks/timing.py: the script's own folder is on sys.path
 
 from smplicit.meshing import mesh_udf, mesh_udf_dense
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, DecoderConfig
@@ -45,15 +45,6 @@ def exact_field(p):
 
 def clamped_field(p):
     return torch.clamp(UDF_UNITS_PER_METRE * tshirt_udf(p), max=UDF_CUTOFF)
-
-
-def best_time(fn, repeats: int):
-    result, best = None, float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = fn()
-        best = min(best, time.perf_counter() - t0)
-    return result, best
 
 
 def main() -> None:

@@ -246,40 +246,40 @@ def test_evaluate_cluster_runs_end_to_end_on_tiny_weights(model, cluster, tmp_pa
     assert data["clusters"][0]["cluster"] == cluster
 
 
-def test_shell_fraction_joins_nested_sheets_but_not_far_blobs():
+def _two_sheets_and_a_blob(inner_subdivisions: int):
+    """The two sheets of a closed 3 mm shell (spheres of 10 and 9.4 cm) and a far blob:
+    (V, 3), (F, 3) and the face count of each part, in that order."""
     import trimesh
 
-    from smplicit.evaluate import largest_component_fraction, shell_fraction
-
     outer = trimesh.creation.icosphere(3, radius=0.10)
-    inner = trimesh.creation.icosphere(3, radius=0.094)  # the inner sheet of a 3 mm shell
+    inner = trimesh.creation.icosphere(inner_subdivisions, radius=0.094)
     blob = trimesh.creation.icosphere(1, radius=0.02)
     blob.apply_translation([0.5, 0.0, 0.0])
     mesh = trimesh.util.concatenate([outer, inner, blob])
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    counts = [len(m.faces) for m in (outer, inner, blob)]
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), counts
+
+
+def test_shell_fraction_joins_nested_sheets_but_not_far_blobs():
+    from smplicit.evaluate import largest_component_fraction, shell_fraction
+
+    v, f, (n_outer, n_inner, _) = _two_sheets_and_a_blob(inner_subdivisions=3)
     n, largest = largest_component_fraction(f, len(v))
     assert n == 3 and largest < 0.5
-    expected = (len(outer.faces) + len(inner.faces)) / len(f)
+    expected = (n_outer + n_inner) / len(f)
     assert shell_fraction(v, f, gap=0.01) == pytest.approx(expected)
     assert shell_fraction(v, f, gap=0.001) == pytest.approx(largest)
 
 
 def test_nested_sheets_are_dropped_and_far_components_kept():
-    import trimesh
-
     from smplicit.meshing import drop_nested_sheets
 
-    outer = trimesh.creation.icosphere(3, radius=0.10)
-    inner = trimesh.creation.icosphere(2, radius=0.094)  # the inner sheet of a 3 mm shell
-    blob = trimesh.creation.icosphere(1, radius=0.02)
-    blob.apply_translation([0.5, 0.0, 0.0])
-    mesh = trimesh.util.concatenate([outer, inner, blob])
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    v, f, (n_outer, _, n_blob) = _two_sheets_and_a_blob(inner_subdivisions=2)
     v2, f2 = drop_nested_sheets(v, f, gap=0.01)
-    assert len(f2) == len(outer.faces) + len(blob.faces)  # the inner sheet went, the blob not
+    assert len(f2) == n_outer + n_blob  # the inner sheet went, the blob not
     assert np.linalg.norm(v2, axis=1).max() > 0.5  # the blob's vertices are still referenced
     assert set(np.unique(f2)) == set(range(len(v2)))
-    radii = np.linalg.norm(v2[np.unique(f2[: len(outer.faces)])], axis=1)
+    radii = np.linalg.norm(v2[np.unique(f2[:n_outer])], axis=1)
     assert np.allclose(radii, 0.10, atol=1e-6)  # what is left of the sphere is the outer one
     _, f3 = drop_nested_sheets(v, f, gap=0.001)  # sheets 6 mm apart: not within 1 mm
     assert len(f3) == len(f)

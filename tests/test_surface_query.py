@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
@@ -27,8 +26,8 @@ def test_surface_queries_pull_a_spurious_hem_up_to_the_true_one(anny_body):
     net = cluster_model(weights)
     t = lambda name: torch.from_numpy(getattr(g, name)[None])
     args = (net, t("cluster_verts"), t("points"), t("udf"))
-    kw = dict(occlusion=t("occlusion"), z_style0=weights.latents["z_style_mean"][None],
-              steps=150)
+    kw = {"occlusion": t("occlusion"), "z_style0": weights.latents["z_style_mean"][None],
+          "steps": 150}
     true_low = float(g.vertices[:, 1].min())
     lows = {}
     for name, query in (("fixed", None), ("queried", surface_query(model, "skirt", [g]))):
