@@ -190,6 +190,11 @@ class SMPLicit:
         self.project_meshes = True
         """Default of ``mesh_canonical(project=...)``: held-out Chamfer with / without
         (``python -m smplicit.evaluate --cluster pants --n 4 [--project]``): 1.57 / 4.20 mm."""
+        self.band_dtype = torch.bfloat16
+        """Precision of the narrow-band evaluation in ``mesh_canonical`` (the projection onto
+        the surface is always float32). bfloat16 evaluates 3x faster (long skirt 2.12 ->
+        0.72 s, T-shirt 0.84 -> 0.33 s at 128) and, once projected, the meshes differ from
+        the float32 ones by 0.002-0.013 mm Chamfer (``/tmp/s5/bf16_mesh.py``, session 5)."""
         if official:
             if not weights_dir:
                 raise ValueError("official SMPLicit needs the folder of the official "
@@ -304,14 +309,17 @@ class SMPLicit:
             idx = self.body.vertex_clusters(spec.encode_region, spec.num_clusters)
         return canon.vertices[:, idx]
 
-    def folded(self, codes: list[GarmentCode], shape: torch.Tensor) -> FoldedDecoder:
-        """Folded decoder of several garments of ONE cluster on one body (1, S)."""
+    def folded(self, codes: list[GarmentCode], shape: torch.Tensor,
+               compute_dtype: torch.dtype = torch.float32) -> FoldedDecoder:
+        """Folded decoder of several garments of ONE cluster on one body (1, S);
+        ``compute_dtype`` bfloat16 is for inference only (``FoldedDecoder``)."""
         cluster = codes[0].cluster
         w = self.cluster(cluster)
         verts = self.cluster_verts(cluster, shape).expand(len(codes), -1, -1)
         z_style = torch.stack([c.z_style for c in codes])
         z_cut = None if codes[0].z_cut is None else torch.stack([c.z_cut for c in codes])
-        return FoldedDecoder.from_network(w.decoder, verts, z_cut, z_style)
+        return FoldedDecoder.from_network(w.decoder, verts, z_cut, z_style,
+                                          compute_dtype=compute_dtype)
 
     def forward(self, cluster: str, z_cut, z_style, points: torch.Tensor,
                 shape: torch.Tensor) -> torch.Tensor:
@@ -340,11 +348,13 @@ class SMPLicit:
 
         with torch.no_grad():
             folded = self.folded([code], shape)
+            band = (folded if self.band_dtype == torch.float32
+                    else self.folded([code], shape, compute_dtype=self.band_dtype))
             lo, hi = self.box(code.cluster, shape)
         iso_mm = iso_mm if iso_mm is not None else self.mesh_iso_mm(code.cluster, shape,
                                                                     resolution)
         iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
-        mesh = mesh_udf(folded.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
+        mesh = mesh_udf(band.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
                         iso=iso, lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF,
                         dilate=2, min_component_ratio=min_component_ratio)
         vertices = mesh.vertices

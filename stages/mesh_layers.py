@@ -312,7 +312,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="mesh_layers", version="2",  # 2: closed shells keep one sheet
+    name="mesh_layers", version="3",  # 2: closed shells keep one sheet; 3: bfloat16 band
     inputs=("bodies", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     config_cls=MeshLayersConfig, run=run,

@@ -221,7 +221,10 @@ def test_evaluation_meshing_matches_mesh_canonical(model, anny_body):
     delivered = model.mesh_canonical(code, shape, resolution=32)
     v2, f2 = delivered_mesh(model, "shoes", shape, 32, v, f)
     assert len(f2) > 0
-    assert np.array_equal(v2, delivered.vertices) and np.array_equal(f2, delivered.faces)
+    assert np.array_equal(f2, delivered.faces)
+    # The projection runs on another number of vertices (raw keeps the small components),
+    # so its float32 sums may round differently in the last bit.
+    assert np.allclose(v2, delivered.vertices, rtol=0, atol=1e-6)
     n, frac = largest_component_fraction(f, len(v))
     assert n >= 1 and 0 < frac <= 1
 
