@@ -5,7 +5,9 @@ Held-out garments are procedural garments with seeds >= 1000 on fresh random bod
 What is measured, per cluster:
 
 (a) reconstruction: z alone is optimised (``train.fit_codes``, z_cut from the cut encoder,
-    z_style from the latent mean) against the garment's UDF samples, the fit is meshed with
+    z_style from the latent mean) against the garment's UDF samples and, as in scan fitting,
+    the true distance asked where the fit puts surface (``train.SurfaceQuery``; CLI
+    ``--fixed-samples`` turns that off); the fit is meshed with
     ``SMPLicit.mesh_canonical`` and compared with the true mesh (``metrics.chamfer_mm``):
     mean bidirectional surface distance and both one-sided means, in mm;
 (b) validity of random garments: z drawn by ``SMPLicit.sample`` must mesh to a non-empty
@@ -21,6 +23,7 @@ What is measured, per cluster:
 CLI:
     python -m smplicit.evaluate --cluster upper [--weights smplicit/weights/upper.pt] [--n 8]
         [--seed 1000] [--out runs/eval_upper] [--resolutions 128,256] [--samples 40]
+        [--fixed-samples]
     python -m smplicit.evaluate --cluster all --out runs/eval_all
     python -m smplicit.evaluate --prototypes-png docs/img/prototypes_learned.png
 """
@@ -261,7 +264,7 @@ def mesh_raw(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
              resolution: int) -> tuple[np.ndarray, np.ndarray]:
     """``SMPLicit.mesh_canonical`` without its component filters: (V, 3), (F, 3).
 
-    ``delivered_mesh(model, code.cluster, shape, resolution, v, f)`` of the result is exactly what
+    ``delivered_mesh(model, code.cluster, shape, resolution, v, f)`` of the result is what
     mesh_canonical returns (tests/test_model.py checks it), so one meshing serves both the
     raw validity test and the delivered mesh."""
     mesh = model.mesh_canonical(code, shape, resolution, min_component_ratio=0.0,
@@ -270,7 +273,7 @@ def mesh_raw(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
 
 
 def delivered_mesh(model: SMPLicit, cluster: str, shape: torch.Tensor, resolution: int,
-              vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                   vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The filters of ``mesh_canonical`` on a ``mesh_raw`` mesh: components under 5 % of the
     largest dropped, then the sheets nested along it."""
     v, f = drop_small_components(vertices, faces, 0.05)
@@ -329,11 +332,11 @@ def evaluate_reconstruction(model: SMPLicit, weights: ClusterWeights,
     z_style0 = lat["z_style_mean"].expand(G, -1)
     z_cut0 = lat["z_cut_mean"].expand(G, -1) if "z_cut_mean" in lat else None
     occlusion = stack("occlusion") if net.cut_encoder is not None else None
+    query = surface_query(model, cfg.cluster, garments) if cfg.query_surface else None
     t0 = time.perf_counter()
     z_cut, z_style = fit_codes(net, cverts, points, udf, occlusion=occlusion,
                                steps=cfg.fit_steps, z_cut0=z_cut0, z_style0=z_style0,
-                               query=surface_query(model, cfg.cluster, garments) if cfg.query_surface
-                               else None)
+                               query=query)
     timing["fit_seconds"] = time.perf_counter() - t0
     timing["fit_seconds_per_garment"] = timing["fit_seconds"] / max(G, 1)
     scores = []

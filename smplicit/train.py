@@ -200,9 +200,11 @@ class SurfaceQuery:
     """The true garments' distance fields, for fits that may ask them anywhere (scan fitting).
 
     Fixed UDF samples hardly see spurious surface: 12 cm of extra hem under a mini skirt
-    fills ~1 % of the box, so it adds ~0.02 mm to the samples' mean L1, and fits from other
-    starts with hems 3-13 cm apart reach the same L1. Asking the true distance where the fit
-    currently puts surface makes that surface cost what it costs in the Chamfer distance.
+    lies within 1 cm of ~2 % of the uniform samples (an estimate: ~0.02 mm of mean L1).
+    Measured on held-out skirt seed 1002: a fit with its hem 12 cm low scored a lower sample
+    L1 (0.53 mm) than the queried fit with the right hem (0.58 mm). Asking the true distance
+    where the fit currently puts surface makes that surface cost what it costs in the
+    Chamfer distance (the skirt's held-out Chamfer 4.34 -> 2.14 mm, same weights).
     """
 
     box_min: torch.Tensor
