@@ -28,6 +28,7 @@ frame) are evaluated at their mirror image, which is how the right shoe is meshe
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -186,9 +187,8 @@ def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
     field whose floor on the surface is ~2 mm, Eq. 2's |C| term instead rewards fattening the
     field everywhere (measured: the true code scored worse than a wrong, longer garment).
     """
-    B, n_rays = u.shape[0], int(problem.pixel.max()) + 1
-    mins = torch.full((B, n_rays), float("inf")).scatter_reduce(
-        1, problem.pixel.expand(B, -1), u.abs(), reduce="amin", include_self=True)
+    n_rays = int(problem.pixel.max()) + 1
+    mins = _ray_minima(u.abs(), problem.pixel, n_rays)
     ray_pos = _ray_is_positive(problem, n_rays)
     seen = torch.isfinite(mins[0])  # rays with a point; the same for every code
     if cfg.objective != "paper":
@@ -200,6 +200,14 @@ def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
     if neg.any():
         terms = terms + cfg.negative_weight * (u[:, neg] - UDF_CUTOFF).abs().mean(1)
     return terms
+
+
+def _ray_minima(u_abs: torch.Tensor, pixel: torch.Tensor, n_rays: int) -> torch.Tensor:
+    """Per-ray minima (B, n_rays) of |C| (B, N) over the points of each ray (pixel (N,));
+    inf for a ray without points."""
+    B = u_abs.shape[0]
+    return torch.full((B, n_rays), float("inf")).scatter_reduce(
+        1, pixel.expand(B, -1), u_abs, reduce="amin", include_self=True)
 
 
 def _ray_is_positive(problem: _Problem, n_rays: int) -> torch.Tensor:
@@ -235,8 +243,7 @@ def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig) -> torch.
     pixel = problem.pixel.expand(B, -1)
     with torch.no_grad():
         u = _trunk(net, problem.cluster_verts, z_cut, z_style, problem.features).abs()
-        mins = torch.full((B, n_rays), float("inf")).scatter_reduce(
-            1, pixel, u, reduce="amin", include_self=True)
+        mins = _ray_minima(u, problem.pixel, n_rays)
         point = torch.arange(N).expand(B, -1)
         nearest = torch.where(u == mins.gather(1, pixel), point, N)
         nearest = torch.full((B, n_rays), N).scatter_reduce(1, pixel, nearest, reduce="amin",
@@ -383,9 +390,10 @@ def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
         return problem
     # Renumber the kept rays densely: _loss sizes its per-ray minima by the largest index.
     new_index = torch.cumsum(keep_ray.long(), 0) - 1
-    return _Problem(problem.target, problem.canon_points[keep], new_index[problem.pixel[keep]],
-                    problem.is_positive[keep], problem.features[keep], problem.cluster_verts,
-                    problem.uv[keep.numpy()], problem.iso_mm)
+    return dataclasses.replace(
+        problem, canon_points=problem.canon_points[keep], pixel=new_index[problem.pixel[keep]],
+        is_positive=problem.is_positive[keep], features=problem.features[keep],
+        uv=problem.uv[keep.numpy()])
 
 
 def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
@@ -394,9 +402,7 @@ def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
     out = []
     with torch.no_grad():
         for i in range(0, len(cands), chunk):
-            part = cands[i:i + chunk]
-            zs = torch.stack([c.z_style for c in part])
-            zc = None if part[0].z_cut is None else torch.stack([c.z_cut for c in part])
+            zc, zs = _code_tensors(cands[i:i + chunk])
             out.append(_loss(_trunk(net, problem.cluster_verts, zc, zs, problem.features),
                              problem, cfg))
     return torch.cat(out)
@@ -439,11 +445,18 @@ class _GarmentState:
         self.names = self.names[b:b + 1]
 
 
-def _stack(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
-    z_style = torch.stack([c.z_style for c in codes]).clone().requires_grad_(True)
-    z_cut = (None if codes[0].z_cut is None
-             else torch.stack([c.z_cut for c in codes]).clone().requires_grad_(True))
+def _code_tensors(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """(z_cut (B, n_z_cut) or None, z_style (B, n_z_style)) of B codes of one cluster."""
+    z_style = torch.stack([c.z_style for c in codes])
+    z_cut = None if codes[0].z_cut is None else torch.stack([c.z_cut for c in codes])
     return z_cut, z_style
+
+
+def _stack(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """``_code_tensors`` as fresh leaves for Adam."""
+    z_cut, z_style = _code_tensors(codes)
+    return (None if z_cut is None else z_cut.clone().requires_grad_(True),
+            z_style.clone().requires_grad_(True))
 
 
 def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,

@@ -287,6 +287,12 @@ def _vertex_adjacency(num_verts: int, faces: np.ndarray) -> sparse.csr_matrix:
     return adj
 
 
+def _face_labels(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) connected-component label of every face."""
+    _, labels = connected_components(_vertex_adjacency(len(verts), faces), directed=False)
+    return labels[faces[:, 0]]
+
+
 def drop_small_components(
     verts: np.ndarray, faces: np.ndarray, min_ratio: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -296,8 +302,7 @@ def drop_small_components(
     """
     if len(faces) == 0 or min_ratio <= 0:
         return verts, faces
-    _, labels = connected_components(_vertex_adjacency(len(verts), faces), directed=False)
-    face_labels = labels[faces[:, 0]]  # (F,)
+    face_labels = _face_labels(verts, faces)
     face_counts = np.bincount(face_labels)
     keep_faces = face_counts[face_labels] >= min_ratio * face_counts.max()
     return _keep_faces(verts, faces, keep_faces)
@@ -314,8 +319,7 @@ def sheets_along_largest(
     is a sheet of it. verts (V, 3), faces (F, 3) -> (F,) component label of every face and a
     bool per component: True for the largest and the sheets along it.
     """
-    _, labels = connected_components(_vertex_adjacency(len(verts), faces), directed=False)
-    face_labels = labels[faces[:, 0]]  # (F,)
+    face_labels = _face_labels(verts, faces)
     counts = np.bincount(face_labels)
     main = int(counts.argmax())
     along = np.zeros(len(counts), bool)

@@ -169,6 +169,12 @@ def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int =
     return points.numpy()
 
 
+def _sheet_gap(lo: torch.Tensor, hi: torch.Tensor, iso_mm: float, resolution: int) -> float:
+    """The two sheets of a shell at level iso are 2 iso apart, give or take a grid cell of
+    the box (lo, hi) (3,) at ``resolution``: metres."""
+    return 2 * iso_mm / 1000 + float((hi - lo).max()) / resolution
+
+
 def build_garment_model(body: BodyModel, cfg: GarmentModelConfig) -> SMPLicit:
     """The ``SMPLicit`` model a config names, on ``body``."""
     folder, clusters = cfg.folders()
@@ -362,18 +368,15 @@ class SMPLicit:
             vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000)
         faces = mesh.faces
         if drop_sheets:
-            vertices, faces = drop_nested_sheets(
-                vertices, faces, self.sheet_gap(code.cluster, shape, resolution, iso_mm))
+            vertices, faces = drop_nested_sheets(vertices, faces,
+                                                 _sheet_gap(lo, hi, iso_mm, resolution))
         return GarmentMesh(code.cluster, code.name, vertices, faces)
 
-    def sheet_gap(self, cluster: str, shape: torch.Tensor, resolution: int,
-                  iso_mm: float | None = None) -> float:
-        """Metres within which a component is a sheet of the largest (``drop_nested_sheets``):
-        the two sheets of a shell at level iso are 2 iso apart, give or take a grid cell."""
+    def sheet_gap(self, cluster: str, shape: torch.Tensor, resolution: int) -> float:
+        """Metres within which a component is a sheet of the largest (``drop_nested_sheets``)
+        in ``mesh_canonical`` at its default level."""
         lo, hi = self.box(cluster, shape)
-        if iso_mm is None:
-            iso_mm = self.mesh_iso_mm(cluster, shape, resolution)
-        return 2 * iso_mm / 1000 + float((hi - lo).max()) / resolution
+        return _sheet_gap(lo, hi, self.mesh_iso_mm(cluster, shape, resolution), resolution)
 
     def box(self, cluster: str, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampling/meshing box (3,), (3,) of a cluster on the body of ``shape`` (1, S)."""

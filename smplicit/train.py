@@ -279,18 +279,16 @@ def fit_codes(model: ClusterModel, cluster_verts, points, udf, occlusion=None, s
     return (None if z_cut is None else z_cut.detach()), z_style.detach()
 
 
-def _ask(model: ClusterModel, query: SurfaceQuery, cluster_verts, z_cut, z_style, asked, gen,
-         chunk: int = 32_768):
+def _ask(model: ClusterModel, query: SurfaceQuery, cluster_verts, z_cut, z_style, asked, gen):
     """Add to each garment's asked points the candidates within the band of its fit."""
+    with torch.no_grad():
+        folded = FoldedDecoder.from_network(model.decoder, cluster_verts, z_cut, z_style)
     out = []
     for g, (old_pts, old_udf) in enumerate(asked):
         lo, hi = query.box_min[g], query.box_max[g]
         cand = lo + (hi - lo) * torch.rand(query.candidates, 3, generator=gen)
-        zc = None if z_cut is None else z_cut[g : g + 1].detach()
         with torch.no_grad():
-            pred = torch.cat([model.udf(cluster_verts[g : g + 1], zc, z_style[g : g + 1].detach(),
-                                        cand[None, a : a + chunk])[0]
-                              for a in range(0, len(cand), chunk)])
+            pred = folded.udf_fn(g)(cand)  # chunked, (candidates,)
         near = cand[pred < query.band]
         d = torch.as_tensor(query.udf(g, near.numpy()), dtype=torch.float32)
         out.append((torch.cat([old_pts, near]), torch.cat([old_udf, d])))
