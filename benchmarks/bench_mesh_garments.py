@@ -1,12 +1,15 @@
 """Seconds to mesh each shipped prototype as the pipeline does (``SMPLicit.mesh_canonical``).
 
     python benchmarks/bench_mesh_garments.py [--threads 2] [--resolution 128] [--repeats 3]
+                                             [--compare-projection]
 
 bench_meshing.py times the narrow-band marching cubes on an analytic surface; this times the
 whole delivered mesh of a learned garment on the average Anny body: the folded decoder,
 the narrow band at an effective ``resolution``^3 grid, the projection of the shell onto the
 learned surface and the component filters. Rows: every prototype of every cluster with
 shipped weights, best of --repeats, then the same without the projection.
+--compare-projection adds, per prototype, the projection alone with a float32 and a bfloat16
+backward (``SMPLicit.projection_grad_dtype``) and how far the bfloat16 one moves vertices.
 """
 
 from __future__ import annotations
@@ -15,13 +18,14 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
-from smplicit.model import SMPLicit
+from smplicit.model import SMPLicit, project_to_surface
 
 
 def main() -> None:
@@ -29,6 +33,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--compare-projection", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     model = SMPLicit()
@@ -47,7 +52,27 @@ def main() -> None:
         times.append(dt)
         print(f"{code.cluster:6s} {name:14s} {dt:6.2f} s  ({dt_shell:5.2f} s unprojected)  "
               f"{len(mesh.faces):7,} faces")
+        if args.compare_projection:
+            compare_projection(model, code, shape, args.resolution, args.repeats)
     print(f"max {max(times):.2f} s, mean {sum(times) / len(times):.2f} s per garment")
+
+
+def compare_projection(model: SMPLicit, code, shape: torch.Tensor, resolution: int,
+                       repeats: int) -> None:
+    """The projection of one prototype's shell: float32 vs bfloat16 backward."""
+    shell = model.mesh_canonical(code, shape, resolution, project=False, drop_sheets=False)
+    with torch.no_grad():
+        folded = model.folded([code], shape)
+    max_step = 2 * model.mesh_iso_mm(code.cluster, shape, resolution) / 1000
+    moved, dt = {}, {}
+    for dtype in (torch.float32, torch.bfloat16):
+        moved[dtype], dt[dtype] = best_time(
+            lambda dtype=dtype: project_to_surface(folded, shell.vertices, max_step=max_step,
+                                                   grad_dtype=dtype), repeats)
+    gap_mm = np.linalg.norm(moved[torch.bfloat16] - moved[torch.float32], axis=1) * 1000
+    print(f"       projection of {len(shell.vertices):,} vertices: float32 "
+          f"{dt[torch.float32]:.2f} s, bfloat16 {dt[torch.bfloat16]:.2f} s; bfloat16 vertices "
+          f"{gap_mm.mean():.4f} mm mean, {gap_mm.max():.3f} mm max from float32")
 
 
 if __name__ == "__main__":

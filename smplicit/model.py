@@ -140,7 +140,8 @@ def _file_sha256(path: Path) -> str:
 
 
 def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int = 2,
-                       max_step: float = 0.006) -> np.ndarray:
+                       max_step: float = 0.006,
+                       grad_dtype: torch.dtype = torch.float32) -> np.ndarray:
     """Move points down an unsigned distance field onto its surface.
 
     Marching cubes of a UDF at a level t > 0 gives a shell t off the surface on both sides;
@@ -149,24 +150,20 @@ def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int =
     vertex far.
 
     Args:
-        folded: a folded decoder of one garment (B = 1).
+        folded: a folded decoder of one garment (B = 1), float32.
         vertices: (V, 3) float32, canonical frame, metres.
+        grad_dtype: of the gradient's backward pass (``FoldedDecoder.udf_grad``); the step
+            length is always the float32 field.
     Returns:
         (V, 3) float32.
     """
-    points = torch.from_numpy(np.asarray(vertices, np.float32))
+    points = torch.from_numpy(np.asarray(vertices, np.float32))[None]
     for _ in range(steps):
-        chunks = []
-        for part in torch.split(points, 65536):
-            part = part.clone().requires_grad_(True)
-            with torch.enable_grad():
-                d = folded.udf(part[None])[0]
-                (grad,) = torch.autograd.grad(d.sum(), part)
-            unit = grad / grad.norm(dim=1, keepdim=True).clamp_min(1e-9)
-            step = (d.detach() / UDF_UNITS_PER_METRE).clamp(0.0, max_step)
-            chunks.append(part.detach() - step[:, None] * unit)
-        points = torch.cat(chunks)
-    return points.numpy()
+        dist, grad = folded.udf_grad(points, grad_dtype)
+        unit = grad / grad.norm(dim=2, keepdim=True).clamp_min(1e-9)
+        step = (dist / UDF_UNITS_PER_METRE).clamp(0.0, max_step)
+        points = points - step[..., None] * unit
+    return points[0].numpy()
 
 
 def _sheet_gap(lo: torch.Tensor, hi: torch.Tensor, iso_mm: float, resolution: int) -> float:
@@ -201,6 +198,12 @@ class SMPLicit:
         the surface is always float32). bfloat16 evaluates 3x faster (long skirt 2.12 ->
         0.72 s, T-shirt 0.84 -> 0.33 s at 128) and, once projected, the meshes differ from
         the float32 ones by 0.002-0.013 mm Chamfer (``/tmp/s5/bf16_mesh.py``, session 5)."""
+        self.projection_grad_dtype = torch.bfloat16
+        """Precision of the gradient's backward pass in the projection (its step lengths are
+        the float32 field). On the 12 prototypes at 128, bfloat16 projects 1.5-1.7x faster
+        than float32 (long skirt 0.77 -> 0.49 s) and moves vertices 0.003-0.005 mm mean
+        (at most 1.9 mm, at a few) from the float32 result
+        (``benchmarks/bench_mesh_garments.py --compare-projection``)."""
         if official:
             if not weights_dir:
                 raise ValueError("official SMPLicit needs the folder of the official "
@@ -365,7 +368,8 @@ class SMPLicit:
                         dilate=2, min_component_ratio=min_component_ratio)
         vertices = mesh.vertices
         if (self.project_meshes if project is None else project) and len(vertices):
-            vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000)
+            vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000,
+                                          grad_dtype=self.projection_grad_dtype)
         faces = mesh.faces
         if drop_sheets:
             vertices, faces = drop_nested_sheets(vertices, faces,

@@ -76,6 +76,20 @@ def udf_literal(
     return torch.cat(chunks, dim=2)[:, 0]
 
 
+def _flush_denormals(weight: Tensor) -> Tensor:
+    """``weight`` with its subnormal entries (|w| < 1.2e-38) set to zero, unless it requires grad.
+
+    Trained decoders carry hundreds of subnormal weights (dead units decayed towards zero).
+    Products with them are subnormal too, and x86 handles those in microcode: the backward
+    through such a layer ran 2-3x slower (projection of a long skirt, 86k points: 1.04 ->
+    0.56 s). Zeroing them changes no output above 1e-38. Weights that are being trained keep
+    theirs, so that their gradient is not cut.
+    """
+    if weight.requires_grad:
+        return weight
+    return torch.where(weight.abs() < torch.finfo(weight.dtype).tiny, 0, weight)
+
+
 @dataclass(frozen=True, eq=False)  # holds arrays: compare fields explicitly
 class FoldedDecoder:
     """The decoder with encoding, style and z_cut folded into constants; see the module doc.
@@ -146,7 +160,7 @@ class FoldedDecoder:
         biases = (point_b, net.fc1_query.bias, fc0_b, fc1_b, fc2_b, fc3_b)
         low = compute_dtype != torch.float32
         weights_t = tuple(
-            w.T.contiguous().to(compute_dtype if (low and i > 0) else torch.float32)
+            _flush_denormals(w.T.contiguous().to(compute_dtype if (low and i > 0) else torch.float32))
             for i, w in enumerate(weights)
         )
         biases_b = tuple(
@@ -158,7 +172,7 @@ class FoldedDecoder:
         folded = FoldedDecoder(
             weights_t=weights_t,
             biases=biases_b,
-            out_weight=fc4_w[0].to(compute_dtype),
+            out_weight=_flush_denormals(fc4_w[0].to(compute_dtype)),
             out_bias=fc4_b.to(compute_dtype),
             batch_size=batch,
             compute_dtype=compute_dtype,
@@ -208,6 +222,53 @@ class FoldedDecoder:
         with torch.inference_mode():
             self._udf_inference(points, chunk_size, out)
         return out
+
+    def udf_grad(self, points: Tensor, grad_dtype: torch.dtype | None = None,
+                 chunk_size: int = DEFAULT_CHUNK) -> tuple[Tensor, Tensor]:
+        """The field and its gradient w.r.t. the points, without autograd.
+
+        points (B, N, 3) float32, canonical frame, metres.
+        grad_dtype: dtype of the backward matmuls (None = ``compute_dtype``). The ReLU masks
+        and the field come from the forward pass in ``compute_dtype``, so bfloat16 here only
+        bends the gradient's direction (on learned garments ~0.06 degrees mean), never the
+        field value.
+        Returns (B, N) float32 unsigned distance in network units and (B, N, 3) float32 its
+        gradient (network units per metre); equal to autograd's in float32.
+
+        Why by hand: the backward of this MLP is one matmul per layer with the transposed
+        weight, masked by the forward's ReLU pattern. Done chunk by chunk it keeps each
+        chunk's activations in cache, where autograd keeps those of every point, and it lets
+        the backward run in bfloat16 (3-4x faster matmuls on this CPU).
+        """
+        _check_points(points, self.batch_size)
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1; got {chunk_size}")
+        grad_dtype = grad_dtype or self.compute_dtype
+        if grad_dtype not in (torch.float32, torch.bfloat16):
+            raise ValueError(f"grad_dtype must be float32 or bfloat16; got {grad_dtype}")
+        points = points.float()
+        n = points.shape[1]
+        dist = torch.empty(self.batch_size, n, device=points.device)
+        grad = torch.empty(self.batch_size, n, 3, device=points.device)
+        with torch.inference_mode():
+            # (out, in) weights for the backward: dh_in = dh_out @ W.
+            back = [w.detach().T.to(grad_dtype).contiguous() for w in self.weights_t]
+            out_w = self.out_weight.detach().to(grad_dtype)
+            for b in range(self.batch_size):
+                for s in range(0, n, chunk_size):
+                    h = points[b, s : s + chunk_size]
+                    acts = []
+                    for i, w_t in enumerate(self.weights_t):
+                        h = torch.addmm(self._bias(i, b).detach(), h.to(w_t.dtype), w_t).relu_()
+                        acts.append(h)
+                    dist[b, s : s + h.shape[0]] = (h @ self.out_weight.detach()).float()
+                    # d udf / d h_last = w_out where the last ReLU is open, then down the layers.
+                    g = torch.where(acts[-1] > 0, out_w, 0)
+                    for i in range(len(back) - 1, 0, -1):
+                        g = torch.ops.aten.threshold_backward(g @ back[i], acts[i - 1].to(grad_dtype), 0)
+                    grad[b, s : s + h.shape[0]] = (g @ back[0]).float()
+            dist.add_(self.out_bias.detach().float())
+        return dist, grad
 
     def udf_fn(self, index: int = 0, chunk_size: int = DEFAULT_CHUNK) -> Callable[[Tensor], Tensor]:
         """A single-field view for meshing: (N, 3) float32 points -> (N,) distances."""

@@ -313,3 +313,55 @@ def test_fold_without_autograd_holds_no_graph():
     assert not folded.udf(case.points).requires_grad
     with_graph = FoldedDecoder.from_network(case.net, *args)
     assert with_graph.udf(case.points).requires_grad
+
+
+@pytest.mark.parametrize(
+    ("cfg", "batch", "chunk", "seed"),
+    [(DecoderConfig(6, 12, 500), 2, 300, 14), (DecoderConfig(0, 4, 100), 1, 4096, 15)],
+)
+def test_udf_grad_matches_autograd(cfg, batch, chunk, seed):
+    """The hand-written backward gives autograd's gradient in float32; a bfloat16 backward
+    keeps the field exact and the gradient's direction within a degree or so."""
+    case = make_case(cfg, batch=batch, n_points=1000, seed=seed)
+    args = (case.cluster_verts, case.z_cut, case.z_style)
+    with torch.no_grad():
+        folded = FoldedDecoder.from_network(case.net, *args)
+    points = case.points.clone().requires_grad_(True)
+    with torch.enable_grad():
+        expected = folded.udf(points)
+        (expected_grad,) = torch.autograd.grad(expected.sum(), points)
+    dist, grad = folded.udf_grad(case.points, chunk_size=chunk)
+    assert dist.shape == (batch, 1000) and grad.shape == (batch, 1000, 3)
+    assert_close(dist, expected.detach(), atol=1e-6, rtol=0)
+    scale = expected_grad.abs().max().item()
+    assert scale > 0
+    assert_close(grad, expected_grad, atol=1e-5 * scale, rtol=1e-5)
+
+    dist_bf, grad_bf = folded.udf_grad(case.points, torch.bfloat16, chunk_size=chunk)
+    assert_close(dist_bf, dist, atol=0, rtol=0)  # the field comes from the float32 forward
+    cos = F.cosine_similarity(grad_bf, grad, dim=2)
+    assert cos.median() > 0.9999 and cos.min() > 0.98
+    with pytest.raises(ValueError, match="grad_dtype"):
+        folded.udf_grad(case.points, torch.float16)
+
+
+def test_subnormal_weights_are_zeroed_in_the_fold_only_when_frozen():
+    """Subnormal weights (a trained decoder's dead units) slow x86 matmuls several-fold; the
+    fold zeroes them without changing the field, but not while they are being trained."""
+    case = make_case(DecoderConfig(2, 3, 8), batch=1, n_points=200, seed=16)
+    with torch.no_grad():
+        case.net.fc2.weight_v[:, :40] = 1e-39  # -> weights ~1e-40 after the weight norm
+    args = (case.cluster_verts, case.z_cut, case.z_style)
+    tiny = torch.finfo(torch.float32).tiny
+
+    def subnormal(t):
+        return int(((t != 0) & (t.abs() < tiny)).sum())
+
+    assert subnormal(case.net.fc2.weight()) > 0
+    with torch.no_grad():
+        expected = udf_literal(case.net, case.points, *args)
+        folded = FoldedDecoder.from_network(case.net, *args)
+    assert sum(subnormal(w) for w in folded.weights_t) == 0
+    assert_close(folded.udf(case.points), expected, atol=1e-5)
+    training = FoldedDecoder.from_network(case.net, *args)  # weights require grad
+    assert subnormal(training.weights_t[4]) > 0
