@@ -43,7 +43,7 @@ from smplicit.train_data import (
     probe_surface_points,
     udf_samples,
 )
-from smplicit.udf_eval import FoldedDecoder
+from smplicit.udf_eval import FoldedDecoder, zero_subnormals_
 
 
 @dataclass(frozen=True)
@@ -174,6 +174,7 @@ def train(cfg: TrainConfig, data: GarmentSamples, out_dir: Path, resume: bool = 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        zero_subnormals_(model.parameters())
         if (step + 1) % log_every == 0 or step + 1 == cfg.steps:
             # Mean |C| on points within 1 mm of the surface: "how sharp is the surface".
             near = target < 0.01

@@ -76,6 +76,19 @@ def udf_literal(
     return torch.cat(chunks, dim=2)[:, 0]
 
 
+def zero_subnormals_(tensors) -> None:
+    """Set the subnormal entries (|x| < 1.2e-38) of trained tensors to zero, in place.
+
+    Training calls this after each optimiser step, for the reason ``_flush_denormals`` gives:
+    upper decoder, 2 threads, 60 steps of 12 x 1536 points from the shipped run's checkpoint,
+    16 -> 10 s (``/tmp/s6/finetune.py``, session 6). A weight this small is zero for every output; Adam's next update moves it by ~lr,
+    far above the range, so no weight is held at zero.
+    """
+    with torch.no_grad():
+        for t in tensors:
+            t.masked_fill_(t.abs() < torch.finfo(t.dtype).tiny, 0.0)
+
+
 def _flush_denormals(weight: Tensor) -> Tensor:
     """``weight`` with its subnormal entries (|w| < 1.2e-38) set to zero, unless it requires grad.
 

@@ -88,6 +88,20 @@ def test_checkpoint_and_resume_continue_from_saved_step(tiny_data, tmp_path):
     assert torch.load(tmp_path / "checkpoint.pt", weights_only=True)["step"] == 12
 
 
+def test_training_leaves_no_subnormal_weight(tiny_data, tmp_path):
+    """Subnormal weights make x86 matmuls several times slower; a step zeroes them."""
+    short = TrainConfig(**{**TINY.__dict__, "steps": 2, "checkpoint_every": 1})
+    train(short, tiny_data, tmp_path, log_every=1)
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    ckpt["model"]["decoder.fc2.weight_v"][:, :50] = 1e-40
+    torch.save(ckpt, tmp_path / "checkpoint.pt")
+    longer = TrainConfig(**{**short.__dict__, "steps": 3})
+    model = train(longer, tiny_data, tmp_path, resume=True, log_every=1)["model"]
+    tiny = torch.finfo(torch.float32).tiny
+    for name, p in model.named_parameters():
+        assert not ((p != 0) & (p.abs() < tiny)).any(), name
+
+
 def test_export_loads_weights_only_and_reproduces_the_model(trained, tiny_data, tmp_path,
                                                             anny_body):
     model = trained["model"]
