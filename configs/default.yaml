@@ -85,7 +85,8 @@ fit_garments:
     init_from_prototypes: true  # score the cluster's prototypes as starts too (a coat always starts from the open jacket)
     search_codes: 128         # codes drawn from the latent statistics, scored with the mean and the prototypes as starts
     search_clusters: [upper, pants, skirt]  # clusters searched (hair: its hidden length behind the back is not seen; shoes: no z_cut)
-    search_ray_fraction: 0.3  # share of the rays the search ranks those codes on (forward only)
+    search_ray_fraction: 0.6  # share of the rays the search ranks those codes on (forward only) and races on
+    search_dtype: bfloat16    # precision of that ranking (float32 or bfloat16); race and fit are float32
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     seed: 0                   # seed of the sample points

@@ -96,8 +96,16 @@ class FitConfig:
     """Clusters whose starts are searched. Not hair: from the front its length behind the
     back is hidden, and a search picks any length that matches the front (measured on the
     fresh exact-body set: hair 3D 20 -> 30 mm); nor shoes (no z_cut; 0.96 IoU already)."""
-    search_ray_fraction: float = 0.3
-    """Share of each garment's rays the search screens its codes on (forward only)."""
+    search_ray_fraction: float = 0.6
+    """Share of each garment's rays the search screens its codes on (forward only), and the
+    race runs on. 0.3 -> 0.6 (session 6, ``evaluate_scenes``): fresh exact-body set IoU
+    0.812 -> 0.825, 3D 11.2 -> 8.8 mm (one skirt 64.7 -> 13.9 mm picked a better start);
+    demo 0.710 -> 0.719, 18.1 -> 18.1 mm; fresh noisy set 0.765 -> 0.762, 21.3 -> 21.7 mm.
+    Slowest person of the three sets 8.2 -> 15.6 s (bar 20)."""
+    search_dtype: str = "bfloat16"
+    """Precision of that screening (bfloat16 or float32); the race and the fit stay float32.
+    bfloat16 picked the same starts on the fresh exact set and took one person's fit from
+    19.6 to 13.1 s (mean of two runs each) at a ray fraction of 0.6."""
     race_starts: int = 4
     """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
     on); a start's initial score predicts its final loss badly, so a short race decides."""
@@ -105,6 +113,10 @@ class FitConfig:
     """Iterations of the race; then each garment goes on from its best start alone."""
     seed: int = 0
     """Seed of the sample points."""
+
+    def __post_init__(self) -> None:
+        if self.search_dtype not in ("float32", "bfloat16"):
+            raise ValueError(f"search_dtype must be float32 or bfloat16; got {self.search_dtype!r}")
 
 
 @dataclass
@@ -163,16 +175,18 @@ def _point_features(net, cluster_verts: torch.Tensor, points: torch.Tensor) -> t
         return h @ f.weights_t[2]  # fc0's point columns, without fc0's (z-dependent) bias
 
 
-def _trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor) -> torch.Tensor:
-    """UDF (B, N) in network units from precomputed point features, (N, 312) shared by the
-    B codes or (B, N, 312) one set per code; grads to z."""
+def _trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor,
+           compute_dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """UDF (B, N) float32 in network units from precomputed point features, (N, 312) shared
+    by the B codes or (B, N, 312) one set per code; grads to z in float32. ``compute_dtype``
+    bfloat16 (forward only) runs the trunk in bfloat16 on features given in bfloat16."""
     f = FoldedDecoder.from_network(net, cluster_verts.expand(z_style.shape[0], -1, -1),
-                                   z_cut, z_style)
+                                   z_cut, z_style, compute_dtype=compute_dtype)
     h = torch.relu((features if features.dim() == 3 else features[None])
                    + f.biases[2][:, None, :])
     for w_t, b in zip(f.weights_t[3:], f.biases[3:]):
         h = torch.relu(h @ w_t + b[:, None, :])
-    return h @ f.out_weight + f.out_bias
+    return (h @ f.out_weight + f.out_bias).float()
 
 
 def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
@@ -398,12 +412,18 @@ def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
 
 def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
             chunk: int = 8) -> torch.Tensor:
-    """Data term of each candidate code on ``problem`` (len(cands),), forward only."""
+    """Data term of each candidate code on ``problem`` (len(cands),), forward only.
+
+    In bfloat16 (``FitConfig.search_dtype``): this ranking of a hundred codes on every ray is
+    most of a search's cost, and it only has to order codes.
+    """
     out = []
+    dtype = getattr(torch, cfg.search_dtype)
     with torch.no_grad():
+        features = problem.features.to(dtype)
         for i in range(0, len(cands), chunk):
             zc, zs = _code_tensors(cands[i:i + chunk])
-            out.append(_loss(_trunk(net, problem.cluster_verts, zc, zs, problem.features),
+            out.append(_loss(_trunk(net, problem.cluster_verts, zc, zs, features, dtype),
                              problem, cfg))
     return torch.cat(out)
 

@@ -150,3 +150,29 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     torch.testing.assert_close(fast_style.grad, full_style.grad, rtol=1e-4, atol=1e-8)
     torch.testing.assert_close(fast_cut.grad, full_cut.grad, rtol=1e-4, atol=1e-8)
     assert float(full_style.grad.abs().max()) > 0
+
+
+def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
+    """The search ranks its codes in bfloat16 (``search_dtype``); the order must be float32's
+    where it matters: the same best code and nearly the same ranking."""
+    from dataclasses import replace
+
+    from smplicit.fitting import _losses, build_problem
+
+    model = SMPLicit(anny_body)
+    shape, _, camera, _, visible, depth, posed, target = _upper_case(
+        model, anny_body, model.prototype("top"))
+    cfg = FitConfig()
+    problem = build_problem(model, shape, posed, target, camera, depth, visible, cfg,
+                            np.random.default_rng(0))
+    net = model.cluster("upper").decoder
+    gen = torch.Generator().manual_seed(5)
+    codes = [model.sample("upper", generator=gen) for _ in range(24)]
+    exact = _losses(net, problem, codes, replace(cfg, search_dtype="float32"))
+    fast = _losses(net, problem, codes, cfg)
+    assert fast.dtype == torch.float32 and exact.std() > 0.1 * exact.mean()  # codes differ
+    assert int(fast.argmin()) == int(exact.argmin())
+    ranks = lambda x: x.argsort().argsort().double()
+    assert torch.corrcoef(torch.stack([ranks(fast), ranks(exact)]))[0, 1] > 0.95
+    with pytest.raises(ValueError, match="search_dtype"):
+        FitConfig(search_dtype="float16")
