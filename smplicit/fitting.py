@@ -207,7 +207,7 @@ def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
     seen = torch.isfinite(mins[0])  # rays with a point; the same for every code
     if cfg.objective != "paper":
         return _hinges(mins[:, seen], ray_pos[seen], problem, cfg)
-    terms = u.new_zeros(B)
+    terms = u.new_zeros(u.shape[0])
     if (seen & ray_pos).any():
         terms = terms + mins[:, seen & ray_pos].mean(1)
     neg = ~problem.is_positive

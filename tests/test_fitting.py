@@ -176,3 +176,22 @@ def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
     assert torch.corrcoef(torch.stack([ranks(fast), ranks(exact)]))[0, 1] > 0.95
     with pytest.raises(ValueError, match="search_dtype"):
         FitConfig(search_dtype="float16")
+
+
+def test_the_paper_objective_scores_each_code(anny_body):
+    """``objective: paper`` (Eq. 2 as written) gives one finite, positive term per code, and
+    the true code scores better than a different cut."""
+    from dataclasses import replace
+
+    from smplicit.fitting import _losses, build_problem
+
+    model = SMPLicit(anny_body)
+    truth = model.prototype("t-shirt")
+    shape, _, camera, _, visible, depth, posed, target = _upper_case(model, anny_body, truth)
+    cfg = replace(FitConfig(), objective="paper")
+    problem = build_problem(model, shape, posed, target, camera, depth, visible, cfg,
+                            np.random.default_rng(0))
+    net = model.cluster("upper").decoder
+    scores = _losses(net, problem, [truth, model.prototype("long-sleeves")], cfg)
+    assert scores.shape == (2,) and bool(torch.isfinite(scores).all()) and float(scores.min()) > 0
+    assert float(scores[0]) < float(scores[1])
