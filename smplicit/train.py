@@ -65,6 +65,9 @@ class TrainConfig:
     (``SamplingConfig.probe_fraction``): where a garment of the cluster could have surface
     but this one has none (a short cut under long hair, a hem above a longer one). Measured
     on hair, 700 steps: held-out Chamfer 35.2 mm without, 5.96 mm with 0.15."""
+    opening_fraction: float = 0.0
+    """Fraction of an open jacket's training points around the surface its opening removed
+    (``SamplingConfig.opening_fraction``)."""
     steps: int = 700
     """Optimisation steps."""
     batch_garments: int = 12
@@ -394,6 +397,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of UDF samples around the body surface (0.25 recommended)")
     ap.add_argument("--probe-fraction", type=float, default=TrainConfig.probe_fraction,
                     help="share of UDF samples around the other garments of the same body")
+    ap.add_argument("--opening-fraction", type=float, default=TrainConfig.opening_fraction,
+                    help="share of an open jacket's UDF samples in its opening")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--garments-folder", type=Path, default=None,
                     help="train on your own garments (see train_data.load_garment_folder)")
@@ -402,13 +407,16 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(args.seed)
     cfg = TrainConfig(cluster=args.cluster, steps=args.steps, n_garments=args.n_garments,
                       seed=args.seed, body_fraction=args.body_fraction,
-                      probe_fraction=args.probe_fraction)
+                      probe_fraction=args.probe_fraction,
+                      opening_fraction=args.opening_fraction)
     body = build_body_model()
     spec = get_spec(cfg.cluster)
-    sampling = SamplingConfig(body_fraction=cfg.body_fraction, probe_fraction=cfg.probe_fraction)
+    sampling = SamplingConfig(body_fraction=cfg.body_fraction, probe_fraction=cfg.probe_fraction,
+                              opening_fraction=cfg.opening_fraction)
     # The cache name holds every data parameter that varies (the legacy name for the default).
     body_tag = f"_body{cfg.body_fraction:g}" if cfg.body_fraction else ""
     body_tag += f"_probe{cfg.probe_fraction:g}" if cfg.probe_fraction else ""
+    body_tag += f"_open{cfg.opening_fraction:g}" if cfg.opening_fraction else ""
     data_path = args.out / f"train_data_{cfg.cluster}_{cfg.n_garments}_{cfg.seed}{body_tag}.npz"
     t0 = time.perf_counter()
     if args.garments_folder is not None:

@@ -61,6 +61,13 @@ class SamplingConfig:
     (``TrainConfig.probe_fraction``)."""
     probe_sigma: float = 0.004
     """Std of the offsets around the probe surfaces, metres."""
+    opening_fraction: float = 0.0
+    """Fraction of the points of a garment with an opening (an open jacket's front) drawn
+    around the part of its closed twin that the opening removes (``opening_points``, offsets
+    at ``probe_sigma``), taken from the fine share. The open front is a strip of a few cm
+    where the garment has no surface and every closed garment of the cluster has: without
+    these points the decoder closed it for training codes too (12.4 % of the samples inside
+    the gaps had a field under the meshing level). 0 is the original recipe."""
 
 
 @dataclass
@@ -123,20 +130,25 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int,
 
 
 def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, body_points=None,
-                probe_points=None):
+                probe_points=None, opening=None):
     """Points (M, 3) and their clipped UDF (M,) in network units around one garment.
 
     body_points (P, 3): the body vertices of the cluster's region (``body_region_points``),
     needed when ``cfg.body_fraction > 0``. probe_points (Q, 3): points on the surfaces of
     other garments of the cluster (``probe_surface_points``), needed when
-    ``cfg.probe_fraction > 0``. With both fractions 0 the draws (and so the samples for a
-    given rng) are exactly those of the original recipe."""
+    ``cfg.probe_fraction > 0``. opening (R, 3): points where the garment's opening removed
+    surface (``opening_points``), used when ``cfg.opening_fraction > 0``; None for a garment
+    without one. With all three fractions 0 the draws (and so the samples for a given rng)
+    are exactly those of the original recipe."""
     m = cfg.points_per_garment
     n_uni = int(m * cfg.uniform_fraction)
-    n_fine = int(m * cfg.fine_fraction)
+    n_open = int(m * cfg.opening_fraction) if opening is not None and len(opening) else 0
+    n_fine = int(m * cfg.fine_fraction) - n_open
+    if n_fine < 0:
+        raise ValueError(f"SamplingConfig.opening_fraction exceeds fine_fraction: {cfg}")
     n_body = int(m * cfg.body_fraction)
     n_probe = int(m * cfg.probe_fraction)
-    n_coarse = m - n_uni - n_fine - n_body - n_probe
+    n_coarse = m - n_uni - n_fine - n_open - n_body - n_probe
     if n_coarse < 0:
         raise ValueError(f"SamplingConfig fractions exceed 1: {cfg}")
     if n_body and body_points is None:
@@ -157,6 +169,9 @@ def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, bod
         probe_points = np.asarray(probe_points)
         anchor = probe_points[rng.integers(len(probe_points), size=n_probe)]
         parts.append(anchor + rng.normal(size=(n_probe, 3)) * cfg.probe_sigma)
+    if n_open:
+        anchor = np.asarray(opening)[rng.integers(len(opening), size=n_open)]
+        parts.append(anchor + rng.normal(size=(n_open, 3)) * cfg.probe_sigma)
     pts = np.concatenate(parts).astype(np.float32)
     d = unsigned_distance(pts, vertices, faces) * UDF_UNITS_PER_METRE
     return pts, np.minimum(d, UDF_CUTOFF).astype(np.float32)
@@ -195,6 +210,26 @@ def probe_surface_points(meshes, n: int, rng: np.random.Generator) -> np.ndarray
     return sample_surface(np.concatenate(verts), np.concatenate(faces), n, rng)
 
 
+def opening_points(body: BodyModel, shape: torch.Tensor, spec: ClusterSpec, garment,
+                   vertices, faces, rng: np.random.Generator, n: int = PROBE_POOL,
+                   min_distance: float = 0.008) -> np.ndarray | None:
+    """(R, 3) points on the closed twin of a garment with an opening, where the twin lies over
+    ``min_distance`` metres from the garment: the surface its opening removed. None for a
+    garment without an opening (only open jackets have one: ``UpperParams.open_front``)."""
+    import dataclasses
+
+    from smplicit.synth.garments import make_garment
+
+    params = garment.params
+    if not getattr(params, "open_front", False):
+        return None
+    twin = make_garment(body, shape, spec.name, dataclasses.replace(params, open_front=False))
+    tv, tf = garment_vertices(twin, spec)
+    pts = sample_surface(tv, tf, n, rng)
+    far = unsigned_distance(pts, vertices, faces) > min_distance
+    return pts[far] if far.any() else None
+
+
 def garment_vertices(garment, spec: ClusterSpec):
     """The surface a cluster model learns: shoes learn the left shoe only (mirrored later)."""
     if spec.name == "shoes":
@@ -229,7 +264,9 @@ def make_training_set(body: BodyModel, spec: ClusterSpec, n_garments: int, seed:
             if cfg.probe_fraction > 0:
                 others = [(ov, of) for k, (_, ov, of) in enumerate(group) if k != j]
                 probes = probe_surface_points(others or [(v, f)], PROBE_POOL, rng)
-            pts, d = udf_samples(v, f, lo, hi, cfg, rng, region, probes)
+            opening = (opening_points(body, shape, spec, g, v, f, rng)
+                       if cfg.opening_fraction > 0 else None)
+            pts, d = udf_samples(v, f, lo, hi, cfg, rng, region, probes, opening)
             for k, val in (("cluster_verts", cverts),
                            ("occlusion", imager(g.covered_body_vertices)),
                            ("points", pts), ("udf", d), ("shape", shape[0].numpy()),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from conftest import assert_close
@@ -291,3 +292,32 @@ def test_user_garment_folder_is_read_and_sampled_with_probes(anny_body, tmp_path
     (tmp_path / "g1.json").write_text("{}")
     with pytest.raises(ValueError, match="g1.json: missing 'shape'"):
         load_garment_folder(tmp_path)
+
+
+def test_opening_samples_lie_in_an_open_jackets_gap(anny_body):
+    """An open jacket's opening points lie where its closed twin has surface and it has none:
+    the front strip of ``front_gap``; a closed garment has none."""
+    from smplicit.synth.garment_params import PROTOTYPES
+    from smplicit.synth.garments import make_garment
+    from smplicit.train_data import opening_points, udf_samples, unsigned_distance
+
+    spec = get_spec("upper")
+    shape = anny_body.default_shape(1)
+    rng = np.random.default_rng(0)
+    params = PROTOTYPES["open-jacket"]
+    jacket = make_garment(anny_body, shape, "upper", params)
+    pts = opening_points(anny_body, shape, spec, jacket, jacket.vertices, jacket.faces, rng)
+    assert pts is not None and len(pts) > 50
+    assert np.abs(pts[:, 0]).max() < params.front_gap / 2 + 0.01  # within the split ...
+    canon = anny_body.canonical(shape, spec.canonical_pose).vertices[0].numpy()
+    assert pts[:, 2].min() > np.median(canon[:, 2])  # ... on the front
+    assert unsigned_distance(pts, jacket.vertices, jacket.faces).min() > 0.008
+    tee = make_garment(anny_body, shape, "upper", PROTOTYPES["t-shirt"])
+    assert opening_points(anny_body, shape, spec, tee, tee.vertices, tee.faces, rng) is None
+
+    cfg = SamplingConfig(points_per_garment=2000, opening_fraction=0.25)
+    lo, hi = np.full(3, -1.0), np.full(3, 1.0)
+    got, d = udf_samples(jacket.vertices, jacket.faces, lo, hi, cfg, rng, opening=pts)
+    assert got.shape == (2000, 3)
+    tail = got[-500:]  # the opening share comes last
+    assert np.abs(tail[:, 0]).max() < params.front_gap / 2 + 0.03 and d[-500:].mean() > 0.05
