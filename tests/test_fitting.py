@@ -105,6 +105,15 @@ def _upper_case(model, anny_body, truth):
     return shape, pose, camera, garment, body_visible, depth, posed, target
 
 
+def _upper_problem(model, anny_body, truth, cfg):
+    """The fitting problem (rays and their canonical points) of ``_upper_case``."""
+    from smplicit.fitting import build_problem
+
+    shape, _, camera, _, visible, depth, posed, target = _upper_case(model, anny_body, truth)
+    return build_problem(model, shape, posed, target, camera, depth, visible, cfg,
+                         np.random.default_rng(0))
+
+
 def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
     """A crop top ("top"): Adam from the mean code stays near a longer cut; ranking sampled
     codes first and racing the best few reaches it."""
@@ -127,14 +136,11 @@ def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
 def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     """``_data_term`` evaluates with gradient only each ray's nearest point; value and
     gradient must equal those of the loss over every point."""
-    from smplicit.fitting import _data_term, _loss, _stack, _trunk, build_problem
+    from smplicit.fitting import _data_term, _loss, _stack, _trunk
 
     model = SMPLicit(anny_body)
-    shape, _, camera, _, visible, depth, posed, target = _upper_case(
-        model, anny_body, model.prototype("t-shirt"))
     cfg = FitConfig()
-    problem = build_problem(model, shape, posed, target, camera, depth, visible, cfg,
-                            np.random.default_rng(0))
+    problem = _upper_problem(model, anny_body, model.prototype("t-shirt"), cfg)
     net = model.cluster("upper").decoder
     gen = torch.Generator().manual_seed(3)
     codes = [model.sample("upper", generator=gen) for _ in range(3)]
@@ -157,14 +163,11 @@ def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
     where it matters: the same best code and nearly the same ranking."""
     from dataclasses import replace
 
-    from smplicit.fitting import _losses, build_problem
+    from smplicit.fitting import _losses
 
     model = SMPLicit(anny_body)
-    shape, _, camera, _, visible, depth, posed, target = _upper_case(
-        model, anny_body, model.prototype("top"))
     cfg = FitConfig()
-    problem = build_problem(model, shape, posed, target, camera, depth, visible, cfg,
-                            np.random.default_rng(0))
+    problem = _upper_problem(model, anny_body, model.prototype("top"), cfg)
     net = model.cluster("upper").decoder
     gen = torch.Generator().manual_seed(5)
     codes = [model.sample("upper", generator=gen) for _ in range(24)]
@@ -183,14 +186,12 @@ def test_the_paper_objective_scores_each_code(anny_body):
     the true code scores better than a different cut."""
     from dataclasses import replace
 
-    from smplicit.fitting import _losses, build_problem
+    from smplicit.fitting import _losses
 
     model = SMPLicit(anny_body)
     truth = model.prototype("t-shirt")
-    shape, _, camera, _, visible, depth, posed, target = _upper_case(model, anny_body, truth)
     cfg = replace(FitConfig(), objective="paper")
-    problem = build_problem(model, shape, posed, target, camera, depth, visible, cfg,
-                            np.random.default_rng(0))
+    problem = _upper_problem(model, anny_body, truth, cfg)
     net = model.cluster("upper").decoder
     scores = _losses(net, problem, [truth, model.prototype("long-sleeves")], cfg)
     assert scores.shape == (2,) and bool(torch.isfinite(scores).all()) and float(scores.min()) > 0
