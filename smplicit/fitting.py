@@ -98,7 +98,8 @@ class FitConfig:
     fresh exact-body set: hair 3D 20 -> 30 mm); nor shoes (no z_cut; 0.96 IoU already)."""
     search_ray_fraction: float = 0.6
     """Share of each garment's rays the search screens its codes on (forward only), and the
-    race runs on. 0.3 -> 0.6 (session 6, ``evaluate_scenes``): fresh exact-body set IoU
+    race runs on. 0.3 -> 0.6 (session 6, ``evaluate_scenes``, with the upper weights from
+    before the opening samples): fresh exact-body set IoU
     0.812 -> 0.825, 3D 11.2 -> 8.8 mm (one skirt 64.7 -> 13.9 mm picked a better start);
     demo 0.710 -> 0.719, 18.1 -> 18.1 mm; fresh noisy set 0.765 -> 0.762, 21.3 -> 21.7 mm.
     Slowest person of the three sets 8.2 -> 15.6 s (bar 20)."""

@@ -194,8 +194,8 @@ class SMPLicit:
         """Default of ``mesh_canonical(project=...)``: held-out Chamfer with / without
         (``python -m smplicit.evaluate --cluster pants --n 4 [--project]``): 1.57 / 4.20 mm."""
         self.band_dtype = torch.bfloat16
-        """Precision of the narrow-band evaluation in ``mesh_canonical`` (the projection onto
-        the surface is always float32). bfloat16 evaluates 3x faster (long skirt 2.12 ->
+        """Precision of the narrow-band evaluation in ``mesh_canonical`` (the projection's
+        step lengths are always the float32 field). bfloat16 evaluates 3x faster (long skirt 2.12 ->
         0.72 s, T-shirt 0.84 -> 0.33 s at 128) and, once projected, the meshes differ from
         the float32 ones by 0.002-0.013 mm Chamfer (``/tmp/s5/bf16_mesh.py``, session 5)."""
         self.projection_grad_dtype = torch.bfloat16

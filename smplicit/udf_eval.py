@@ -81,8 +81,8 @@ def zero_subnormals_(tensors) -> None:
 
     Training calls this after each optimiser step, for the reason ``_flush_denormals`` gives:
     upper decoder, 2 threads, 60 steps of 12 x 1536 points from the shipped run's checkpoint,
-    16 -> 10 s (``/tmp/s6/finetune.py``, session 6). A weight this small is zero for every output; Adam's next update moves it by ~lr,
-    far above the range, so no weight is held at zero.
+    16 -> 10 s (``/tmp/s6/finetune.py``, session 6). A weight this small adds nothing that
+    float32 can represent to any activation.
     """
     with torch.no_grad():
         for t in tensors:
@@ -93,10 +93,10 @@ def _flush_denormals(weight: Tensor) -> Tensor:
     """``weight`` with its subnormal entries (|w| < 1.2e-38) set to zero, unless it requires grad.
 
     Trained decoders carry hundreds of subnormal weights (dead units decayed towards zero).
-    Products with them are subnormal too, and x86 handles those in microcode: the backward
-    through such a layer ran 2-3x slower (projection of a long skirt, 86k points: 1.04 ->
-    0.56 s). Zeroing them changes no output above 1e-38. Weights that are being trained keep
-    theirs, so that their gradient is not cut.
+    Products with them are subnormal too, and x86 handles those in microcode: the autograd
+    gradient at a long skirt's 86k mesh vertices took 1.04 s with them and 0.55 s without.
+    Zeroing them changes no output above 1e-38. Weights that are being trained keep theirs,
+    so that their gradient is not cut (training zeroes them itself: ``zero_subnormals_``).
     """
     if weight.requires_grad:
         return weight
