@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -216,14 +216,12 @@ def opening_points(body: BodyModel, shape: torch.Tensor, spec: ClusterSpec, garm
     """(R, 3) points on the closed twin of a garment with an opening, where the twin lies over
     ``min_distance`` metres from the garment: the surface its opening removed. None for a
     garment without an opening (only open jackets have one: ``UpperParams.open_front``)."""
-    import dataclasses
-
     from smplicit.synth.garments import make_garment
 
     params = garment.params
     if not getattr(params, "open_front", False):
         return None
-    twin = make_garment(body, shape, spec.name, dataclasses.replace(params, open_front=False))
+    twin = make_garment(body, shape, spec.name, replace(params, open_front=False))
     tv, tf = garment_vertices(twin, spec)
     pts = sample_surface(tv, tf, n, rng)
     far = unsigned_distance(pts, vertices, faces) > min_distance

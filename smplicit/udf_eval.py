@@ -263,24 +263,25 @@ class FoldedDecoder:
         n = points.shape[1]
         dist = torch.empty(self.batch_size, n, device=points.device)
         grad = torch.empty(self.batch_size, n, 3, device=points.device)
+        f = self.detach()
         with torch.inference_mode():
             # (out, in) weights for the backward: dh_in = dh_out @ W.
-            back = [w.detach().T.to(grad_dtype).contiguous() for w in self.weights_t]
-            out_w = self.out_weight.detach().to(grad_dtype)
+            back = [w.T.to(grad_dtype).contiguous() for w in f.weights_t]
+            out_w = f.out_weight.to(grad_dtype)
             for b in range(self.batch_size):
                 for s in range(0, n, chunk_size):
                     h = points[b, s : s + chunk_size]
                     acts = []
-                    for i, w_t in enumerate(self.weights_t):
-                        h = torch.addmm(self._bias(i, b).detach(), h.to(w_t.dtype), w_t).relu_()
+                    for i, w_t in enumerate(f.weights_t):
+                        h = torch.addmm(f._bias(i, b), h.to(w_t.dtype), w_t).relu_()
                         acts.append(h)
-                    dist[b, s : s + h.shape[0]] = (h @ self.out_weight.detach()).float()
+                    dist[b, s : s + h.shape[0]] = (h @ f.out_weight).float()
                     # d udf / d h_last = w_out where the last ReLU is open, then down the layers.
                     g = torch.where(acts[-1] > 0, out_w, 0)
                     for i in range(len(back) - 1, 0, -1):
                         g = torch.ops.aten.threshold_backward(g @ back[i], acts[i - 1].to(grad_dtype), 0)
                     grad[b, s : s + h.shape[0]] = (g @ back[0]).float()
-            dist.add_(self.out_bias.detach().float())
+            dist.add_(f.out_bias.float())
         return dist, grad
 
     def udf_fn(self, index: int = 0, chunk_size: int = DEFAULT_CHUNK) -> Callable[[Tensor], Tensor]:
