@@ -115,7 +115,7 @@ def mesh_udf(
     lipschitz: float = 1.0,
     band_margin: float = 1.0,
     truncation: float | None = None,
-    dilate: int = 0,
+    dilate: int | tuple[int, ...] = 0,
     chunk_size: int = DEFAULT_CHUNK,
     min_component_ratio: float = 0.05,
     smooth_iterations: int = 0,
@@ -141,7 +141,8 @@ def mesh_udf(
     dilate: also refine the cells within this many cells (26-neighbourhood) of a cell that
         may hold the surface, at every level: recovers surface the truncation rule misses
         next to surface it finds (0 = off; 2 reproduced the dense mesh of a 10 mm-clamped
-        T-shirt at 128^3 with coarse=32, 1 did not).
+        T-shirt at 128^3 with coarse=32, 1 did not). A tuple gives the rings per level,
+        coarsest first, its last value repeating: (2, 0) dilates only the first level.
     min_component_ratio: connected components with fewer faces than this fraction of the
         largest component's are dropped (0 keeps all).
     smooth_iterations, smooth_lambda: umbrella Laplacian smoothing steps (0 = none).
@@ -154,6 +155,9 @@ def mesh_udf(
         raise ValueError(f"chunk_size must be >= 1; got {chunk_size}")
     if truncation is not None and not truncation > iso:
         raise ValueError(f"truncation must exceed iso = {iso}; got {truncation}")
+    dilate = (dilate,) if isinstance(dilate, int) else tuple(dilate)
+    if not dilate or min(dilate) < 0:
+        raise ValueError(f"dilate must be >= 0, or a non-empty tuple of such; got {dilate}")
     values, num_evaluated = _narrow_band_values(
         udf_fn,
         lo,
@@ -239,6 +243,7 @@ def _narrow_band_values(
     count = evaluate_new(np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3))
 
     # 2. Halve the cells that may hold the iso level, down to single cells.
+    level = 0
     while step > 1:
         corners = origins[:, None, :] + step * _CORNERS[None]  # (M, 8, 3)
         corner_min = values[corners[..., 0], corners[..., 1], corners[..., 2]].min(axis=1)
@@ -247,10 +252,12 @@ def _narrow_band_values(
         if truncation is not None:
             may_hold &= corner_min < truncation
         origins = origins[may_hold]  # (M', 3)
-        if dilate > 0 and len(origins):
+        rings = dilate[min(level, len(dilate) - 1)]
+        level += 1
+        if rings > 0 and len(origins):
             cells = np.zeros((resolution // step,) * 3, bool)
             cells[tuple((origins // step).T)] = True
-            cells = ndimage.binary_dilation(cells, np.ones((3, 3, 3), bool), iterations=dilate)
+            cells = ndimage.binary_dilation(cells, np.ones((3, 3, 3), bool), iterations=rings)
             origins = np.argwhere(cells) * step
         if len(origins) == 0:
             break

@@ -351,7 +351,7 @@ class SMPLicit:
         min_component_ratio: components with fewer faces than this share of the largest one's
         are dropped (0 keeps every floater).
         drop_sheets: drop the second sheet of a closed shell (``meshing.drop_nested_sheets``
-        within ``sheet_gap``), after the projection has laid it onto the first.
+        within ``sheet_gap``; the projection would lay it onto the first).
         """
         from smplicit.meshing import drop_nested_sheets, mesh_udf
 
@@ -365,15 +365,15 @@ class SMPLicit:
         iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
         mesh = mesh_udf(band.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
                         iso=iso, lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF,
-                        dilate=2, min_component_ratio=min_component_ratio)
-        vertices = mesh.vertices
+                        dilate=self.spec(code.cluster).band_dilate,
+                        min_component_ratio=min_component_ratio)
+        vertices, faces = mesh.vertices, mesh.faces
+        if drop_sheets:  # before the projection, which then moves half the vertices
+            vertices, faces = drop_nested_sheets(vertices, faces,
+                                                 _sheet_gap(lo, hi, iso_mm, resolution))
         if (self.project_meshes if project is None else project) and len(vertices):
             vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000,
                                           grad_dtype=self.projection_grad_dtype)
-        faces = mesh.faces
-        if drop_sheets:
-            vertices, faces = drop_nested_sheets(vertices, faces,
-                                                 _sheet_gap(lo, hi, iso_mm, resolution))
         return GarmentMesh(code.cluster, code.name, vertices, faces)
 
     def sheet_gap(self, cluster: str, shape: torch.Tensor, resolution: int) -> float:
