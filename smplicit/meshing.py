@@ -55,6 +55,9 @@ OFFICIAL_ISO_NETWORK_UNITS = {
 """The official per-garment levels, in decoder output units (official ``thresh_occupancy``
 applies to -100 * output: -0.055 for upper -> 0.00055)."""
 
+_SHEET_PROBES = 512
+"""Vertices per component whose median distance decides ``sheets_along_largest``."""
+
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # (8, 3)
 _CHILD_VERTS = np.array([[i, j, k] for i in (0, 1, 2) for j in (0, 1, 2) for k in (0, 1, 2)])
 
@@ -336,9 +339,16 @@ def sheets_along_largest(
         vert_label = np.full(len(verts), -1)
         vert_label[faces.ravel()] = np.repeat(face_labels, 3)
         idx = np.flatnonzero(np.isin(vert_label, others))
-        dist = point_to_surface_mm(verts[idx], verts, faces[face_labels == main]) / 1000
-        for c in others:
-            along[c] = np.median(dist[vert_label[idx] == c]) < gap
+        idx = idx[np.argsort(vert_label[idx], kind="stable")]  # grouped as ``others``
+        sizes = np.bincount(vert_label[idx], minlength=len(counts))[others]
+        # A median needs only a few hundred vertices of a component: every k-th one.
+        probes = [members[:: max(len(members) // _SHEET_PROBES, 1)]
+                  for members in np.split(idx, np.cumsum(sizes)[:-1])]
+        dist = point_to_surface_mm(verts[np.concatenate(probes)], verts,
+                                   faces[face_labels == main]) / 1000
+        ends = np.cumsum([len(p) for p in probes])
+        for c, d in zip(others, np.split(dist, ends[:-1]), strict=True):
+            along[c] = np.median(d) < gap
     return face_labels, along
 
 

@@ -141,7 +141,8 @@ def _file_sha256(path: Path) -> str:
 
 def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int = 2,
                        max_step: float = 0.006,
-                       grad_dtype: torch.dtype = torch.float32) -> np.ndarray:
+                       grad_dtype: torch.dtype = torch.float32,
+                       first_field: FoldedDecoder | None = None) -> np.ndarray:
     """Move points down an unsigned distance field onto its surface.
 
     Marching cubes of a UDF at a level t > 0 gives a shell t off the surface on both sides;
@@ -153,13 +154,20 @@ def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int =
         folded: a folded decoder of one garment (B = 1), float32.
         vertices: (V, 3) float32, canonical frame, metres.
         grad_dtype: of the gradient's backward pass (``FoldedDecoder.udf_grad``); the step
-            length is always the float32 field.
+            length is the forward field's.
+        first_field: the same garment folded in a cheaper precision (bfloat16) for every
+            step but the last, whose length always comes from ``folded``. The last step
+            corrects the first's error: on held-out fits the delivered meshes' Chamfer moved
+            by <= 0.01 mm mean per cluster (pants 1.936 -> 1.938, upper 1.334 -> 1.329,
+            skirt 1.601 -> 1.602 mm; ``/tmp/s7/projvar.py``, session 7), the meshing 12-15 %
+            faster.
     Returns:
         (V, 3) float32.
     """
     points = torch.from_numpy(np.asarray(vertices, np.float32))[None]
-    for _ in range(steps):
-        dist, grad = folded.udf_grad(points, grad_dtype)
+    for k in range(steps):
+        field = folded if first_field is None or k == steps - 1 else first_field
+        dist, grad = field.udf_grad(points, grad_dtype)
         unit = grad / grad.norm(dim=2, keepdim=True).clamp_min(1e-9)
         step = (dist / UDF_UNITS_PER_METRE).clamp(0.0, max_step)
         points = points - step[..., None] * unit
@@ -194,15 +202,16 @@ class SMPLicit:
         """Default of ``mesh_canonical(project=...)``: held-out Chamfer with / without
         (``python -m smplicit.evaluate --cluster pants --n 4 [--project]``): 1.57 / 4.20 mm."""
         self.band_dtype = torch.bfloat16
-        """Precision of the narrow-band evaluation in ``mesh_canonical`` (the projection's
-        step lengths are always the float32 field). bfloat16 evaluates 3x faster (long skirt 2.12 ->
-        0.72 s, T-shirt 0.84 -> 0.33 s at 128) and, once projected, the meshes differ from
-        the float32 ones by 0.002-0.013 mm Chamfer (``/tmp/s5/bf16_mesh.py``, session 5)."""
+        """Precision of the narrow-band evaluation in ``mesh_canonical`` and of the
+        projection's first step (its last step's length is always the float32 field).
+        bfloat16 evaluates 3x faster (long skirt 2.12 -> 0.72 s, T-shirt 0.84 -> 0.33 s at
+        128) and, once projected, the meshes differ from the float32 ones by 0.002-0.013 mm
+        Chamfer (``/tmp/s5/bf16_mesh.py``, session 5)."""
         self.projection_grad_dtype = torch.bfloat16
-        """Precision of the gradient's backward pass in the projection (its step lengths are
-        the float32 field). On the 12 prototypes at 128, bfloat16 projects 1.5-1.7x faster
-        than float32 (long skirt 0.77 -> 0.49 s) and moves vertices 0.003-0.005 mm mean
-        (at most 1.9 mm, at a few) from the float32 result
+        """Precision of the gradient's backward pass in the projection (its last step's
+        length is the float32 field). On the 12 prototypes at 128, bfloat16 projects 1.5-1.7x
+        faster than float32 (long skirt 0.77 -> 0.49 s) and moves vertices 0.003-0.005 mm
+        mean (at most 1.9 mm, at a few) from the float32 result
         (``benchmarks/bench_mesh_garments.py --compare-projection``)."""
         if official:
             if not weights_dir:
@@ -373,7 +382,8 @@ class SMPLicit:
                                                  _sheet_gap(lo, hi, iso_mm, resolution))
         if (self.project_meshes if project is None else project) and len(vertices):
             vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000,
-                                          grad_dtype=self.projection_grad_dtype)
+                                          grad_dtype=self.projection_grad_dtype,
+                                          first_field=band)
         return GarmentMesh(code.cluster, code.name, vertices, faces)
 
     def sheet_gap(self, cluster: str, shape: torch.Tensor, resolution: int) -> float:

@@ -273,3 +273,24 @@ def test_truncated_field_with_truncation_and_dilation_matches_dense():
     assert field.points < 0.2 * dense.num_evaluated
     with pytest.raises(ValueError, match="truncation must exceed iso"):
         mesh_udf(clamped, *UPPER_BOX, resolution=32, iso=iso, coarse=8, truncation=iso)
+
+
+def test_dilation_per_level():
+    """A tuple dilates each refinement level by its own number of rings (the last repeats):
+    (2, 2) is 2; (2, 0) refines between 0 and 2 rings' worth of cells."""
+    cutoff, iso = 0.01, 0.008
+
+    def clamped(p):
+        return torch.clamp(tshirt_udf(p), max=cutoff)
+
+    def band(dilate):
+        return mesh_udf(clamped, *UPPER_BOX, resolution=128, iso=iso, coarse=32,
+                        truncation=cutoff, dilate=dilate)
+
+    two, twice, first, none = band(2), band((2, 2)), band((2, 0)), band(0)
+    assert twice.num_evaluated == two.num_evaluated
+    assert np.array_equal(twice.faces, two.faces)
+    assert none.num_evaluated < first.num_evaluated < two.num_evaluated
+    for bad in ((), (1, -1)):
+        with pytest.raises(ValueError, match="dilate must be"):
+            band(bad)

@@ -241,3 +241,13 @@ def test_projection_lands_on_the_zero_level(official_files, smpl):
     assert np.allclose(moved[:, [0, 2]], points[:, [0, 2]], atol=1e-6)  # along the gradient
     assert moved[2, 1] == pytest.approx(points[2, 1])  # inside the slab: field < 0, no step
     assert moved[3, 1] - y0 == pytest.approx(0.2 - 2 * 0.02, abs=1e-5)  # two clipped steps
+    # A bfloat16 first step lands off by its rounding; the float32 last step corrects what
+    # it left outside (a point it threw into the slab, where the field is < 0, stays).
+    cheap = model.folded([code], shape, compute_dtype=torch.bfloat16)
+    rough = project_to_surface(cheap, points[:2], steps=1, max_step=0.02)
+    outside = np.abs(rough[:, 1] - y0) > 0.020
+    moved = project_to_surface(folded, points[:2], max_step=0.02, first_field=cheap)
+    assert outside.any() and np.abs(rough[:, 1] - y0 - [0.020, -0.020]).max() > 1e-5
+    assert moved[outside, 1] - y0 == pytest.approx(np.array([0.020, -0.020])[outside],
+                                                   abs=1e-5)
+    assert np.array_equal(moved[~outside], rough[~outside])
