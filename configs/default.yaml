@@ -90,6 +90,7 @@ fit_garments:
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     seed: 0                   # seed of the sample points
+    per_class: {}             # per garment class, values replacing the ones above, e.g. {hair: {iterations: 80}}
 
 mesh_layers:
   body:

@@ -29,13 +29,16 @@ frame) are evaluated at their mirror image, which is how the right shoe is meshe
 from __future__ import annotations
 
 import dataclasses
+import zlib
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
 from smplicit.body import BodyOutput
 from smplicit.camera import Camera
+from smplicit.formats.label_maps import GARMENT_CLASSES
 from smplicit.model import GarmentCode, SMPLicit
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 from smplicit.udf_eval import FoldedDecoder
@@ -114,10 +117,38 @@ class FitConfig:
     """Iterations of the race; then each garment goes on from its best start alone."""
     seed: int = 0
     """Seed of the sample points."""
+    per_class: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    """Per garment class (upper, coat, pants, skirt, hair, shoes), values that replace the
+    fields above for the garments of that class, e.g. ``{"hair": {"positive_rays": 500}}``
+    (``for_class``). Every garment of a person still runs in the same Adam loop: a class
+    with more ``iterations`` goes on alone once the others have stopped."""
 
     def __post_init__(self) -> None:
         if self.search_dtype not in ("float32", "bfloat16"):
             raise ValueError(f"search_dtype must be float32 or bfloat16; got {self.search_dtype!r}")
+        # Not per class: one seed per person; the level the objective hinges at must be the
+        # one mesh_layers meshes.
+        fields = {f.name for f in dataclasses.fields(self)} - {"per_class", "seed",
+                                                               "mesh_resolution"}
+        for name, overrides in self.per_class.items():
+            if name not in GARMENT_CLASSES:
+                raise ValueError(f"per_class: unknown garment class {name!r}; expected one of "
+                                 f"{', '.join(GARMENT_CLASSES)}")
+            unknown = sorted(set(overrides) - fields)
+            if unknown:
+                raise ValueError(f"per_class.{name}: {', '.join(unknown)} cannot be set per "
+                                 f"class; allowed: {', '.join(sorted(fields))}")
+            self.for_class(name)  # each class's own values are checked too
+
+    def for_class(self, garment_class: str) -> FitConfig:
+        """The configuration garments of ``garment_class`` are fitted with."""
+        overrides = self.per_class.get(garment_class)
+        if not overrides:
+            return self
+        as_float = lambda k, v: (float(v) if isinstance(getattr(self, k), float)
+                                 and isinstance(v, int) and not isinstance(v, bool) else v)
+        return dataclasses.replace(self, per_class={},
+                                   **{k: as_float(k, v) for k, v in overrides.items()})
 
 
 @dataclass
@@ -454,6 +485,7 @@ class _GarmentState:
     names: list[str]  # (B,) where each start came from
     init_loss: float
     race: _Problem  # the rays the starts race on (the problem itself without a race)
+    cfg: FitConfig  # the fitting parameters of its class (``FitConfig.for_class``)
 
     def params(self) -> list[torch.Tensor]:
         return [t for t in (self.z_cut, self.z_style) if t is not None]
@@ -493,57 +525,61 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
     Returns:
         the fits, and debug data (loss curves, projected points per garment).
     """
-    rng = np.random.default_rng(cfg.seed)
-    problems = [build_problem(model, shape, posed, t, camera, depth, body_visible, cfg, rng)
-                for t in targets]
+    configs = [cfg.for_class(t.garment_class) for t in targets]
+    # Each class's rays, searched codes and race rays from streams of its own: the other
+    # garments of the person, their order and their per_class values do not move them.
+    keys = [zlib.crc32(t.garment_class.encode()) for t in targets]
+    problems = [build_problem(model, shape, posed, t, camera, depth, body_visible, c,
+                              np.random.default_rng([cfg.seed, key]))
+                for t, c, key in zip(targets, configs, keys, strict=True)]
     fits, state = [], []
-    for g, problem in enumerate(problems):
+    for problem, c, key in zip(problems, configs, keys, strict=True):
         if problem is None:
             continue
         net = model.cluster(problem.target.cluster).decoder
         for p in net.parameters():
             p.requires_grad_(False)
-        cands, searched = _candidates(model, problem.target, cfg, seed=cfg.seed * 1000 + g)
+        cands, searched = _candidates(model, problem.target, c, seed=cfg.seed * 2**32 + key)
         # A search ranks its codes, and the best race, on one share of the rays: the race
         # only has to tell starts apart.
-        ranking = (_subset(problem, cfg.search_ray_fraction, seed=cfg.seed * 1000 + g)
+        ranking = (_subset(problem, c.search_ray_fraction, seed=cfg.seed * 2**32 + key)
                    if searched else None)
-        starts, init_loss = _best_starts(net, problem, ranking, cands, cfg)
+        starts, init_loss = _best_starts(net, problem, ranking, cands, c)
         z_cut, z_style = _stack([cands[i] for i in starts])
         state.append(_GarmentState(problem, net, z_cut, z_style, [cands[i].name for i in starts],
-                                   init_loss, problem if len(starts) == 1 else ranking))
+                                   init_loss, problem if len(starts) == 1 else ranking, c))
     curves: list[list[float]] = [[] for _ in state]
     # One Adam per garment (Adam is per element, so this equals one over all codes): ending a
     # race restarts only the optimiser of the garment that raced.
-    opts = [torch.optim.Adam(s.params(), lr=cfg.lr) for s in state]
-    last: list[np.ndarray] = []  # each garment's data term per start, latest iteration
-    if state:
-        decay = (cfg.final_lr / cfg.lr) ** (1.0 / max(cfg.iterations - 1, 1))
-        for it in range(cfg.iterations):
-            if it == cfg.race_iterations:  # the race is over
-                for k, s in enumerate(state):
-                    if s.z_style.shape[0] > 1:
-                        s.keep(int(np.argmin(last[k])) if last else 0)  # last: [] at it 0
-                        opts[k] = torch.optim.Adam(s.params(), lr=cfg.lr)
-            for opt in opts:
-                for group in opt.param_groups:
-                    group["lr"] = cfg.lr * decay**it
-            total, last = 0.0, []
-            for k, s in enumerate(state):
-                on = s.race if s.z_style.shape[0] > 1 else s.problem
-                data = _data_term(s.net, on, s.z_cut, s.z_style, cfg)  # (B,) one per start
-                reg = (s.z_style**2).sum(1) + ((s.z_cut**2).sum(1) if s.z_cut is not None
-                                               else 0.0)
-                total = total + (data + cfg.lambda_z * reg).sum()
-                last.append(data.detach().numpy())
-                curves[k].append(float(data.detach().min()))
-            for opt in opts:
-                opt.zero_grad(set_to_none=True)
-            total.backward()
-            for opt in opts:
-                opt.step()
+    opts = [torch.optim.Adam(s.params(), lr=s.cfg.lr) for s in state]
+    last: list[np.ndarray] = [np.zeros(1) for _ in state]  # data term per start, latest
+    for it in range(max((s.cfg.iterations for s in state), default=0)):
+        total, active = 0.0, []
+        for k, s in enumerate(state):
+            c = s.cfg
+            if it >= c.iterations:  # this garment is done; the others go on
+                continue
+            if it == c.race_iterations and s.z_style.shape[0] > 1:  # its race is over
+                s.keep(int(np.argmin(last[k])) if it else 0)
+                opts[k] = torch.optim.Adam(s.params(), lr=c.lr)
+            decay = (c.final_lr / c.lr) ** (1.0 / max(c.iterations - 1, 1))
+            for group in opts[k].param_groups:
+                group["lr"] = c.lr * decay**it
+            on = s.race if s.z_style.shape[0] > 1 else s.problem
+            data = _data_term(s.net, on, s.z_cut, s.z_style, c)  # (B,) one per start
+            reg = (s.z_style**2).sum(1) + ((s.z_cut**2).sum(1) if s.z_cut is not None
+                                           else 0.0)
+            total = total + (data + c.lambda_z * reg).sum()
+            last[k] = data.detach().numpy()
+            curves[k].append(float(data.detach().min()))
+            active.append(opts[k])
+        for opt in active:
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        for opt in active:
+            opt.step()
     for k, s in enumerate(state):
-        b = int(np.argmin(last[k])) if cfg.iterations else 0  # a race that never ended
+        b = int(np.argmin(last[k])) if s.cfg.iterations else 0  # a race that never ended
         for p in s.net.parameters():
             p.requires_grad_(True)
         fits.append(GarmentFit(
@@ -551,7 +587,7 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             z_cut=None if s.z_cut is None else s.z_cut[b].detach().tolist(),
             z_style=s.z_style[b].detach().tolist(),
             loss=curves[k][-1] if curves[k] else s.init_loss, initial_loss=s.init_loss,
-            init=s.names[b], iterations=cfg.iterations, num_points=len(s.problem.pixel),
+            init=s.names[b], iterations=s.cfg.iterations, num_points=len(s.problem.pixel),
             num_positive_pixels=int(s.problem.target.positive.sum()),
         ))
     debug = {"curves": {s.problem.target.garment_class: c for s, c in zip(state, curves)},

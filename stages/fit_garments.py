@@ -63,12 +63,13 @@ def get_model(body_cfg: BodyConfig, garments: GarmentModelConfig):
 
 
 def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,
-                    min_pixels: int) -> list[GarmentTarget]:
+                    fit: FitConfig) -> list[GarmentTarget]:
     """Targets of one person.
 
     Args:
         masks: the image's garment masks; owned: (P, H, W) bool pixels of each person;
-        person: index into ``owned``; min_pixels: smallest garment fitted.
+        person: index into ``owned``; fit: its ``min_pixels`` (per class) is the smallest
+        garment fitted.
     """
     mine = owned[person]
     others = owned.any(0) & ~mine
@@ -76,7 +77,7 @@ def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,
     targets = []
     for k, cls in enumerate(masks.classes):
         positive = masks.masks[k] & mine
-        if positive.sum() < min_pixels:
+        if positive.sum() < fit.for_class(cls).min_pixels:
             continue
         unknown = others | unowned_labelled | masks.occluded[k]
         negative = ((mine & ~masks.masks[k]) | masks.background) & ~unknown
@@ -132,7 +133,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
     for k, person in enumerate(people):
         t0 = time.perf_counter()
         idx = ids.index(person.id)
-        targets = garment_targets(masks, owned, idx, cfg.fit.min_pixels)
+        targets = garment_targets(masks, owned, idx, cfg.fit)
         no_weights = [t for t in targets if t.cluster not in available]
         targets = [t for t in targets if t.cluster in available]
         visible = nearest == k

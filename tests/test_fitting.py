@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -196,3 +198,29 @@ def test_the_paper_objective_scores_each_code(anny_body):
     scores = _losses(net, problem, [truth, model.prototype("long-sleeves")], cfg)
     assert scores.shape == (2,) and bool(torch.isfinite(scores).all()) and float(scores.min()) > 0
     assert float(scores[0]) < float(scores[1])
+
+
+def test_per_class_values_fit_each_class_with_its_own(anny_body):
+    """``FitConfig.per_class``: a class's garments use its own values (here a coat that
+    stops after 3 iterations, or never moves from its start with 0) and leave the other
+    garments of the person exactly as they fit without it, listed before them or not."""
+    model = SMPLicit(anny_body)
+    shape, _, camera, _, visible, depth, posed, target = _upper_case(
+        model, anny_body, model.prototype("t-shirt"))
+    coat = GarmentTarget("coat", "upper", target.positive, target.negative)
+    base = FitConfig(iterations=12, race_iterations=4, positive_rays=120, negative_rays=80,
+                     search_codes=8)
+
+    def fit(cfg, targets):
+        return {f.garment_class: f for f in
+                fit_person(model, shape, posed, targets, camera, depth, visible, cfg)[0]}
+
+    alone = fit(base, [target])["upper"]
+    short = fit(replace(base, per_class={"coat": {"iterations": 3}}), [coat, target])
+    assert short["upper"].z_style == alone.z_style and short["upper"].z_cut == alone.z_cut
+    assert (short["upper"].iterations, short["coat"].iterations) == (12, 3)
+    still = fit(replace(base, per_class={"coat": {"iterations": 0}}), [target, coat])["coat"]
+    jacket = model.prototype("open-jacket")
+    assert still.init == "open-jacket" and np.allclose(still.z_style, jacket.z_style.numpy())
+    with pytest.raises(ValueError, match="per_class.coat: colour"):
+        FitConfig(per_class={"coat": {"colour": 1}})
