@@ -1,7 +1,7 @@
 """Seconds to mesh each shipped prototype as the pipeline does (``SMPLicit.mesh_canonical``).
 
     python benchmarks/bench_mesh_garments.py [--threads 2] [--resolution 128] [--repeats 3]
-                                             [--compare-projection]
+                                             [--compare-projection] [--compare-band N]
 
 bench_meshing.py times the narrow-band marching cubes on an analytic surface; this times the
 whole delivered mesh of a learned garment on the average Anny body: the folded decoder,
@@ -10,6 +10,9 @@ learned surface and the component filters. Rows: every prototype of every cluste
 shipped weights, best of --repeats, then the same without the projection.
 --compare-projection adds, per prototype, the projection alone with a float32 and a bfloat16
 backward (``SMPLicit.projection_grad_dtype``) and how far the bfloat16 one moves vertices.
+--compare-band N meshes every prototype and N random codes per cluster with the narrow band
+of each cluster's ``ClusterSpec.band_dilate``, with dilate=2 at every level, and densely
+(every sample of the grid), and counts the faces each band mesh lacks or adds.
 """
 
 from __future__ import annotations
@@ -34,12 +37,16 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--compare-projection", action="store_true")
+    parser.add_argument("--compare-band", type=int, default=None, metavar="N")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     model = SMPLicit()
     shape = model.body.default_shape(1)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"resolution {args.resolution}, clusters {', '.join(model.available())}")
+    if args.compare_band is not None:
+        compare_band(model, shape, args.resolution, args.compare_band)
+        return
     times = []
     for name in model.prototype_names():
         code = model.prototype(name)
@@ -73,6 +80,38 @@ def compare_projection(model: SMPLicit, code, shape: torch.Tensor, resolution: i
     print(f"       projection of {len(shell.vertices):,} vertices: float32 "
           f"{dt[torch.float32]:.2f} s, bfloat16 {dt[torch.bfloat16]:.2f} s; bfloat16 vertices "
           f"{gap_mm.mean():.4f} mm mean, {gap_mm.max():.3f} mm max from float32")
+
+
+def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int) -> None:
+    """Band meshes vs the dense one, on the shell ``mesh_canonical`` extracts (bfloat16)."""
+    from smplicit.meshing import mesh_udf, mesh_udf_dense
+    from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+
+    gen = torch.Generator().manual_seed(7)
+    codes = [model.prototype(name) for name in model.prototype_names()]
+    codes += [model.sample(c, gen) for c in model.available() for _ in range(n)]
+    differ: dict[str, list[bool]] = {"spec": [], "two": []}
+    for code in codes:
+        with torch.no_grad():
+            field = model.folded([code], shape, compute_dtype=model.band_dtype).udf_fn(0)
+            lo, hi = (t.numpy() for t in model.box(code.cluster, shape))
+        iso = model.mesh_iso_mm(code.cluster, shape, resolution) / 1000 * UDF_UNITS_PER_METRE
+        dense = mesh_udf_dense(field, lo, hi, resolution, iso)
+        row = f"{code.cluster:6s} {str(code.name)[:14]:14s} dense {len(dense.faces):7,} faces"
+        spec_dilate = model.spec(code.cluster).band_dilate
+        for dilate in dict.fromkeys([spec_dilate, (2,)]):
+            band = mesh_udf(field, lo, hi, resolution, iso, lipschitz=UDF_UNITS_PER_METRE,
+                            truncation=0.95 * UDF_CUTOFF, dilate=dilate)
+            same = band.faces.shape == dense.faces.shape and np.allclose(band.vertices,
+                                                                        dense.vertices)
+            for key, of in (("spec", spec_dilate), ("two", (2,))):
+                if dilate == of:
+                    differ[key].append(not same)
+            row += (f" | dilate {dilate}: {band.num_evaluated:9,} points, faces "
+                    f"{len(band.faces) - len(dense.faces):+d}{'' if same else ' DIFFERENT'}")
+        print(row, flush=True)
+    print(f"{len(codes)} garments; meshes that differ from the dense one: "
+          f"{sum(differ['spec'])} with the specs' band_dilate, {sum(differ['two'])} with 2")
 
 
 if __name__ == "__main__":
