@@ -249,12 +249,12 @@ def test_evaluate_cluster_runs_end_to_end_on_tiny_weights(model, cluster, tmp_pa
     assert data["clusters"][0]["cluster"] == cluster
 
 
-def _two_sheets_and_a_blob(inner_subdivisions: int):
+def _two_sheets_and_a_blob(inner_subdivisions: int, outer_subdivisions: int = 3):
     """The two sheets of a closed 3 mm shell (spheres of 10 and 9.4 cm) and a far blob:
     (V, 3), (F, 3) and the face count of each part, in that order."""
     import trimesh
 
-    outer = trimesh.creation.icosphere(3, radius=0.10)
+    outer = trimesh.creation.icosphere(outer_subdivisions, radius=0.10)
     inner = trimesh.creation.icosphere(inner_subdivisions, radius=0.094)
     blob = trimesh.creation.icosphere(1, radius=0.02)
     blob.apply_translation([0.5, 0.0, 0.0])
@@ -274,10 +274,11 @@ def test_shell_fraction_joins_nested_sheets_but_not_far_blobs():
     assert shell_fraction(v, f, gap=0.001) == pytest.approx(largest)
 
 
-def test_nested_sheets_are_dropped_and_far_components_kept():
+@pytest.mark.parametrize("inner, outer", [(2, 3), (4, 5)])  # (4, 5): 2562 inner vertices,
+def test_nested_sheets_are_dropped_and_far_components_kept(inner, outer):  # probed 1 in 5
     from smplicit.meshing import drop_nested_sheets
 
-    v, f, (n_outer, _, n_blob) = _two_sheets_and_a_blob(inner_subdivisions=2)
+    v, f, (n_outer, _, n_blob) = _two_sheets_and_a_blob(inner, outer)
     v2, f2 = drop_nested_sheets(v, f, gap=0.01)
     assert len(f2) == n_outer + n_blob  # the inner sheet went, the blob not
     assert np.linalg.norm(v2, axis=1).max() > 0.5  # the blob's vertices are still referenced
