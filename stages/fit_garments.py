@@ -3,8 +3,10 @@
 Per person and garment class c (upper, coat, pants, skirt, hair, shoes) with at least
 ``fit.min_pixels`` pixels on the person: the target pixels are
 - positive: class c and owned by the person;
-- unknown: owned by another person, labelled but owned by nobody, or covered by a class
-  that may lie over c (``garment_masks.occluded``, e.g. a coat over a T-shirt);
+- unknown: owned by another person, labelled but owned by nobody, covered by a class
+  that may lie over c (``garment_masks.occluded``, e.g. a coat over a T-shirt), or in a
+  region of c too small to trust (``garment_masks.dropped``: a thin strand of hair is not
+  evidence of no hair);
 - negative: everything else of the person, and the background.
 Then ``smplicit.fitting.fit_person`` runs the paper's Eq. 2 for all of the person's garments
 at once. A coat uses the upper-body model and starts from the open-jacket prototype.
@@ -79,7 +81,7 @@ def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,
         positive = masks.masks[k] & mine
         if positive.sum() < fit.for_class(cls).min_pixels:
             continue
-        unknown = others | unowned_labelled | masks.occluded[k]
+        unknown = others | unowned_labelled | masks.occluded[k] | masks.dropped[k]
         negative = ((mine & ~masks.masks[k]) | masks.background) & ~unknown
         targets.append(GarmentTarget(cls, GARMENT_MODELS.get(cls, cls), positive, negative,
                                      person_negative=mine & negative))
@@ -167,7 +169,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="fit_garments", version="2",
+    name="fit_garments", version="3",  # 3: per-class streams, small regions unknown
     inputs=("bodies", "garment_masks", "person_masks"),
     outputs={"garment_fits": "json"},
     debug_outputs={"fit_curves": "png", "fit_points": "png"},

@@ -312,7 +312,8 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="mesh_layers", version="3",  # 2: closed shells keep one sheet; 3: bfloat16 band
+    # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step
+    name="mesh_layers", version="4",
     inputs=("bodies", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     config_cls=MeshLayersConfig, run=run,

@@ -5,7 +5,9 @@ Every person's layers (``layered_meshes``, world frame) are ray cast with the im
 index pass, open3d). For person P and garment class c:
 
 - *fit mask*: pixels whose nearest surface is P's layer of class c;
-- *input mask*: the ``garment_masks`` mask of c restricted to P's pixels. P's pixels are P's
+- *input mask*: the ``garment_masks`` mask of c restricted to P's pixels. The regions of c
+  that mask dropped as too small (``garment_masks.dropped``) are left out of both masks:
+  they say neither that c is there nor that it is not. P's pixels are P's
   instance in the instance map when there is one; without it, the pixels where P's
   re-rendered body and garments are the nearest surface. (So without an instance map a
   garment is only checked where the fit puts that person: input pixels of c that no fitted
@@ -151,7 +153,8 @@ def check_fit(labels: FitLabels, masks: GarmentMasks, instance_map: np.ndarray |
         hidden = []
         for garment in GARMENT_CLASSES:
             layer_ids = [LAYERS.index(la) for la, c in LAYER_CLASS.items() if c == garment]
-            fit = mine & np.isin(labels.layer, layer_ids)
+            ignored = masks.dropped[masks.classes.index(garment)]
+            fit = mine & np.isin(labels.layer, layer_ids) & ~ignored
             given = masks.mask(garment) & region
             in_fit = any(LAYER_CLASS[la] == garment and len(f) for la, (_, f) in layers.items())
             if not (fit.any() or given.any()):
@@ -282,7 +285,7 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="render_check", version="1",
+    name="render_check", version="2",  # 2: small dropped regions left out of the IoU
     inputs=("image", "bodies", "garment_masks", "instances", "layered_meshes"),
     outputs={"render_check": "json", "overlay": "png", "side_view": "png"},
     config_cls=RenderCheckConfig, run=run,

@@ -604,3 +604,25 @@ def test_editing_a_label_scheme_in_place_changes_the_cache_key(tmp_path):
     path.write_text(text.replace("  hair:  [hat, sunglasses, scarf, glove]",
                                  "  hair:  [hat, sunglasses, scarf]"))
     assert stage_key(STAGE, cfg, hashes) != before
+
+
+def test_garment_targets_leave_dropped_regions_unknown():
+    """A region of a class too small to trust (cleaned away as noise) is neither positive nor
+    negative for that class: a thin strand of hair is not evidence of no hair."""
+    from smplicit.fitting import FitConfig
+    from smplicit.formats.label_maps import garment_masks, load_scheme
+    from stages.fit_garments import garment_targets
+
+    labels = np.zeros((40, 40), np.uint8)
+    labels[5:35, 5:35] = 10  # the person's skin (CIHP torso skin)
+    labels[10:30, 10:30] = 5  # an upper garment, 400 pixels
+    labels[6:8, 30:33] = 5  # and a 6-pixel speck of it
+    masks = garment_masks(labels, load_scheme("cihp"), min_area=20)
+    owned = (labels > 0)[None]
+    (target,) = garment_targets(masks, owned, 0, FitConfig())
+    speck = np.zeros_like(target.positive)
+    speck[6:8, 30:33] = True
+    assert target.garment_class == "upper" and target.positive.sum() == 400
+    assert not (target.positive | target.negative)[speck].any()
+    skin = (labels == 10)
+    assert target.negative[skin].all() and target.negative[labels == 0].all()

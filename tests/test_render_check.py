@@ -80,7 +80,8 @@ def png_bytes(array: np.ndarray) -> bytes:
 
 
 def make_inputs(fit: dict[int, dict[str, RenderMesh]] | None = None, with_instances=True,
-                truth: dict[int, dict[str, RenderMesh]] | None = None) -> dict:
+                truth: dict[int, dict[str, RenderMesh]] | None = None,
+                min_region_area: int = 0) -> dict:
     """render_check inputs (decoded, as the runner would pass them): the input segmentation
     is cast from ``truth`` (default: the scene), the fit is ``fit`` (default: the scene)."""
     camera = scene_camera()
@@ -91,7 +92,7 @@ def make_inputs(fit: dict[int, dict[str, RenderMesh]] | None = None, with_instan
     seg = cloth_segmentation.run(
         {"cloth_segmentation": png_bytes(labels), "image": image,
          "instance_segmentation": png_bytes(instances) if with_instances else None},
-        cloth_segmentation.ClothSegmentationConfig(min_region_area=0))
+        cloth_segmentation.ClothSegmentationConfig(min_region_area=min_region_area))
     layered = layered_to_npz({pid: {layer: (m.vertices, m.faces.astype(np.int32))
                                     for layer, m in layers.items()}
                               for pid, layers in fit.items()})
@@ -170,6 +171,20 @@ def test_garment_only_in_fit_scores_zero():
     report = render_check.run(make_inputs(fit), RenderCheckConfig())["render_check"]
     entry = garments(report)[(2, "hair")]
     assert entry["iou"] == 0.0 and entry["flagged"] and entry["reason"] == "not in input"
+
+
+def test_regions_dropped_as_too_small_enter_no_iou(exact_run):
+    """The input's hair is one small region: dropped by the cleanup, it says neither hair
+    nor no hair, so the fit's hair there is not counted against it (it was: IoU 0, 'not in
+    input'); the other garments score as before."""
+    hair_pixels = garments(exact_run["render_check"])[(1, "hair")]["input_pixels"]
+    report = render_check.run(make_inputs(min_region_area=hair_pixels + 1),
+                              RenderCheckConfig())["render_check"]
+    scores = garments(report)
+    assert (1, "hair") not in scores
+    assert "hair" in next(p for p in report["people"] if p["id"] == 1)["hidden_layers"]
+    for key in EXPECTED - {(1, "hair")}:
+        assert scores[key]["iou"] >= 0.99, (key, scores[key])
 
 
 def test_without_instance_map_people_are_the_rendered_fit():
