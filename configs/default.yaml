@@ -30,7 +30,7 @@ body_registration:            # FrankMocap predictions -> metric bodies (native 
 cloth_segmentation:
   scheme: cihp                # label scheme: cihp (also LIP, RP-R-CNN), atr (SCHP-ATR), or a YAML path
   palette: null               # palette file for colour-coded label maps (null: maps hold indices)
-  min_region_area: 50         # connected regions of a class smaller than this (pixels) are dropped
+  min_region_area: 50         # connected regions of a class smaller than this (pixels) are dropped: unknown for that class
 
 person_masks:
   body:

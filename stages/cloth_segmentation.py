@@ -49,7 +49,8 @@ class ClothSegmentationConfig:
     palette: Path | None = None
     """YAML palette of RGB colour-coded maps ({palette: {index: [r, g, b]}}); None: the scheme's."""
     min_region_area: int = DEFAULT_MIN_AREA
-    """Regions of one garment class under this many pixels are dropped as noise; 0 keeps all."""
+    """Regions of one garment class under this many pixels are dropped as noise (then unknown
+    for fitting that class and left out of its render-check IoU); 0 keeps all."""
 
     def cache_content(self) -> dict[str, Any]:
         """What the scheme and palette files say, for the cache key (see
