@@ -163,8 +163,6 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
 def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
     """The search ranks its codes in bfloat16 (``search_dtype``); the order must be float32's
     where it matters: the same best code and nearly the same ranking."""
-    from dataclasses import replace
-
     from smplicit.fitting import _losses
 
     model = SMPLicit(anny_body)
@@ -186,8 +184,6 @@ def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
 def test_the_paper_objective_scores_each_code(anny_body):
     """``objective: paper`` (Eq. 2 as written) gives one finite, positive term per code, and
     the true code scores better than a different cut."""
-    from dataclasses import replace
-
     from smplicit.fitting import _losses
 
     model = SMPLicit(anny_body)
