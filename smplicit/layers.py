@@ -20,6 +20,18 @@ Layer order, inner to outer (``INNER_LAYERS``): body < upper < coat; body < pant
 hair and shoes are resolved against the body only. A garment and its inner layers share a
 canonical pose (upper and coat: T; pants and skirt: A), so one body serves both.
 
+3. Tops over bottoms (``OVER_LAYERS``): an upper garment or a coat lies over the waistband of
+   pants and skirts, never under it. The label schemes say so (upper and coat may hide pants
+   and a skirt, not the reverse), and only that order shows the fitted outline: the fit ends
+   a top's hem where it sees pants or skirt, while a skirt's waistband runs on, unseen, under
+   the top; laid outside, that waistband showed as a band of skirt over the shirt. The two
+   sit in different canonical poses, so this is resolved on the posed meshes, over the torso
+   and legs only: first each bottom is pulled in under the tops (``pull_under_layers``; the
+   part of it under a top is unseen, the top's outline is what the fit saw), down to its own
+   floor (the body, a skirt's pants); then the tops are pushed out over what is still in the
+   way (``push_over_layers``). Pushing alone bent a coat's hem out over a flared skirt
+   (fresh exact-body set, coat 7.9 -> 10.2 mm; with the pull first 7.8 mm).
+
 Each vertex moves on its own: where an outer shell is pushed as a whole, its two sheets (the
 iso-shell's inside and outside) end up on one another; shapes are kept elsewhere.
 
@@ -36,18 +48,29 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = [
+    "BOTTOM_LAYERS",
     "INNER_LAYERS",
+    "OVER_LAYERS",
     "edge_lengths",
     "layer_clearance",
     "layer_offsets",
     "normal_offsets",
+    "pull_under_layers",
     "push_outside",
+    "push_over_layers",
     "vertex_normals",
 ]
 
 INNER_LAYERS: dict[str, tuple[str, ...]] = {
     "upper": (), "coat": ("upper",), "pants": (), "skirt": ("pants",), "hair": (), "shoes": ()}
 """Garment layer -> the garment layers it must stay outside of (the body is inside all)."""
+
+OVER_LAYERS: dict[str, tuple[str, ...]] = {
+    "upper": ("pants", "skirt"), "coat": ("pants", "skirt", "upper")}
+"""Garment layer -> layers of the other canonical pose it must lie over, resolved posed (a coat
+is checked against its upper garment again: the upper may have moved there)."""
+BOTTOM_LAYERS: tuple[str, ...] = ("pants", "skirt")
+"""The layers tops lie over, inner first (a skirt is resolved against the moved pants)."""
 
 
 def _points(name: str, value) -> np.ndarray:
@@ -204,3 +227,109 @@ def layer_clearance(surface_vertices, surface_normals, inner_layers: Sequence,
         if len(layer):
             inner = np.maximum(inner, layer_offsets(surf, surface_normals, layer, spread))
     return clearance + inner
+
+
+def push_over_layers(vertices, body_vertices, body_normals, region, inner_layers,
+                     clearance: float, spreads: Sequence[float] | None = None) -> np.ndarray:
+    """Move a posed garment's vertices out over posed inner layers, where both lie over
+    ``region`` of the body (step 3 of the module doc).
+
+    vertices (N, 3): the outer garment; body_vertices, body_normals (M, 3): the posed body,
+    same frame, metres; region (M,) bool: the body vertices compared (torso and legs: a
+    sleeve beside the hip, or a hand resting on a skirt, is left alone); inner_layers: vertex
+    arrays (N_i, 3). Only vertices whose nearest body vertex is in ``region`` move, and only
+    where an inner layer lies under them (there, to ``clearance`` outside its largest
+    offset); elsewhere they are returned bit for bit. spreads: as in ``layer_clearance``.
+    Returns (N, 3), vertices' dtype.
+    """
+    verts = _points("vertices", vertices)
+    body, unit = _surface(body_vertices, body_normals)
+    region = np.asarray(region, bool)
+    if region.shape != (len(body),):
+        raise ValueError(f"region must be ({len(body)},) bool; got shape {region.shape}")
+    if not (np.isfinite(clearance) and clearance >= 0):
+        raise ValueError(f"clearance must be >= 0 metres; got {clearance}")
+    spreads = [0.0] * len(inner_layers) if spreads is None else list(spreads)
+    if len(spreads) != len(inner_layers):
+        raise ValueError(f"one spread per inner layer: {len(inner_layers)} layers, "
+                         f"{len(spreads)} spreads")
+    out = verts.copy()
+    if len(verts) == 0 or not region.any():
+        return out
+    tree = cKDTree(body)
+    surf, surf_unit = body[region], unit[region]
+    inner = np.full(len(surf), -np.inf)
+    for layer, spread in zip(inner_layers, spreads):
+        layer = _points("inner layer", layer)
+        if len(layer):
+            over = region[tree.query(layer, workers=-1)[1]]  # the layer's part over the region
+            if over.any():
+                inner = np.maximum(inner, layer_offsets(surf, surf_unit, layer[over], spread))
+    _, nearest = tree.query(verts, workers=-1)
+    movable = np.flatnonzero(region[nearest])
+    if not np.isfinite(inner).any() or len(movable) == 0:
+        return out
+    # No inner layer under a surface vertex: a target no vertex falls short of.
+    target = np.where(np.isfinite(inner), clearance + np.maximum(inner, 0.0), -1.0)
+    out[movable] = push_outside(verts[movable], surf, surf_unit, target)
+    return out
+
+
+def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layers,
+                      clearance: float, floor=None,
+                      spreads: Sequence[float] | None = None) -> np.ndarray:
+    """Move a posed garment's vertices in, under posed outer layers, where both lie over
+    ``region`` of the body: to ``clearance`` inside the outer layers' lowest offset there, but
+    not below ``floor``.
+
+    vertices (N, 3): the inner garment; body_vertices, body_normals (M, 3), region (M,) bool:
+    as in ``push_over_layers``; outer_layers: vertex arrays (N_i, 3); floor: metres off the
+    body, a float or (region.sum(),) per region vertex (default ``clearance``: the body stays
+    inside). Vertices not over the region, or not under an outer layer, are returned bit for
+    bit. Returns (N, 3), vertices' dtype.
+    """
+    verts = _points("vertices", vertices)
+    body, unit = _surface(body_vertices, body_normals)
+    region = np.asarray(region, bool)
+    if region.shape != (len(body),):
+        raise ValueError(f"region must be ({len(body)},) bool; got shape {region.shape}")
+    spreads = [0.0] * len(outer_layers) if spreads is None else list(spreads)
+    if len(spreads) != len(outer_layers):
+        raise ValueError(f"one spread per outer layer: {len(outer_layers)} layers, "
+                         f"{len(spreads)} spreads")
+    out = verts.copy()
+    if len(verts) == 0 or not region.any():
+        return out
+    tree = cKDTree(body)
+    surf, surf_unit = body[region], unit[region]
+    floor = np.broadcast_to(np.asarray(clearance if floor is None else floor, np.float64),
+                            (len(surf),))
+    lowest = np.full(len(surf), np.inf)
+    for layer, spread in zip(outer_layers, spreads):
+        layer = _points("outer layer", layer)
+        over = region[tree.query(layer, workers=-1)[1]] if len(layer) else np.zeros(0, bool)
+        if not over.any():
+            continue
+        index, offset = normal_offsets(layer[over], surf, surf_unit)
+        low = np.full(len(surf), np.inf)
+        np.minimum.at(low, index, offset)
+        if spread > 0:
+            pairs = cKDTree(surf).query_pairs(spread, output_type="ndarray")
+            spread_low = low.copy()
+            np.minimum.at(spread_low, pairs[:, 0], low[pairs[:, 1]])
+            np.minimum.at(spread_low, pairs[:, 1], low[pairs[:, 0]])
+            low = spread_low
+        lowest = np.minimum(lowest, low)
+    _, nearest = tree.query(verts, workers=-1)
+    movable = np.flatnonzero(region[nearest])
+    if len(movable) == 0 or not np.isfinite(lowest).any():
+        return out
+    index, offset = normal_offsets(verts[movable], surf, surf_unit)
+    target = np.maximum(lowest[index] - clearance, floor[index])
+    excess = offset - target
+    move = np.isfinite(target) & (excess > 0)
+    if move.any():
+        work = verts[movable[move]].astype(np.float64)
+        work -= excess[move, None] * surf_unit[index[move]]
+        out[movable[move]] = work.astype(out.dtype)
+    return out

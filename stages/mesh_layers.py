@@ -10,6 +10,11 @@ Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers
    (a coat out of the upper garment, a skirt out of the pants) to their offset +
    ``clearance_mm``. Done before posing, so the closest-vertex skinning keeps it.
 3. ``SMPLicit.pose_mesh``: into the world frame of the ``bodies`` camera.
+4. Tops over bottoms, posed (``smplicit.layers``, step 3): over the torso and legs, the pants
+   and skirt pulled in under the upper garment and coat, then the upper and the coat pushed
+   out over what is left in the way (the coat also over the moved upper). The fit ends a
+   top's hem where it sees the bottom; the bottom's waistband runs on unseen under it and
+   must not show through.
 
 Shoes: the cluster models the left shoe; the right one is its mirror image (``mirror_x`` in
 the canonical T-pose, resolved against the body again), both posed and merged into one
@@ -46,10 +51,14 @@ from pipeline import Stage
 from smplicit.body import BodyConfig, build_body_model
 from smplicit.formats.label_maps import GARMENT_MODELS
 from smplicit.layers import (
+    BOTTOM_LAYERS,
     INNER_LAYERS,
+    OVER_LAYERS,
     edge_lengths,
     layer_clearance,
+    pull_under_layers,
     push_outside,
+    push_over_layers,
     vertex_normals,
 )
 from smplicit.meshing import MeshResult, laplacian_smooth, mirror_x
@@ -273,7 +282,52 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
                       faces=len(layers[layer][1]), pushed_vertices=moved)
         log.info("person %d %s: %d vertices (%d pushed out), meshing %.2f s, total %.2f s",
                  person.id, layer, len(verts), moved, t_mesh, time.perf_counter() - t0)
+    _tops_over_bottoms(body, layers, records, clearance)
     return PersonLayers(layers, records, empty)
+
+
+def _tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
+                       records: list[dict[str, Any]], clearance: float) -> None:
+    """Step 4 of the module doc, in place on the posed ``layers``."""
+    tops = [la for la in OVER_LAYERS if la in layers]
+    if not tops or not any(la in layers for la in BOTTOM_LAYERS):
+        return
+    body_v, faces = layers["body"]
+    body_n = vertex_normals(body_v, faces)
+    region = body.region_mask(("torso", "legs")).numpy()
+    # First the bottoms in, under the tops: their waistband there is unseen, the tops' outline
+    # is fitted. Then the tops out over what could not go in (a skirt stays outside pants).
+    top_layers = [layers[la] for la in tops]
+    top_spreads = [SPREAD_EDGES * np.percentile(edge_lengths(*la), 90) for la in top_layers]
+    for bottom in BOTTOM_LAYERS:
+        if bottom not in layers:
+            continue
+        under = [layers[la] for la in INNER_LAYERS[bottom] if la in layers]
+        floor = layer_clearance(body_v[region], body_n[region], [v for v, _ in under], clearance,
+                                [SPREAD_EDGES * np.percentile(edge_lengths(*la), 90)
+                                 for la in under])
+        verts, faces_b = layers[bottom]
+        pulled = pull_under_layers(verts, body_v, body_n, region, [v for v, _ in top_layers],
+                                   clearance, floor, top_spreads)
+        layers[bottom] = (pulled, faces_b)
+        count = int(np.any(pulled != verts, axis=1).sum())
+        next(r for r in records if r["class"] == bottom)["pulled_under_tops"] = count
+        log.info("posed %s: %d vertices pulled in under %s", bottom, count, tops)
+    shifted: dict[str, np.ndarray] = {}  # layer -> (V,) bool, vertices moved here
+    for layer in tops:  # upper before coat: the coat goes over the moved upper
+        inner = [la for la in OVER_LAYERS[layer] if la in layers]
+        spreads = [SPREAD_EDGES * np.percentile(edge_lengths(*layers[la]), 90) for la in inner]
+        # A layer resolved against this one in the canonical pose counts only where it moved.
+        points = [layers[la][0][shifted.get(la, slice(0))] if la in INNER_LAYERS[layer]
+                  else layers[la][0] for la in inner]
+        verts, faces_l = layers[layer]
+        moved = push_over_layers(verts, body_v, body_n, region, points, clearance, spreads)
+        layers[layer] = (moved.astype(np.float32), faces_l)
+        shifted[layer] = np.any(moved != verts, axis=1)
+        count = int(shifted[layer].sum())
+        next(r for r in records if r["class"] == layer)["pushed_over_bottoms"] = count
+        log.info("posed %s: %d vertices moved over %s", layer, count,
+                 [la for la in OVER_LAYERS[layer] if la in layers])
 
 
 # -- the stage -----------------------------------------------------------------------------------
@@ -312,11 +366,12 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step
-    name="mesh_layers", version="4",
+    # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
+    # 5: tops over bottoms
+    name="mesh_layers", version="5",
     inputs=("bodies", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     config_cls=MeshLayersConfig, run=run,
     description="mesh the fitted garments, keep body < upper < coat and body < pants < skirt, "
-                "pose them",
+                "pose them, tops over bottoms",
 )

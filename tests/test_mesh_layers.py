@@ -25,6 +25,7 @@ from smplicit.layers import (
     layer_offsets,
     normal_offsets,
     push_outside,
+    push_over_layers,
     vertex_normals,
 )
 from smplicit.model import GarmentModelConfig
@@ -171,6 +172,35 @@ def test_outer_shell_is_pushed_outside_the_inner_one(body_sphere):
     alone = push_outside(outer, verts, radial, layer_clearance(verts, radial, [], CLEARANCE))
     np.testing.assert_allclose(radii(alone[cap]), 0.33, atol=1e-12)
     assert radii(alone[sunk]).min() >= BODY_R + CLEARANCE - 2e-4
+
+
+def test_push_over_layers_moves_only_over_the_region(body_sphere):
+    """A top (radius 0.33) under a bottom (0.35): over the region (the upper half of the body)
+    it goes out over the bottom; elsewhere, and where the bottom lies over the rest of the
+    body only, it stays bit for bit."""
+    verts, radial, _ = body_sphere
+    region = verts[:, 2] > 0.0
+    bottom, bottom_faces = sphere(INNER_R, 3)
+    top = sphere(0.33, 4)[0].astype(np.float32)
+    spread = 1.5 * np.percentile(edge_lengths(bottom, bottom_faces), 90)
+    out = push_over_layers(top, verts, radial, region, [bottom], CLEARANCE, [spread])
+    over = top[:, 2] > 0.02  # nearest body vertex clearly in the region
+    under = top[:, 2] < -0.02
+    np.testing.assert_allclose(radii(out[over]), INNER_R + CLEARANCE, atol=1e-3)
+    np.testing.assert_array_equal(out[under], top[under])
+    assert out.dtype == np.float32
+    # the bottom only over the other half: nothing under the region's top, nothing moves
+    lower = bottom[bottom[:, 2] < -0.05]
+    np.testing.assert_array_equal(
+        push_over_layers(top, verts, radial, region, [lower], CLEARANCE, [spread]), top)
+    # a top already outside the bottom stays where it is
+    far = sphere(0.45, 3)[0]
+    np.testing.assert_array_equal(
+        push_over_layers(far, verts, radial, region, [bottom], CLEARANCE, [spread]), far)
+    with pytest.raises(ValueError, match=r"region must be \(10242,\) bool"):
+        push_over_layers(top, verts, radial, region[:-1], [bottom], CLEARANCE)
+    with pytest.raises(ValueError, match="one spread per inner layer"):
+        push_over_layers(top, verts, radial, region, [bottom], CLEARANCE, [])
 
 
 def test_layer_functions_check_their_arguments(body_sphere):
@@ -391,3 +421,42 @@ def test_model_is_built_once_per_process(stage_run):
     first, hashes = garment_model(stage_run["cfg"])
     second, _ = garment_model(stage_run["cfg"])
     assert first is second and set(hashes) == {"upper", "shoes", "hair", "pants"}
+
+
+def test_tops_lie_over_bottoms(anny_body, tmp_path):
+    """An upper sheet and a skirt sheet (random fields through their boxes) overlap over the
+    hips in the posed output: over the torso and legs the upper ends up outside the skirt
+    (the skirt pulled in, the upper pushed out), and neither goes inside the body."""
+    from stages import mesh_layers
+    from stages.common import person_bodies
+    from stages.mesh_layers import SPREAD_EDGES
+
+    for cluster in ("upper", "skirt"):
+        export_random_cluster(anny_body, cluster, tmp_path, 0.0)
+    cfg = mesh_layers.MeshLayersConfig(garments=GarmentModelConfig(weights_dir=str(tmp_path)),
+                                       resolution=RESOLUTION)
+    model, _ = mesh_layers.garment_model(cfg)
+    _, (person,) = person_bodies(one_person_bodies(anny_body), cfg.body)
+    result = mesh_layers.mesh_person(
+        model, person, [fit("upper", "upper", 6, 12), fit("skirt", "skirt", 6, 12)], cfg)
+    records = {g["class"]: g for g in result.garments}
+    assert records["skirt"]["pulled_under_tops"] > 0
+    assert records["upper"]["pushed_over_bottoms"] >= 0
+    body_v, faces = (a.astype(np.float64) for a in result.layers["body"])
+    normals = vertex_normals(body_v, faces.astype(np.int64))
+    region = anny_body.region_mask(("torso", "legs")).numpy()
+    upper, skirt = (result.layers[la][0].astype(np.float64) for la in ("upper", "skirt"))
+    index, offset = normal_offsets(upper, body_v, normals)
+    over = region[index]
+    assert over.sum() > 100  # the sheets do meet over the hips
+    skirt_over = skirt[region[normal_offsets(skirt, body_v, normals)[0]]]
+    spread = SPREAD_EDGES * np.percentile(edge_lengths(skirt, result.layers["skirt"][1]), 90)
+    below = layer_offsets(body_v[region], normals[region], skirt_over, spread)
+    position = np.cumsum(region) - 1  # body vertex -> its index among the region's vertices
+    skirt_there = below[position[index[over]]]
+    seen = np.isfinite(skirt_there)
+    assert seen.sum() > 100
+    tol = 1e-4  # float32 vertices
+    assert (offset[over][seen] - skirt_there[seen]).min() >= CLEARANCE - tol
+    for verts in (upper, skirt):
+        assert normal_offsets(verts, body_v, normals)[1].min() >= -tol
