@@ -46,12 +46,20 @@ body_refinement:              # each body's pose and translation moved onto its 
     smpl_path: ""
     num_betas: 10
   cover_classes: [upper, pants, shoes]  # body-hugging classes the body should reach (with skin)
+  part_regions:               # body parts the segmentation shows (the scheme's body_part, or shoes) -> regions whose vertices reach them
+    head: [head]
+    arms: [arms, hands]
+    legs: [legs, feet]
+    shoes: [feet, legs]
   fit:
     iterations: 100           # Adam iterations (0 = keep the estimates)
     lr: 0.01                  # radians / metres
     outside_weight: 1.0       # weight of "no vertex on background" (mean distance, % of the person's height)
     cover_weight: 1.0         # weight of "skin and cover classes reached" (same units)
     cover_pixels: 3000        # cover pixels drawn per person
+    part_weight: 1.0          # weight of each part's "its pixels reached by its vertices" (same units; 0 = parts off)
+    part_pixels: 500          # pixels drawn per person and part
+    part_gate: 1.0            # a part is refined only if 90 % of its pixels are not within this (% of the height) of it
     pose_prior: 2.0           # weight of |pose - estimate|^2 (radians^2)
     transl_prior: 30.0        # weight of the translation change across the image (metres^2)
     depth_prior: 2000.0       # ... along the camera axis (barely observable in one image)

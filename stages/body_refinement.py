@@ -5,7 +5,9 @@ re-rendered shoes and hair then miss their pixels. This stage refines every pers
 and translation (shape untouched) against the segmentation (``smplicit.body.silhouette_fit``):
 the body must not project onto background, and must reach the person's skin and
 body-hugging garments (``cover_classes``; loose ones such as a skirt, a coat or hair may
-stand off the body). Pixels of other people are not background (the body may be hidden
+stand off the body); and where the label scheme says which part of the body a skin label
+shows (face, arms, legs) and for shoes, that part of the body must reach those pixels
+(``part_regions``). Pixels of other people are not background (the body may be hidden
 there).
 
 Inputs: ``estimated_bodies`` (json, ``stages.body_registration``), ``garment_masks``
@@ -13,8 +15,9 @@ Inputs: ``estimated_bodies`` (json, ``stages.body_registration``), ``garment_mas
 
 Output ``bodies`` (json, format ``smplicit-bodies/1``): ``estimated_bodies`` with each
 person's ``pose`` and ``transl`` refined, the estimate kept as ``estimate: {pose, transl}``
-and ``refinement: {outside_px: [before, after], cover_px: [before, after]}`` (mean pixel
-distances of the two image terms). ``iterations: 0`` passes the estimates through.
+and ``refinement: {outside_px, cover_px, parts_px: [before, after], parts_refined}`` (mean
+pixel distances of the image terms, the parts' summed; how many parts were out of place and
+refined). ``iterations: 0`` passes the estimates through.
 """
 
 from __future__ import annotations
@@ -27,8 +30,9 @@ import numpy as np
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
+from smplicit.body.joints import resolve_parts
 from smplicit.body.silhouette_fit import SilhouetteFitConfig, refine_to_silhouette
-from smplicit.formats.label_maps import GarmentMasks
+from smplicit.formats.label_maps import GARMENT_CLASSES, SKIN_PARTS, GarmentMasks
 from stages.common import image_camera, person_bodies
 
 __all__ = ["STAGE", "BodyRefinementConfig", "run"]
@@ -42,12 +46,35 @@ class BodyRefinementConfig:
     """Body model the estimates are posed with."""
     cover_classes: tuple[str, ...] = ("upper", "pants", "shoes")
     """Garment classes that hug the body: the body should reach their pixels (with skin)."""
+    part_regions: dict[str, tuple[str, ...]] = field(default_factory=lambda: {
+        "head": ("head",), "arms": ("arms", "hands"), "legs": ("legs", "feet"),
+        "shoes": ("feet", "legs")})
+    """Body parts the segmentation shows (the scheme's skin parts, ``SKIN_PARTS``, or a
+    garment class that hugs one: shoes) -> the body regions whose vertices should reach their
+    pixels (``smplicit.body.joints`` part names or aliases). {} turns the parts off."""
     fit: SilhouetteFitConfig = field(default_factory=SilhouetteFitConfig)
     """The refinement (iterations, priors; ``iterations: 0`` turns it off)."""
+
+    def parts(self) -> dict[str, tuple[str, ...]]:
+        """``part_regions`` checked: known parts, known regions."""
+        out = {}
+        for name, regions in self.part_regions.items():
+            if name not in SKIN_PARTS and name not in GARMENT_CLASSES:
+                raise ValueError(f"body_refinement.part_regions: unknown part {name!r}; "
+                                 f"expected one of {list(SKIN_PARTS)} or a garment class "
+                                 f"{list(GARMENT_CLASSES)}")
+            regions = (regions,) if isinstance(regions, str) else tuple(regions)
+            try:
+                resolve_parts(regions)
+            except ValueError as exc:
+                raise ValueError(f"body_refinement.part_regions.{name}: {exc}") from None
+            out[name] = regions
+        return out
 
 
 def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
     """inputs: ``estimated_bodies``, ``garment_masks``, ``person_masks``; see the module doc."""
+    part_regions = cfg.parts()
     estimated = inputs["estimated_bodies"]
     bodies = copy.deepcopy(estimated)
     if cfg.fit.iterations <= 0 or not estimated.get("people"):
@@ -62,22 +89,29 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
             cover_any |= masks.masks[masks.classes.index(cls)]
     ids = [int(i) for i in pm["ids"]]
     owned = np.asarray(pm["owned"], bool)
+    parts = [] if cfg.fit.part_weight <= 0 else [
+        (masks.skin_part(name) if name in SKIN_PARTS else masks.mask(name),
+         body.region_mask(regions).numpy()) for name, regions in part_regions.items()]
     entries = {int(p["id"]): p for p in bodies["people"]}
     for person in people:
         entry = entries[person.id]
-        cover = owned[ids.index(person.id)] & cover_any
+        own = owned[ids.index(person.id)]
+        cover = own & cover_any
         result = refine_to_silhouette(body, person.shape, person.pose, person.transl, camera,
-                                      masks.background, cover, cfg.fit)
+                                      masks.background, cover, cfg.fit,
+                                      [(own & pixels, vertices) for pixels, vertices in parts])
         entry["estimate"] = {"pose": entry["pose"], "transl": entry["transl"]}
         entry["pose"] = result.pose[0].double().tolist()
         entry["transl"] = result.transl[0].double().tolist()
         entry["refinement"] = {"outside_px": list(result.outside_px),
-                               "cover_px": list(result.cover_px)}
+                               "cover_px": list(result.cover_px),
+                               "parts_px": list(result.parts_px),
+                               "parts_refined": result.parts_refined}
     return {"bodies": bodies}
 
 
 STAGE = Stage(
-    name="body_refinement", version="1",
+    name="body_refinement", version="2",  # 2: body parts
     inputs=("estimated_bodies", "garment_masks", "person_masks"),
     outputs={"bodies": "json"},
     config_cls=BodyRefinementConfig, run=run,

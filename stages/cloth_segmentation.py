@@ -8,6 +8,7 @@ garment classes (``upper``, ``coat``, ``pants``, ``skirt``, ``hair``, ``shoes``)
 Outputs:
 - ``garment_masks`` (npz, ``GarmentMasks.to_npz``): ``classes`` (C,) str, ``masks``,
   ``occluded``, ``dropped`` (C, H, W) bool, ``skin``, ``other``, ``background`` (H, W) bool,
+  ``skin_parts`` (4, H, W) bool (head, arms, legs, torso skin, from the scheme's ``body_part``),
   ``label_map`` (H, W) uint16, ``scheme``, ``min_area``.
 - ``instances`` (npz): ``present`` () bool; ``instance_map`` (H, W) uint16 (0 background,
   1..N people), ``ids`` (N,) int32, ``areas`` (N,) int64 pixels. Without an instance map:
@@ -61,8 +62,8 @@ class ClothSegmentationConfig:
         except (LabelMapError, OSError) as exc:
             return {"unreadable": str(exc)}
         return {"labels": scheme.labels, "maps_to": scheme.maps_to,
-                "occluders": scheme.occluders, "palette": scheme.palette if palette is None
-                else palette}
+                "occluders": scheme.occluders, "body_parts": scheme.body_parts,
+                "palette": scheme.palette if palette is None else palette}
 
 
 def _check_size(array: np.ndarray, what: str, height: int, width: int) -> None:
@@ -103,7 +104,7 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="cloth_segmentation", version="1",
+    name="cloth_segmentation", version="2",  # 2: skin_parts
     inputs=("cloth_segmentation", "image", "instance_segmentation"),
     outputs={"garment_masks": "npz", "instances": "npz"},
     debug_outputs={"labels_preview": "png"},

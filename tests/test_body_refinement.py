@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from smplicit.body.silhouette_fit import SilhouetteFitConfig, refine_to_silhouette
-from smplicit.camera import Camera
+from smplicit.camera import Camera, project_points
 from smplicit.render.render import render_index
 from smplicit.render.scene import RenderMesh
 from smplicit.synth.poses import sample_pose
@@ -64,3 +64,69 @@ def test_refinement_off_or_without_pixels_keeps_the_estimate(anny_body, scene):
                                  np.zeros_like(mask))
     for r in (off, empty):
         assert torch.equal(r.pose, noisy) and torch.equal(r.transl, transl)
+
+
+def _part_pixels(body, shape, pose, transl) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(pixels, vertices) of the head, the arms and hands, the legs and feet, as a CIHP
+    parser labels the skin of a bare body: each pixel the part whose surface is in front."""
+    groups = (("head",), ("arms", "hands"), ("legs", "feet"))
+    with torch.no_grad():
+        v = body(shape, pose, transl).vertices[0].numpy()
+    faces = body.faces.numpy()
+    masks = [body.region_mask(g).numpy() for g in groups]
+    meshes = [RenderMesh(f"part{i}", v, faces[m[faces].all(1)]) for i, m in enumerate(masks)]
+    rest = ~np.any([m[faces].all(1) for m in masks], axis=0)
+    meshes.append(RenderMesh("rest", v, faces[rest]))
+    index = render_index(meshes, CAMERA).mesh_index
+    return [(index == i, m) for i, m in enumerate(masks)]
+
+
+def test_body_parts_pull_a_hand_held_in_front_of_the_body(anny_body, one_thread):
+    """Forearms held forward, in front of the torso: an estimate with the forearms swung
+    sideways still projects inside the silhouette and still reaches every pixel, so the
+    whole-body terms barely see it; the arms' pixels pull the hands back. At the true pose
+    every part is in place, gated off, and the result is the one without parts."""
+    from smplicit.body.joints import JOINT
+
+    rng = np.random.default_rng(7)
+    shape = torch.full((1, 6), 0.5)
+    shape[0, 1] = 0.7
+    pose = sample_pose(rng, arm_style="bent", leg_style="stand", turn=0.0)
+    with torch.no_grad():
+        lowest = float(anny_body(shape, pose).vertices[0, :, 1].min())
+    transl = torch.tensor([[0.0, -lowest, 0.0]])
+    off = pose.clone()
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        off[0, JOINT[f"{side}_shoulder"], 1] += sign * 0.35
+    mask = _silhouette(anny_body, shape, pose, transl)
+    parts = _part_pixels(anny_body, shape, pose, transl)
+    hands = anny_body.region_mask("hands")
+
+    def error(pose_, transl_) -> float:  # mean 2D error of the hands' vertices, pixels
+        with torch.no_grad():
+            uv = project_points(anny_body(shape, pose_, transl_).vertices[:, hands], CAMERA)[0]
+            true = project_points(anny_body(shape, pose, transl).vertices[:, hands], CAMERA)[0]
+        return float((uv - true).norm(dim=-1).mean())
+
+    plain = refine_to_silhouette(anny_body, shape, off, transl, CAMERA, ~mask, mask)
+    with_parts = refine_to_silhouette(anny_body, shape, off, transl, CAMERA, ~mask, mask,
+                                      parts=parts)
+    assert with_parts.parts_refined >= 1 and plain.parts_refined == 0
+    assert with_parts.parts_px[1] < with_parts.parts_px[0]
+    # measured: 8.9 px at the start, 5.2 px without the parts, 4.4 px with them
+    assert error(with_parts.pose, with_parts.transl) < 0.9 * error(plain.pose, plain.transl)
+    at_truth = refine_to_silhouette(anny_body, shape, pose, transl, CAMERA, ~mask, mask,
+                                    parts=parts)
+    alone = refine_to_silhouette(anny_body, shape, pose, transl, CAMERA, ~mask, mask)
+    assert at_truth.parts_refined == 0
+    assert torch.equal(at_truth.pose, alone.pose) and torch.equal(at_truth.transl, alone.transl)
+
+
+def test_stage_checks_the_part_regions():
+    from stages.body_refinement import BodyRefinementConfig
+
+    assert BodyRefinementConfig().parts()["shoes"] == ("feet", "legs")
+    with pytest.raises(ValueError, match="part_regions: unknown part 'tail'"):
+        BodyRefinementConfig(part_regions={"tail": ("head",)}).parts()
+    with pytest.raises(ValueError, match=r"part_regions.head: unknown body part or region 'ears'"):
+        BodyRefinementConfig(part_regions={"head": ("ears",)}).parts()

@@ -251,6 +251,44 @@ def test_small_regions_are_dropped_per_class():
     assert npz.classes == GARMENT_CLASSES and npz.min_area == 5
 
 
+def test_skin_labels_say_which_body_part_they_show():
+    """CIHP's face, arm, leg and torso-skin labels give per-part skin masks (both sides in
+    one); a scheme without body_part gives empty ones; body_part is for skin labels only."""
+    from smplicit.formats.label_maps import SKIN_PARTS
+
+    labels = np.zeros((H, W), np.uint8)
+    labels[0:2, 2:6] = 13  # face
+    labels[2:6, 0:2] = 14  # left arm
+    labels[2:6, 8:10] = 15  # right arm
+    labels[6:9, 2:4] = 16  # left leg
+    labels[2:6, 2:8] = 5  # upper clothes
+    masks = garment_masks(labels, load_scheme("cihp"), min_area=0)
+    assert masks.skin_parts.shape == (len(SKIN_PARTS), H, W)
+    np.testing.assert_array_equal(masks.skin_part("head"), labels == 13)
+    np.testing.assert_array_equal(masks.skin_part("arms"), np.isin(labels, (14, 15)))
+    np.testing.assert_array_equal(masks.skin_part("legs"), labels == 16)
+    assert not masks.skin_part("torso").any()
+    back = GarmentMasks.from_npz(read_back(masks.to_npz()))
+    np.testing.assert_array_equal(back.skin_parts, masks.skin_parts)
+    atr = garment_masks(np.where(labels == 13, 11, 0).astype(np.uint8), load_scheme("atr"), 0)
+    np.testing.assert_array_equal(atr.skin_part("head"), labels == 13)
+    custom = load_scheme(Path(__file__).parents[1] / "configs/labels/example_custom.yaml")
+    assert not garment_masks(np.ones((H, W), np.uint8), custom, 0).skin_parts.any()
+    scheme = {"format": "smplicit-label-scheme/1", "name": "mine",
+              "labels": {0: {"name": "bg", "maps_to": "background"},
+                         1: {"name": "hand", "maps_to": "skin", "body_part": "arms"},
+                         2: {"name": "top", "maps_to": "upper"}}}
+    assert LabelScheme.from_dict(scheme).body_parts == {1: "arms"}
+    bad = copy.deepcopy(scheme)
+    bad["labels"][1]["body_part"] = "tail"
+    with pytest.raises(LabelMapError, match=r"labels\[1\]\.body_part: expected one of"):
+        LabelScheme.from_dict(bad, "mine.yaml")
+    bad = copy.deepcopy(scheme)
+    bad["labels"][2]["body_part"] = "torso"
+    with pytest.raises(LabelMapError, match="only skin labels show a body part"):
+        LabelScheme.from_dict(bad)
+
+
 def read_back(arrays: dict) -> dict:
     from pipeline.artifacts import get_kind
 

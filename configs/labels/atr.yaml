@@ -18,11 +18,11 @@ labels:
   8:  {name: belt,          maps_to: other,          color: [64, 0, 0]}
   9:  {name: left-shoe,     maps_to: shoes,          color: [192, 0, 0]}
   10: {name: right-shoe,    maps_to: shoes,          color: [64, 128, 0]}
-  11: {name: face,          maps_to: skin,           color: [192, 128, 0]}
-  12: {name: left-leg,      maps_to: skin,           color: [64, 0, 128]}
-  13: {name: right-leg,     maps_to: skin,           color: [192, 0, 128]}
-  14: {name: left-arm,      maps_to: skin,           color: [64, 128, 128]}
-  15: {name: right-arm,     maps_to: skin,           color: [192, 128, 128]}
+  11: {name: face,          maps_to: skin,           color: [192, 128, 0], body_part: head}
+  12: {name: left-leg,      maps_to: skin,           color: [64, 0, 128], body_part: legs}
+  13: {name: right-leg,     maps_to: skin,           color: [192, 0, 128], body_part: legs}
+  14: {name: left-arm,      maps_to: skin,           color: [64, 128, 128], body_part: arms}
+  15: {name: right-arm,     maps_to: skin,           color: [192, 128, 128], body_part: arms}
   16: {name: bag,           maps_to: other,          color: [0, 64, 0]}
   17: {name: scarf,         maps_to: other,          color: [128, 64, 0]}
 

@@ -6,7 +6,8 @@ name: cihp
 aliases: [lip, rp-r-cnn, rprcnn, schp-lip, schp-cihp]
 description: CIHP / LIP human parsing, 20 labels (Gong et al. 2017/2018)
 
-# index: {name, maps_to: one group, or one or more garment classes, color: [r, g, b]}
+# index: {name, maps_to: one group, or one or more garment classes, color: [r, g, b]
+#         [, body_part: the part of the body a skin label shows: head, arms, legs or torso]}
 # Garment classes: upper, coat, pants, skirt, hair, shoes. Groups: skin, other, background.
 # A dress is both an upper-body garment and a skirt (SMPLicit models it as the two).
 # Colours: the PASCAL-VOC bit palette that SCHP writes into its palette PNGs; used only for
@@ -22,14 +23,14 @@ labels:
   7:  {name: coat,          maps_to: coat,           color: [128, 128, 128]}
   8:  {name: socks,         maps_to: other,          color: [64, 0, 0]}
   9:  {name: pants,         maps_to: pants,          color: [192, 0, 0]}
-  10: {name: torso-skin,    maps_to: skin,           color: [64, 128, 0]}
+  10: {name: torso-skin,    maps_to: skin,           color: [64, 128, 0], body_part: torso}
   11: {name: scarf,         maps_to: other,          color: [192, 128, 0]}
   12: {name: skirt,         maps_to: skirt,          color: [64, 0, 128]}
-  13: {name: face,          maps_to: skin,           color: [192, 0, 128]}
-  14: {name: left-arm,      maps_to: skin,           color: [64, 128, 128]}
-  15: {name: right-arm,     maps_to: skin,           color: [192, 128, 128]}
-  16: {name: left-leg,      maps_to: skin,           color: [0, 64, 0]}
-  17: {name: right-leg,     maps_to: skin,           color: [128, 64, 0]}
+  13: {name: face,          maps_to: skin,           color: [192, 0, 128], body_part: head}
+  14: {name: left-arm,      maps_to: skin,           color: [64, 128, 128], body_part: arms}
+  15: {name: right-arm,     maps_to: skin,           color: [192, 128, 128], body_part: arms}
+  16: {name: left-leg,      maps_to: skin,           color: [0, 64, 0], body_part: legs}
+  17: {name: right-leg,     maps_to: skin,           color: [128, 64, 0], body_part: legs}
   18: {name: left-shoe,     maps_to: shoes,          color: [0, 192, 0]}
   19: {name: right-shoe,    maps_to: shoes,          color: [128, 192, 0]}
 

@@ -16,6 +16,9 @@
 #     color      optional [r, g, b], 0..255: only needed for maps saved as RGB colour images
 #                (palette PNGs and greyscale maps are read by index); give it for all labels
 #                or none. Colours must be distinct.
+#     body_part  optional, skin labels only: the part of the body the label shows (head, arms,
+#                legs, torso). The body refinement moves that part onto those pixels
+#                (body_refinement.part_regions); one coarse skin label says nothing of parts.
 #   occluders    optional: garment class -> names (garment classes, groups or this scheme's
 #                label names; a garment class or group name wins over a label of the same
 #                name) that may be seen in front of that garment. Those pixels become

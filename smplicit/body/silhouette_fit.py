@@ -2,8 +2,8 @@
 
 Body estimators are a few degrees off per joint; along a kinematic chain that moves feet
 and head by centimetres, which costs small garments (shoes, hair) most of their overlap.
-This fit moves the pose and translation (not the shape) with two image terms, both in
-pixels and both differentiable through the projection of the body's vertices:
+This fit moves the pose and translation (not the shape) with image terms, all in pixels and
+differentiable through the projection of the body's vertices:
 
 - outside: every vertex projected onto a background pixel pays that pixel's distance to the
   nearest non-background pixel (a distance transform, sampled bilinearly). Pixels of other
@@ -11,8 +11,13 @@ pixels and both differentiable through the projection of the body's vertices:
 - cover: every "cover" pixel (the person's skin and body-hugging garments: loose ones, a
   skirt, a coat, hair, may stand off the body) pays its distance to the nearest projected
   vertex (KD-tree in 2D; the index carries no gradient, the distance does).
+- parts (optional): the segmentation also says where some parts of the body are (the face,
+  the arms' and legs' skin, shoes): each such pixel pays its distance to the nearest
+  projected vertex of that part's region (the head, the arms and hands, ...). The whole-body
+  cover term lets any vertex reach a pixel, so a hand could stay on the shirt while the
+  forearm covered the arm's pixels; this pulls the hand (and feet, head) themselves.
 
-Both terms are divided by the person's height in the image / 100 (pixels of the cover
+All terms are divided by the person's height in the image / 100 (pixels of the cover
 mask's extent), so they are in "percent of the person" and the priors mean the same at every
 resolution: ``pose_prior * |theta - theta_0|^2`` and ``transl_prior * |t - t_0|^2`` (depth is
 barely observable in one image, so the translation is held more firmly along the camera axis).
@@ -33,6 +38,8 @@ from smplicit.camera import Camera, project_points
 
 __all__ = ["SilhouetteFitConfig", "SilhouetteFitResult", "refine_to_silhouette"]
 
+_MIN_PART_PIXELS = 10  # a body part seen on fewer pixels says too little to pull on
+
 
 @dataclass(frozen=True)
 class SilhouetteFitConfig:
@@ -48,6 +55,17 @@ class SilhouetteFitConfig:
     """Weight of the cover term (mean distance, % of the person's height)."""
     cover_pixels: int = 3000
     """Cover pixels drawn once per person."""
+    part_weight: float = 1.0
+    """Weight of each body part's term (mean distance, % of the person's height; 0 turns the
+    parts off)."""
+    part_pixels: int = 500
+    """Pixels drawn once per person and body part."""
+    part_gate: float = 1.0
+    """A part is refined only when 90 % of its pixels are not within this much (% of the
+    person's height) of its vertices at the start. Measured at the true bodies of the fresh
+    exact set: 0.31 (face), 0.32 (arms), 0.64 (legs), 0.52 % (shoes), mean over people; at
+    the noisy estimates 1.5-3.6 %. Ungated, the parts pulled exact bodies off (2D 0.60 ->
+    0.79 px, garments 3D 8.8 -> 10.8 mm)."""
     pose_prior: float = 2.0
     """Weight of |pose - estimate|^2 (radians^2, summed over joints)."""
     transl_prior: float = 30.0
@@ -74,6 +92,10 @@ class SilhouetteFitResult:
     """(1, 3)."""
     outside_px: tuple[float, float]
     cover_px: tuple[float, float]
+    parts_px: tuple[float, float] = (0.0, 0.0)
+    """Summed over the parts refined."""
+    parts_refined: int = 0
+    """Parts out of place at the start (the others were gated off)."""
 
 
 def _sample(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
@@ -88,6 +110,7 @@ def _sample(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tensor,
                          transl: torch.Tensor, camera: Camera, background: np.ndarray,
                          cover: np.ndarray, cfg: SilhouetteFitConfig | None = None,
+                         parts: list[tuple[np.ndarray, np.ndarray]] | None = None,
                          ) -> SilhouetteFitResult:
     """Refine one person's pose and translation against the image (see the module doc).
 
@@ -97,6 +120,9 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
         background: (H, W) bool, pixels where no body may project.
         cover: (H, W) bool, pixels the body should reach.
         cfg: settings.
+        parts: [(pixels (H, W) bool, vertices (V,) bool)]: pixels that those vertices (a
+            body region) should reach, e.g. the face and the head, shoes and the feet; a part
+            on fewer than 10 pixels, or already in place (``cfg.part_gate``), is skipped.
     Returns:
         The refined parameters (the estimate itself when there is nothing to fit).
     """
@@ -113,6 +139,24 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
     axis = torch.tensor(camera.R_array[2], dtype=torch.float32)  # the camera's depth axis
     per_cent = max(float(ys.max() - ys.min() + 1), 1.0) / 100.0  # pixels per % of the height
 
+    part_terms = []  # (pixel positions (n, 2), vertex indices (m,)) of the parts refined
+    if parts:
+        with torch.no_grad():
+            uv0 = project_points(body(shape.detach(), pose0, transl0).vertices, camera)[0][0]
+    for pixels, vertices in parts or []:
+        py, px = np.nonzero(pixels)
+        index = np.flatnonzero(vertices)
+        if len(px) < _MIN_PART_PIXELS or len(index) == 0:
+            continue
+        part_uv = np.stack([px + 0.5, py + 0.5], 1).astype(np.float32)
+        # A part already in place is left to the whole-body terms: at the true body 90 % of
+        # a part's pixels lie within 0.3-0.7 % of the height of its vertices, and pulling
+        # them closer still only moves the body off (see ``part_gate``).
+        reach, _ = cKDTree(uv0[index].numpy()).query(part_uv, workers=-1)
+        if np.percentile(reach, 90) < cfg.part_gate * per_cent:
+            continue
+        take = rng.choice(len(px), size=min(cfg.part_pixels, len(px)), replace=False)
+        part_terms.append((torch.from_numpy(part_uv[take]), torch.from_numpy(index)))
     pose_p = pose0.clone().requires_grad_(True)
     transl_p = transl0.clone().requires_grad_(True)
     opt = torch.optim.Adam([pose_p, transl_p], lr=cfg.lr)
@@ -127,16 +171,25 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
         _, nn = tree.query(cover_uv.numpy(), workers=-1)
         d_cov = (cover_uv - uv[torch.from_numpy(nn)]).norm(dim=-1)
         out_px, cov_px = d_out.mean(), torch.sqrt(d_cov**2 + 1.0).mean() - 1.0
-        history.append((float(out_px.detach()), float(cov_px.detach())))
+        part_px = torch.zeros(())
+        for part_uv, index in part_terms:
+            mine = uv[index]
+            _, nn = cKDTree(mine.detach().numpy()).query(part_uv.numpy(), workers=-1)
+            d = (part_uv - mine[torch.from_numpy(nn)]).norm(dim=-1)
+            part_px = part_px + torch.sqrt(d**2 + 1.0).mean() - 1.0
+        history.append((float(out_px.detach()), float(cov_px.detach()),
+                        float(part_px.detach())))
         if it == cfg.iterations:
             break
         dt = transl_p - transl0
         along = (dt @ axis) ** 2
-        loss = ((cfg.outside_weight * out_px + cfg.cover_weight * cov_px) / per_cent
+        loss = ((cfg.outside_weight * out_px + cfg.cover_weight * cov_px
+                 + cfg.part_weight * part_px) / per_cent
                 + cfg.pose_prior * ((pose_p - pose0) ** 2).sum()
                 + cfg.transl_prior * ((dt**2).sum() - along.sum()) + cfg.depth_prior * along.sum())
         opt.zero_grad()
         loss.backward()
         opt.step()
     return SilhouetteFitResult(pose_p.detach(), transl_p.detach(),
-                               (history[0][0], history[-1][0]), (history[0][1], history[-1][1]))
+                               (history[0][0], history[-1][0]), (history[0][1], history[-1][1]),
+                               (history[0][2], history[-1][2]), len(part_terms))

@@ -7,7 +7,9 @@ means:
 - ``labels``: ``index: {name, maps_to, color}`` for every value the parser writes.
   ``maps_to`` is one *group* (``GROUPS``: ``background``, ``skin``, ``other``) or one or more
   *garment classes* (``GARMENT_CLASSES``). A pixel may belong to two garment classes (a dress
-  is ``[upper, skirt]``), so masks are a boolean stack, not a single class map.
+  is ``[upper, skirt]``), so masks are a boolean stack, not a single class map. A skin label
+  may also say which part of the body it shows, ``body_part`` (``SKIN_PARTS``: head, arms,
+  legs, torso); the body refinement moves that part onto those pixels.
 - ``occluders``: garment class -> names (garment classes, groups, or the scheme's label
   names) that may be seen in front of it. Where one of them shows, the garment may be hidden
   there, so fitting treats those pixels as unknown for it rather than as "absent".
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +40,7 @@ __all__ = [
     "GARMENT_MODELS",
     "GROUPS",
     "SCHEME_DIR",
+    "SKIN_PARTS",
     "GarmentMasks",
     "LabelMapError",
     "LabelScheme",
@@ -61,6 +64,11 @@ GARMENT_MODELS: dict[str, str] = {"upper": "upper", "coat": "upper", "pants": "p
 """Garment class -> the SMPLicit model that fits it (a coat: upper body, from the open jacket)."""
 GROUPS: tuple[str, ...] = ("background", "skin", "other")
 """Non-garment groups: skin = face, arms, legs, torso skin; other = hat, glove, socks, ..."""
+
+SKIN_PARTS: tuple[str, ...] = ("head", "arms", "legs", "torso")
+"""Body parts a skin label may show (``body_part``), the order of ``GarmentMasks.skin_parts``.
+"arms" and "legs" take both sides: left and right are named from the viewer in some datasets
+and from the person in others."""
 
 DEFAULT_MIN_AREA = 50
 """Pixels below which a connected region of one garment class counts as parser noise."""
@@ -106,6 +114,8 @@ class LabelScheme:
     """Label index -> one group, or one or more garment classes."""
     occluders: dict[str, tuple[str, ...]]
     """Garment class -> classes, groups or label names that may lie in front of it."""
+    body_parts: dict[int, str] = field(default_factory=dict)
+    """Skin label index -> the body part it shows (``SKIN_PARTS``); labels without one absent."""
     palette: dict[int, tuple[int, int, int]] | None = None
     """Label index -> RGB colour of colour-coded maps; None when the scheme has none."""
     aliases: tuple[str, ...] = ()
@@ -135,7 +145,7 @@ class LabelScheme:
         if not isinstance(raw_labels, Mapping) or not raw_labels:
             raise LabelMapError(f"{where}: 'labels' must be a non-empty mapping "
                                 "index -> {name, maps_to[, color]}")
-        labels, maps_to, colours = cls._parse_labels(raw_labels, where)
+        labels, maps_to, colours, body_parts = cls._parse_labels(raw_labels, where)
         if colours and len(colours) != len(labels):
             missing = sorted(set(labels) - set(colours))
             raise LabelMapError(f"{where}: labels {missing} have no 'color'; give a colour to "
@@ -148,7 +158,7 @@ class LabelScheme:
             by_colour[colour] = index
         occluders = cls._parse_occluders(data.get("occluders") or {}, set(labels.values()), where)
         return cls(name=name, labels=labels, maps_to=maps_to, occluders=occluders,
-                   palette=colours or None, aliases=tuple(aliases),
+                   body_parts=body_parts, palette=colours or None, aliases=tuple(aliases),
                    description=str(data.get("description", "")), source=where)
 
     @staticmethod
@@ -156,6 +166,7 @@ class LabelScheme:
         labels: dict[int, str] = {}
         maps_to: dict[int, tuple[str, ...]] = {}
         colours: dict[int, tuple[int, int, int]] = {}
+        body_parts: dict[int, str] = {}
         for key, entry in raw.items():
             index = _index(key, f"{where}: labels")
             at = f"{where}: labels[{index}]"
@@ -163,9 +174,10 @@ class LabelScheme:
                 raise LabelMapError(f"{at}: index given twice")
             if not isinstance(entry, Mapping) or "name" not in entry or "maps_to" not in entry:
                 raise LabelMapError(f"{at}: expected {{name, maps_to[, color]}}, got {entry!r}")
-            extra = sorted(set(entry) - {"name", "maps_to", "color"})
+            extra = sorted(set(entry) - {"name", "maps_to", "color", "body_part"})
             if extra:
-                raise LabelMapError(f"{at}: unknown key(s) {extra}; allowed: name, maps_to, color")
+                raise LabelMapError(f"{at}: unknown key(s) {extra}; allowed: name, maps_to, "
+                                    "color, body_part")
             label = entry["name"]
             if not isinstance(label, str) or not label:
                 raise LabelMapError(f"{at}.name: expected a non-empty string, got {label!r}")
@@ -188,7 +200,17 @@ class LabelScheme:
             maps_to[index] = tuple(dict.fromkeys(targets))
             if "color" in entry:
                 colours[index] = _colour(entry["color"], f"{at}.color")
-        return dict(sorted(labels.items())), dict(sorted(maps_to.items())), colours
+            if "body_part" in entry:
+                part = entry["body_part"]
+                if maps_to[index] != ("skin",):
+                    raise LabelMapError(f"{at}.body_part: only skin labels show a body part; "
+                                        f"this one maps to {list(maps_to[index])}")
+                if part not in SKIN_PARTS:
+                    raise LabelMapError(f"{at}.body_part: expected one of {list(SKIN_PARTS)}, "
+                                        f"got {part!r}")
+                body_parts[index] = part
+        return (dict(sorted(labels.items())), dict(sorted(maps_to.items())), colours,
+                dict(sorted(body_parts.items())))
 
     @staticmethod
     def _parse_occluders(raw: Any, label_names: set[str], where: str):
@@ -418,6 +440,9 @@ class GarmentMasks:
     """(C, H, W) bool: pixels of class c removed as regions under ``min_area``."""
     skin: np.ndarray
     """(H, W) bool: face, arms, legs, torso skin."""
+    skin_parts: np.ndarray
+    """(len(SKIN_PARTS), H, W) bool: the skin of each body part, where the scheme says which
+    part a skin label shows (all False for a scheme that does not)."""
     other: np.ndarray
     """(H, W) bool: non-modelled items (hat, glove, sunglasses, scarf, socks, belt, bag...)."""
     background: np.ndarray
@@ -435,6 +460,10 @@ class GarmentMasks:
             if array.dtype != bool or tuple(array.shape) != stack:
                 raise ValueError(f"GarmentMasks.{name}: expected bool {stack}, "
                                  f"got {array.dtype} {tuple(array.shape)}")
+        parts = (len(SKIN_PARTS), *hw)
+        if self.skin_parts.dtype != bool or tuple(self.skin_parts.shape) != parts:
+            raise ValueError(f"GarmentMasks.skin_parts: expected bool {parts}, got "
+                             f"{self.skin_parts.dtype} {tuple(self.skin_parts.shape)}")
         for name in ("skin", "other", "background"):
             array = getattr(self, name)
             if array.dtype != bool or tuple(array.shape) != hw:
@@ -448,6 +477,10 @@ class GarmentMasks:
         """(H, W) bool mask of one garment class."""
         return self.masks[self.classes.index(garment)]
 
+    def skin_part(self, part: str) -> np.ndarray:
+        """(H, W) bool skin of one body part (``SKIN_PARTS``)."""
+        return self.skin_parts[SKIN_PARTS.index(part)]
+
     @property
     def present(self) -> tuple[str, ...]:
         """Classes with at least one pixel left after cleanup."""
@@ -457,7 +490,7 @@ class GarmentMasks:
         """Arrays for an ``npz`` artifact (no pickles: names are a unicode array)."""
         return {"classes": np.array(self.classes), "masks": self.masks,
                 "occluded": self.occluded, "dropped": self.dropped, "skin": self.skin,
-                "other": self.other, "background": self.background,
+                "skin_parts": self.skin_parts, "other": self.other, "background": self.background,
                 "label_map": self.label_map, "scheme": np.array(self.scheme),
                 "min_area": np.array(self.min_area, dtype=np.int64)}
 
@@ -465,7 +498,7 @@ class GarmentMasks:
     def from_npz(cls, data: Mapping[str, np.ndarray]) -> GarmentMasks:
         return cls(classes=tuple(str(c) for c in data["classes"]), masks=data["masks"],
                    occluded=data["occluded"], dropped=data["dropped"], skin=data["skin"],
-                   other=data["other"], background=data["background"],
+                   skin_parts=data["skin_parts"], other=data["other"], background=data["background"],
                    label_map=data["label_map"], scheme=str(data["scheme"]),
                    min_area=int(data["min_area"]))
 
@@ -515,12 +548,16 @@ def garment_masks(label_map: np.ndarray, scheme: LabelScheme, min_area: int = DE
         for name in scheme.occluders.get(garment, ()):
             cover |= named(name)
         occluded[garment] = cover & ~kept[garment]
+    parts = [_lut_mask(label_map, np.asarray([i for i, p in scheme.body_parts.items()
+                                              if p == part], np.int64), size)
+             for part in SKIN_PARTS]
     return GarmentMasks(
         classes=GARMENT_CLASSES,
         masks=np.stack([kept[g] for g in GARMENT_CLASSES]),
         occluded=np.stack([occluded[g] for g in GARMENT_CLASSES]),
         dropped=np.stack([dropped[g] for g in GARMENT_CLASSES]),
-        skin=groups["skin"], other=groups["other"], background=groups["background"],
+        skin=groups["skin"], skin_parts=np.stack(parts), other=groups["other"],
+        background=groups["background"],
         label_map=label_map.astype(np.uint16), scheme=scheme.name, min_area=int(min_area))
 
 
