@@ -91,6 +91,7 @@ fit_garments:
     depth_margin: 0.005       # metres behind a body surface at which a point counts as hidden
     min_pixels: 30            # garments with fewer pixels on the person are not fitted
     init_from_prototypes: true  # score the cluster's prototypes as starts too (a coat always starts from the open jacket)
+    coat_sleeve_starts: [-3.0, -1.5, 1.5, 3.0]  # a coat also starts from the open jacket moved this many std along z_cut's first direction (sleeves)
     search_codes: 128         # codes drawn from the latent statistics, scored with the mean and the prototypes as starts
     search_clusters: [upper, pants, skirt]  # clusters searched (hair: its hidden length behind the back is not seen; shoes: no z_cut)
     search_ray_fraction: 0.6  # share of the rays the search ranks those codes on (forward only) and races on

@@ -90,6 +90,11 @@ class FitConfig:
     init_from_prototypes: bool = True
     """Score the cluster's prototypes as starting codes too; a coat always starts from the
     open jacket."""
+    coat_sleeve_starts: tuple[float, ...] = (-3.0, -1.5, 1.5, 3.0)
+    """A coat starts from the open jacket and from it moved along the first z_cut direction
+    (the sleeve length) by these many standard deviations; the starts race as the searched
+    ones do. () keeps the open jacket alone. From the long-sleeved jacket alone, Adam kept
+    the sleeves on a sleeveless open shirt (demo_0101: coat IoU 0.63 -> 0.84 with them)."""
     search_codes: int = 128
     """Codes drawn from the cluster's latent statistics, ranked with the mean and the
     prototypes as starting codes (clusters in ``search_clusters``; not for coats, nor for
@@ -405,12 +410,18 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
 
 def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
                 seed: int) -> tuple[list[GarmentCode], bool]:
-    """Starting codes of one garment: the open jacket for a coat; otherwise the mean, the
+    """Starting codes of one garment: the open jacket (and its ``coat_sleeve_starts``) for a
+    coat; otherwise the mean, the
     prototypes and, for ``cfg.search_clusters``, ``cfg.search_codes`` draws from the latent
     statistics (seeded). Also whether draws were added (only then do starts race)."""
     weights = model.cluster(target.cluster)
     if target.garment_class == "coat" and "open-jacket" in weights.prototypes:
-        return [model.prototype("open-jacket")], False
+        jacket = model.prototype("open-jacket")
+        if not cfg.coat_sleeve_starts or "z_cut_pca" not in weights.latents:
+            return [jacket], False
+        # Its sleeves shortened and lengthened (the first z_cut direction moves the sleeves):
+        # from long sleeves alone Adam never reaches a sleeveless open shirt.
+        return [jacket] + [model.pca_edit(jacket, 0, a) for a in cfg.coat_sleeve_starts], True
     cands = [model.mean_code(target.cluster)]
     if cfg.init_from_prototypes:
         cands += [model.prototype(n) for n in weights.prototypes]

@@ -216,7 +216,28 @@ def test_per_class_values_fit_each_class_with_its_own(anny_body):
     assert short["upper"].z_style == alone.z_style and short["upper"].z_cut == alone.z_cut
     assert (short["upper"].iterations, short["coat"].iterations) == (12, 3)
     still = fit(replace(base, per_class={"coat": {"iterations": 0}}), [target, coat])["coat"]
-    jacket = model.prototype("open-jacket")
-    assert still.init == "open-jacket" and np.allclose(still.z_style, jacket.z_style.numpy())
+    jacket = model.prototype("open-jacket")  # or one of its sleeve variants, same z_style
+    assert still.init.startswith("open-jacket") and np.allclose(still.z_style,
+                                                                jacket.z_style.numpy())
     with pytest.raises(ValueError, match="per_class.coat: colour"):
         FitConfig(per_class={"coat": {"colour": 1}})
+
+
+def test_a_coat_without_sleeves_is_reached_from_the_sleeve_starts(anny_body):
+    """A sleeveless open shirt worn as a coat: from the long-sleeved open jacket alone Adam
+    keeps sleeves on it; with the jacket's sleeve variants as starts the race finds it."""
+    model = SMPLicit(anny_body)
+    truth = model.pca_edit(model.prototype("open-jacket"), 0, 2.5)  # between two starts
+    shape, pose, camera, garment, visible, depth, posed, target = _upper_case(
+        model, anny_body, truth)
+    coat = GarmentTarget("coat", "upper", target.positive, target.negative)
+    ious = {}
+    for name, starts in (("jacket only", ()), ("sleeve starts", (-3.0, -1.5, 1.5, 3.0))):
+        cfg = FitConfig(coat_sleeve_starts=starts)
+        fit = fit_person(model, shape, posed, [coat], camera, depth, visible, cfg)[0][0]
+        code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
+        ious[name] = iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
+        if name == "sleeve starts":
+            assert fit.init.startswith("open-jacket+pc0"), fit.init  # a variant won the race
+    # Measured: 0.73 from the jacket alone, 0.90 with the sleeve starts.
+    assert ious["sleeve starts"] >= 0.85 and ious["sleeve starts"] > ious["jacket only"] + 0.1, ious
