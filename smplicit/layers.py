@@ -242,17 +242,8 @@ def push_over_layers(vertices, body_vertices, body_normals, region, inner_layers
     offset); elsewhere they are returned bit for bit. spreads: as in ``layer_clearance``.
     Returns (N, 3), vertices' dtype.
     """
-    verts = _points("vertices", vertices)
-    body, unit = _surface(body_vertices, body_normals)
-    region = np.asarray(region, bool)
-    if region.shape != (len(body),):
-        raise ValueError(f"region must be ({len(body)},) bool; got shape {region.shape}")
-    if not (np.isfinite(clearance) and clearance >= 0):
-        raise ValueError(f"clearance must be >= 0 metres; got {clearance}")
-    spreads = [0.0] * len(inner_layers) if spreads is None else list(spreads)
-    if len(spreads) != len(inner_layers):
-        raise ValueError(f"one spread per inner layer: {len(inner_layers)} layers, "
-                         f"{len(spreads)} spreads")
+    verts, body, unit, region, spreads = _posed_setup(
+        vertices, body_vertices, body_normals, region, inner_layers, spreads, clearance, "inner")
     out = verts.copy()
     if len(verts) == 0 or not region.any():
         return out
@@ -260,11 +251,9 @@ def push_over_layers(vertices, body_vertices, body_normals, region, inner_layers
     surf, surf_unit = body[region], unit[region]
     inner = np.full(len(surf), -np.inf)
     for layer, spread in zip(inner_layers, spreads):
-        layer = _points("inner layer", layer)
-        if len(layer):
-            over = region[tree.query(layer, workers=-1)[1]]  # the layer's part over the region
-            if over.any():
-                inner = np.maximum(inner, layer_offsets(surf, surf_unit, layer[over], spread))
+        over = _over_region(layer, tree, region, "inner layer")
+        if len(over):
+            inner = np.maximum(inner, layer_offsets(surf, surf_unit, over, spread))
     _, nearest = tree.query(verts, workers=-1)
     movable = np.flatnonzero(region[nearest])
     if not np.isfinite(inner).any() or len(movable) == 0:
@@ -288,15 +277,8 @@ def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layer
     inside). Vertices not over the region, or not under an outer layer, are returned bit for
     bit. Returns (N, 3), vertices' dtype.
     """
-    verts = _points("vertices", vertices)
-    body, unit = _surface(body_vertices, body_normals)
-    region = np.asarray(region, bool)
-    if region.shape != (len(body),):
-        raise ValueError(f"region must be ({len(body)},) bool; got shape {region.shape}")
-    spreads = [0.0] * len(outer_layers) if spreads is None else list(spreads)
-    if len(spreads) != len(outer_layers):
-        raise ValueError(f"one spread per outer layer: {len(outer_layers)} layers, "
-                         f"{len(spreads)} spreads")
+    verts, body, unit, region, spreads = _posed_setup(
+        vertices, body_vertices, body_normals, region, outer_layers, spreads, clearance, "outer")
     out = verts.copy()
     if len(verts) == 0 or not region.any():
         return out
@@ -306,11 +288,10 @@ def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layer
                             (len(surf),))
     lowest = np.full(len(surf), np.inf)
     for layer, spread in zip(outer_layers, spreads):
-        layer = _points("outer layer", layer)
-        over = region[tree.query(layer, workers=-1)[1]] if len(layer) else np.zeros(0, bool)
-        if not over.any():
+        over = _over_region(layer, tree, region, "outer layer")
+        if len(over) == 0:
             continue
-        index, offset = normal_offsets(layer[over], surf, surf_unit)
+        index, offset = normal_offsets(over, surf, surf_unit)
         low = np.full(len(surf), np.inf)
         np.minimum.at(low, index, offset)
         if spread > 0:
@@ -333,3 +314,29 @@ def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layer
         work -= excess[move, None] * surf_unit[index[move]]
         out[movable[move]] = work.astype(out.dtype)
     return out
+
+
+def _posed_setup(vertices, body_vertices, body_normals, region, layers, spreads, clearance,
+                 kind: str):
+    """Checked arguments of ``push_over_layers`` / ``pull_under_layers``: vertices, body,
+    unit normals, region, spreads (one per layer)."""
+    verts = _points("vertices", vertices)
+    body, unit = _surface(body_vertices, body_normals)
+    region = np.asarray(region, bool)
+    if region.shape != (len(body),):
+        raise ValueError(f"region must be ({len(body)},) bool; got shape {region.shape}")
+    if not (np.isfinite(clearance) and clearance >= 0):
+        raise ValueError(f"clearance must be >= 0 metres; got {clearance}")
+    spreads = [0.0] * len(layers) if spreads is None else list(spreads)
+    if len(spreads) != len(layers):
+        raise ValueError(f"one spread per {kind} layer: {len(layers)} layers, "
+                         f"{len(spreads)} spreads")
+    return verts, body, unit, region, spreads
+
+
+def _over_region(layer, tree: cKDTree, region: np.ndarray, what: str) -> np.ndarray:
+    """The vertices (n, 3) of a layer whose nearest body vertex is in the region."""
+    layer = _points(what, layer)
+    if len(layer) == 0:
+        return layer
+    return layer[region[tree.query(layer, workers=-1)[1]]]

@@ -24,6 +24,7 @@ from smplicit.layers import (
     layer_clearance,
     layer_offsets,
     normal_offsets,
+    pull_under_layers,
     push_outside,
     push_over_layers,
     vertex_normals,
@@ -201,6 +202,29 @@ def test_push_over_layers_moves_only_over_the_region(body_sphere):
         push_over_layers(top, verts, radial, region[:-1], [bottom], CLEARANCE)
     with pytest.raises(ValueError, match="one spread per inner layer"):
         push_over_layers(top, verts, radial, region, [bottom], CLEARANCE, [])
+
+
+def test_pull_under_layers_stops_at_the_floor(body_sphere):
+    """A bottom (0.37) outside a top (0.35): over the region it goes in to clearance under
+    the top, but not below its floor (0.36 where the floor is raised); elsewhere, and where no
+    top lies over it, it stays bit for bit."""
+    verts, radial, _ = body_sphere
+    region = verts[:, 2] > 0.0
+    top, top_faces = sphere(INNER_R, 3)
+    top = top[top[:, 0] < 0.1]  # the top covers the x < 0.1 side only
+    bottom = sphere(0.37, 4)[0].astype(np.float32)
+    spread = 1.5 * np.percentile(edge_lengths(*sphere(INNER_R, 3)), 90)
+    out = pull_under_layers(bottom, verts, radial, region, [top], CLEARANCE, None, [spread])
+    under = (bottom[:, 2] > 0.02) & (bottom[:, 0] < 0.05)
+    free = (bottom[:, 2] < -0.02) | (bottom[:, 0] > 0.22)  # past the top and its spread
+    np.testing.assert_allclose(radii(out[under]), INNER_R - CLEARANCE, atol=1e-3)
+    np.testing.assert_array_equal(out[free], bottom[free])
+    floor = np.where(verts[region][:, 1] > 0, 0.06, CLEARANCE)  # 0.36 on the y > 0 side
+    raised = pull_under_layers(bottom, verts, radial, region, [top], CLEARANCE, floor, [spread])
+    high = under & (bottom[:, 1] > 0.02)
+    np.testing.assert_allclose(radii(raised[high]), BODY_R + 0.06, atol=1e-3)
+    with pytest.raises(ValueError, match="one spread per outer layer"):
+        pull_under_layers(bottom, verts, radial, region, [top], CLEARANCE, None, [])
 
 
 def test_layer_functions_check_their_arguments(body_sphere):
