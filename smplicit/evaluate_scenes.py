@@ -12,7 +12,10 @@ it. Reported, per garment class and overall:
   posed garment (``OUT/<image>/mesh_layers/layered_meshes.npz``, world frame of the image's
   camera) and the true one of the same person and class. Native body estimates share the
   true camera, so the frames agree; a garment the pipeline did not mesh is counted as
-  missing, not scored.
+  missing, not scored;
+- bodies: mean 2D error (pixels) of the body vertices, estimate and refined
+  (``OUT/<image>/body_refinement/bodies.json``), against the true bodies projected with the
+  same camera; overall and for the head, hands and feet.
 """
 
 from __future__ import annotations
@@ -36,6 +39,47 @@ def _layered(run: Path, item: str) -> dict:
     if not path.is_file():
         return {}
     return layered_from_npz(read_artifact(path, "npz"))
+
+
+BODY_REGIONS = {"all": None, "head": "head", "hands": "hands", "feet": "feet"}
+
+
+def body_errors(data: Path, run: Path, body) -> dict:
+    """Mean 2D vertex error (px) of the estimated and the refined bodies of a run."""
+    import torch
+
+    from smplicit.camera import project_points
+    from stages.common import image_camera
+
+    masks = {k: None if r is None else body.region_mask(r) for k, r in BODY_REGIONS.items()}
+    errors: dict[str, dict[str, list[float]]] = {"estimate": {k: [] for k in masks},
+                                                 "refined": {k: [] for k in masks}}
+
+    def uv(shape, pose, transl, camera):
+        t = [torch.tensor(x, dtype=torch.float32)[None] for x in (shape, pose, transl)]
+        with torch.no_grad():
+            return project_points(body(*t).vertices, camera)[0][0]
+
+    for path in sorted(run.glob("*/body_refinement/bodies.json")):
+        item = path.parts[-3]
+        truth_path = data / "gt" / item / "index.json"
+        if not truth_path.is_file():
+            continue
+        truth = {int(p["id"]): p for p in json.loads(truth_path.read_text())["people"]}
+        bodies = json.loads(path.read_text())
+        camera = image_camera(bodies)
+        for person in bodies["people"]:
+            true = truth.get(int(person["id"]))
+            if true is None:
+                continue
+            target = uv(true["shape"], true["pose"], true["transl"], camera)
+            estimate = person.get("estimate", person)
+            for kind, p in (("estimate", estimate), ("refined", person)):
+                err = (uv(person["shape"], p["pose"], p["transl"], camera) - target).norm(dim=-1)
+                for k, m in masks.items():
+                    errors[kind][k].append(float((err if m is None else err[m]).mean()))
+    return {kind: {k: float(np.mean(v)) if v else None for k, v in per.items()}
+            for kind, per in errors.items()}
 
 
 def evaluate_run(data: Path, run: Path, samples: int = 20000) -> dict:
@@ -69,7 +113,8 @@ def evaluate_run(data: Path, run: Path, samples: int = 20000) -> dict:
             "mean_chamfer_mm": float(np.mean([r["chamfer_mm"] for r in rows])) if rows else None,
             "median_chamfer_mm": (float(np.median([r["chamfer_mm"] for r in rows])) if rows
                                   else None),
-            "mean_chamfer_mm_per_class": per_class, "garments": rows, "missing": missing}
+            "mean_chamfer_mm_per_class": per_class, "garments": rows, "missing": missing,
+            "body_2d_error_px": body_errors(data, run, body)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"3D distance to the true garments: mean {result['mean_chamfer_mm']:.1f} mm, median "
           f"{result['median_chamfer_mm']:.1f} mm over {len(result['garments'])} garments "
           f"({per}); not meshed: {len(result['missing'])}")
+    bodies = result["body_2d_error_px"]
+    if bodies["refined"]["all"] is not None:
+        print("body vertices, mean 2D error to the true bodies (px), estimate -> refined: "
+              + ", ".join(f"{k} {bodies['estimate'][k]:.2f} -> {bodies['refined'][k]:.2f}"
+                          for k in BODY_REGIONS))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1))
     return 0

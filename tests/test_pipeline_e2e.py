@@ -79,6 +79,9 @@ def test_run_cache_and_partial_rerun(tiny_dataset, tmp_path):
     assert len(scores["garments"]) + len(scores["missing"]) == truth
     assert scores["garments"] and all(0 < g["chamfer_mm"] < 200 for g in scores["garments"])
     assert scores["mean_iou"] == json.loads((out / "summary.json").read_text())["mean_iou"]
+    # ... and the bodies: the tiny set's estimates are noisy, the refinement moves them closer.
+    bodies = scores["body_2d_error_px"]
+    assert bodies["refined"]["all"] < bodies["estimate"]["all"], bodies
     # A second run does no work.
     results = []
     orig = Runner.run
