@@ -99,7 +99,8 @@ fit_garments:
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     seed: 0                   # seed of the sample points
-    per_class: {}             # per garment class, values replacing the ones above, e.g. {hair: {iterations: 80}}
+    per_class:                # per garment class, values replacing the ones above (giving per_class replaces all of it)
+      hair: {negative_weight: 2.0}  # few positive pixels a head: the fitted hair spread past them
 
 mesh_layers:
   body:

@@ -122,11 +122,17 @@ class FitConfig:
     """Iterations of the race; then each garment goes on from its best start alone."""
     seed: int = 0
     """Seed of the sample points."""
-    per_class: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    per_class: dict[str, dict[str, Any]] = dataclasses.field(
+        default_factory=lambda: {"hair": {"negative_weight": 2.0}})
     """Per garment class (upper, coat, pants, skirt, hair, shoes), values that replace the
     fields above for the garments of that class, e.g. ``{"hair": {"positive_rays": 500}}``
     (``for_class``). Every garment of a person still runs in the same Adam loop: a class
-    with more ``iterations`` goes on alone once the others have stopped."""
+    with more ``iterations`` goes on alone once the others have stopped. Giving it replaces
+    the whole mapping (keep hair's entry). Hair weighs its negative pixels double: its
+    positive ones are few (100-500 pixels a head) and the fitted hair spread past them, beside
+    the face. 1 -> 2 (session 8): demo hair IoU 0.43 -> 0.56 and 3D 14.6 -> 12.3 mm; fresh
+    noisy set 0.55 -> 0.59 but 40.7 -> 45.1 mm (its unseen length); exact set (seed 0) 0.83
+    -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D."""
 
     def __post_init__(self) -> None:
         if self.search_dtype not in ("float32", "bfloat16"):
