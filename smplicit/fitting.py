@@ -417,9 +417,9 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
 def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
                 seed: int) -> tuple[list[GarmentCode], bool]:
     """Starting codes of one garment: the open jacket (and its ``coat_sleeve_starts``) for a
-    coat; otherwise the mean, the
-    prototypes and, for ``cfg.search_clusters``, ``cfg.search_codes`` draws from the latent
-    statistics (seeded). Also whether draws were added (only then do starts race)."""
+    coat; otherwise the mean, the prototypes and, for ``cfg.search_clusters``,
+    ``cfg.search_codes`` draws from the latent statistics (seeded). Also whether there is
+    more than one start worth racing (sleeve variants or draws)."""
     weights = model.cluster(target.cluster)
     if target.garment_class == "coat" and "open-jacket" in weights.prototypes:
         jacket = model.prototype("open-jacket")
