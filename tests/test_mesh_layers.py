@@ -210,7 +210,7 @@ def test_pull_under_layers_stops_at_the_floor(body_sphere):
     top lies over it, it stays bit for bit."""
     verts, radial, _ = body_sphere
     region = verts[:, 2] > 0.0
-    top, top_faces = sphere(INNER_R, 3)
+    top = sphere(INNER_R, 3)[0]
     top = top[top[:, 0] < 0.1]  # the top covers the x < 0.1 side only
     bottom = sphere(0.37, 4)[0].astype(np.float32)
     spread = 1.5 * np.percentile(edge_lengths(*sphere(INNER_R, 3)), 90)
