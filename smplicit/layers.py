@@ -284,8 +284,11 @@ def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layer
         return out
     tree = cKDTree(body)
     surf, surf_unit = body[region], unit[region]
-    floor = np.broadcast_to(np.asarray(clearance if floor is None else floor, np.float64),
-                            (len(surf),))
+    floor = np.asarray(clearance if floor is None else floor, np.float64)
+    if floor.ndim not in (0, 1) or (floor.ndim == 1 and floor.shape != (len(surf),)):
+        raise ValueError(f"floor must be a float or ({len(surf)},) per region vertex; got "
+                         f"shape {floor.shape}")
+    floor = np.broadcast_to(floor, (len(surf),))
     lowest = np.full(len(surf), np.inf)
     for layer, spread in zip(outer_layers, spreads):
         over = _over_region(layer, tree, region, "outer layer")

@@ -225,6 +225,8 @@ def test_pull_under_layers_stops_at_the_floor(body_sphere):
     np.testing.assert_allclose(radii(raised[high]), BODY_R + 0.06, atol=1e-3)
     with pytest.raises(ValueError, match="one spread per outer layer"):
         pull_under_layers(bottom, verts, radial, region, [top], CLEARANCE, None, [])
+    with pytest.raises(ValueError, match=r"floor must be a float or \(\d+,\) per region"):
+        pull_under_layers(bottom, verts, radial, region, [top], CLEARANCE, floor[:-1])
 
 
 def test_layer_functions_check_their_arguments(body_sphere):
