@@ -83,9 +83,9 @@ def _part_pixels(body, shape, pose, transl) -> list[tuple[np.ndarray, np.ndarray
 
 def test_body_parts_pull_a_hand_held_in_front_of_the_body(anny_body, one_thread):
     """Forearms held forward, in front of the torso: an estimate with the forearms swung
-    sideways still projects inside the silhouette and still reaches every pixel, so the
-    whole-body terms barely see it; the arms' pixels pull the hands back. At the true pose
-    every part is in place, gated off, and the result is the one without parts."""
+    sideways projects mostly inside the silhouette, where the whole-body terms see nothing
+    wrong; the arms' pixels pull the hands further back. At the true pose every part is in
+    place, gated off, and the result is the one without parts."""
     from smplicit.body.joints import JOINT
 
     rng = np.random.default_rng(7)
