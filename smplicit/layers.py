@@ -197,13 +197,19 @@ def layer_offsets(surface_vertices, surface_normals, layer_vertices,
     offsets = np.full(len(surf), -np.inf)
     index, offset = normal_offsets(layer_vertices, surf, unit)
     np.maximum.at(offsets, index, offset)
-    if spread > 0:
-        pairs = cKDTree(surf).query_pairs(spread, output_type="ndarray")  # (P, 2)
-        spread_out = offsets.copy()
-        np.maximum.at(spread_out, pairs[:, 0], offsets[pairs[:, 1]])
-        np.maximum.at(spread_out, pairs[:, 1], offsets[pairs[:, 0]])
-        offsets = spread_out
-    return offsets
+    return _spread_over(offsets, surf, spread, np.maximum)
+
+
+def _spread_over(values: np.ndarray, surf: np.ndarray, spread: float, ufunc) -> np.ndarray:
+    """(M,) per-surface-vertex values, each replaced by ``ufunc`` (np.maximum or np.minimum)
+    of itself and the values of the surface vertices within ``spread`` metres."""
+    if spread <= 0:
+        return values
+    pairs = cKDTree(surf).query_pairs(spread, output_type="ndarray")  # (P, 2)
+    out = values.copy()
+    ufunc.at(out, pairs[:, 0], values[pairs[:, 1]])
+    ufunc.at(out, pairs[:, 1], values[pairs[:, 0]])
+    return out
 
 
 def layer_clearance(surface_vertices, surface_normals, inner_layers: Sequence,
@@ -297,13 +303,7 @@ def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layer
         index, offset = normal_offsets(over, surf, surf_unit)
         low = np.full(len(surf), np.inf)
         np.minimum.at(low, index, offset)
-        if spread > 0:
-            pairs = cKDTree(surf).query_pairs(spread, output_type="ndarray")
-            spread_low = low.copy()
-            np.minimum.at(spread_low, pairs[:, 0], low[pairs[:, 1]])
-            np.minimum.at(spread_low, pairs[:, 1], low[pairs[:, 0]])
-            low = spread_low
-        lowest = np.minimum(lowest, low)
+        lowest = np.minimum(lowest, _spread_over(low, surf, spread, np.minimum))
     _, nearest = tree.query(verts, workers=-1)
     movable = np.flatnonzero(region[nearest])
     if len(movable) == 0 or not np.isfinite(lowest).any():

@@ -220,6 +220,11 @@ def _mesh_canonical(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
     return mesh, ""
 
 
+def _spread(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """``layer_offsets`` spread of a layer mesh: ``SPREAD_EDGES`` of its 90th-percentile edge."""
+    return SPREAD_EDGES * float(np.percentile(edge_lengths(vertices, faces), 90))
+
+
 def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     starts = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
     return (np.concatenate([v for v, _ in parts]).astype(np.float32),
@@ -266,8 +271,7 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
         body_v, body_n = canonical[spec.canonical_pose]
         inner = [resolved[la] for la in INNER_LAYERS[layer] if la in resolved]
         target = layer_clearance(body_v, body_n, [v for v, _ in inner], clearance,
-                                 [SPREAD_EDGES * np.percentile(edge_lengths(v, f), 90)
-                                  for v, f in inner])
+                                 [_spread(v, f) for v, f in inner])
         verts = push_outside(mesh.vertices, body_v, body_n, target)
         resolved[layer] = (verts, mesh.faces)
         parts = [(verts, mesh.faces)]
@@ -298,14 +302,13 @@ def _tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
     # First the bottoms in, under the tops: their waistband there is unseen, the tops' outline
     # is fitted. Then the tops out over what could not go in (a skirt stays outside pants).
     top_layers = [layers[la] for la in tops]
-    top_spreads = [SPREAD_EDGES * np.percentile(edge_lengths(*la), 90) for la in top_layers]
+    top_spreads = [_spread(*la) for la in top_layers]
     for bottom in BOTTOM_LAYERS:
         if bottom not in layers:
             continue
         under = [layers[la] for la in INNER_LAYERS[bottom] if la in layers]
         floor = layer_clearance(body_v[region], body_n[region], [v for v, _ in under], clearance,
-                                [SPREAD_EDGES * np.percentile(edge_lengths(*la), 90)
-                                 for la in under])
+                                [_spread(*la) for la in under])
         verts, faces_b = layers[bottom]
         pulled = pull_under_layers(verts, body_v, body_n, region, [v for v, _ in top_layers],
                                    clearance, floor, top_spreads)
@@ -316,7 +319,7 @@ def _tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
     shifted: dict[str, np.ndarray] = {}  # layer -> (V,) bool, vertices moved here
     for layer in tops:  # upper before coat: the coat goes over the moved upper
         inner = [la for la in OVER_LAYERS[layer] if la in layers]
-        spreads = [SPREAD_EDGES * np.percentile(edge_lengths(*layers[la]), 90) for la in inner]
+        spreads = [_spread(*layers[la]) for la in inner]
         # A layer resolved against this one in the canonical pose counts only where it moved.
         points = [layers[la][0][shifted.get(la, slice(0))] if la in INNER_LAYERS[layer]
                   else layers[la][0] for la in inner]
