@@ -98,9 +98,12 @@ fit_garments:
     search_dtype: bfloat16    # precision of that ranking (float32 or bfloat16); race and fit are float32
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
+    offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted with and without; the lower loss kept)
+    offset_lr: 0.2            # initial learning rate of the offset's tanh parameter (decayed as z's)
+    offset_prior: 0.001       # weight of that parameter's square
     seed: 0                   # seed of the sample points
     per_class:                # per garment class, values replacing the ones above (giving per_class replaces all of it)
-      hair: {negative_weight: 2.0}  # few positive pixels a head: the fitted hair spread past them
+      hair: {negative_weight: 2.0, offset_max: 0.05}  # few positive pixels a head: the fitted hair spread past them; a head a few pixels off: the hair may move
 
 mesh_layers:
   body:

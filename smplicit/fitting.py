@@ -22,6 +22,11 @@ iteration runs only fc0's bias, fc1..fc4 over the points, without gradient, and 
 with gradient at each ray's nearest point (the only one a minimum's gradient reaches).
 Per-pixel minima are one ``scatter_reduce`` (no loop over pixels).
 
+Offsets (``offset_max``, by default for hair): the garment may also move in its canonical
+frame, across the camera's axis, to make up for the body estimate's error; its point branch
+then runs again each step on the moved points. Such a garment is fitted twice, with and
+without the offset, and the lower final data term wins.
+
 Shoes: the model describes the left shoe; points of the right foot (x < 0 in the canonical
 frame) are evaluated at their mirror image, which is how the right shoe is meshed too.
 """
@@ -120,10 +125,22 @@ class FitConfig:
     on); a start's initial score predicts its final loss badly, so a short race decides."""
     race_iterations: int = 10
     """Iterations of the race; then each garment goes on from its best start alone."""
+    offset_max: float = 0.0
+    """Metres a garment may move in its canonical frame, to make up for the body estimate's
+    error: ``delta = offset_max * tanh(theta)`` per axis, less its part along the camera's
+    axis (depth, which one image does not see; ``_canonical_depth_axis``); theta is fitted
+    with z, and mesh_layers moves the canonical mesh by delta. The garment is fitted with and
+    without it, and the fit with the lower final data term is kept. 0 keeps the garment
+    where the body puts it. The paper fits z alone on a body it trusts; a head a few pixels
+    low leaves the hair no code that covers the top of the head and clears the forehead."""
+    offset_lr: float = 0.2
+    """Initial learning rate of theta (decayed as z's is)."""
+    offset_prior: float = 1e-3
+    """Weight of |theta|^2 (theta = atanh(delta / offset_max)): a mild pull towards 0."""
     seed: int = 0
     """Seed of the sample points."""
     per_class: dict[str, dict[str, Any]] = dataclasses.field(
-        default_factory=lambda: {"hair": {"negative_weight": 2.0}})
+        default_factory=lambda: {"hair": {"negative_weight": 2.0, "offset_max": 0.05}})
     """Per garment class (upper, coat, pants, skirt, hair, shoes), values that replace the
     fields above for the garments of that class, e.g. ``{"hair": {"positive_rays": 500}}``
     (``for_class``). Every garment of a person still runs in the same Adam loop: a class
@@ -132,7 +149,10 @@ class FitConfig:
     positive ones are few (100-500 pixels a head) and the fitted hair spread past them, beside
     the face. 1 -> 2 (session 8): demo hair IoU 0.43 -> 0.56 and 3D 14.6 -> 12.3 mm; fresh
     noisy set 0.55 -> 0.59 but 40.7 -> 45.1 mm (its unseen length); exact set (seed 0) 0.83
-    -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D."""
+    -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D. Hair may also move up to
+    5 cm (``offset_max``, session 9): a head a few pixels off leaves the hair no code that
+    fits; demo hair 0.56 -> 0.67 (3D 12.3 -> 14.8 mm), fresh noisy set 0.59 -> 0.72 (45.1 ->
+    41.4 mm); exact set 0.86 -> 0.86 (seed 0; 17.2 -> 20.4 mm)."""
 
     def __post_init__(self) -> None:
         if self.search_dtype not in ("float32", "bfloat16"):
@@ -192,6 +212,12 @@ class GarmentFit:
     iterations: int
     num_points: int
     num_positive_pixels: int
+    offset: list[float] | None = None
+    """Canonical-frame translation (3,) metres the garment is meshed at (``offset_max``);
+    None: none (not fitted, or the fit without it scored lower)."""
+    paired_loss: float | None = None
+    """With ``offset_max``: the final data term of the other fit of the pair (the one with
+    the offset when ``offset`` is None, the one without it otherwise)."""
 
 
 @dataclass
@@ -204,18 +230,41 @@ class _Problem:
     cluster_verts: torch.Tensor  # (1, K, 3)
     uv: np.ndarray  # (N, 2) for debug pictures
     iso_mm: float  # the level this garment is meshed at
+    point_mlp: tuple[torch.Tensor, ...]  # the point branch (``_point_mlp``)
+    mirrored: torch.Tensor  # (N,) bool: points read at their mirror image (the right shoe)
+    depth_axis: torch.Tensor  # (3,) the camera's axis in the canonical frame: offsets avoid it
 
 
-def _point_features(net, cluster_verts: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """z-independent fc0 input of the points: (N, 312). Any z gives the same point branch."""
+def _point_mlp(net, cluster_verts: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The z-independent point branch up to fc0's point columns: (W0 (3, 128), b0 (128,),
+    W1, b1, W2 (256, 312)). Any z gives the same branch."""
     dec = net.cfg
     z_style = torch.zeros(1, dec.n_z_style)
     z_cut = torch.zeros(1, dec.n_z_cut) if dec.n_z_cut else None
     with torch.no_grad():
         f = FoldedDecoder.from_network(net, cluster_verts, z_cut, z_style)
-        h = torch.relu(points @ f.weights_t[0] + f.biases[0][0])
-        h = torch.relu(h @ f.weights_t[1] + f.biases[1][0])
-        return h @ f.weights_t[2]  # fc0's point columns, without fc0's (z-dependent) bias
+        return (f.weights_t[0], f.biases[0][0], f.weights_t[1], f.biases[1][0], f.weights_t[2])
+
+
+def _point_features(mlp: tuple[torch.Tensor, ...], points: torch.Tensor) -> torch.Tensor:
+    """fc0's input from the points (..., N, 3) -> (..., N, 312), without fc0's z-dependent
+    bias; gradients flow to the points when they carry them."""
+    w0, b0, w1, b1, w2 = mlp
+    h = torch.relu(points @ w0 + b0)
+    return torch.relu(h @ w1 + b1) @ w2
+
+
+def _offsets(problem: _Problem, delta: torch.Tensor, index: torch.Tensor | None = None,
+             ) -> torch.Tensor:
+    """The shifted points of B offsets delta (B, 3): (B, N, 3), or (B, R, 3) of the points
+    ``index`` (B, R). Mirrored points move by the mirror image of delta."""
+    flip = torch.tensor([-1.0, 1.0, 1.0])
+    points = problem.canon_points if index is None else problem.canon_points[index]
+    mirrored = problem.mirrored if index is None else problem.mirrored[index]
+    if index is None:
+        points, mirrored = points[None], mirrored[None]
+    d = delta[:, None, :]
+    return points - torch.where(mirrored[..., None], d * flip, d)
 
 
 def _trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor,
@@ -286,28 +335,36 @@ def _hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: _Problem,
     return terms
 
 
-def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig) -> torch.Tensor:
-    """``_loss`` of B codes (B,), with gradients to z. For the silhouette objective only each
-    ray's nearest point carries a gradient (that of its minimum), so all points are evaluated
-    without gradient, and only the nearest point of every ray again with it: the same value
-    and gradient in two thirds of the time (measured: 0.13 vs 0.19 s a step, 3 codes, 9600
-    points)."""
-    if cfg.objective == "paper":
-        return _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, problem.features),
-                     problem, cfg)
+def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
+               delta: torch.Tensor | None = None) -> torch.Tensor:
+    """``_loss`` of B codes (B,), with gradients to z (and to the offsets delta (B, 3), metres,
+    when given). For the silhouette objective only each ray's nearest point carries a
+    gradient (that of its minimum), so all points are evaluated without gradient, and only the
+    nearest point of every ray again with it: the same value and gradient in two thirds of the
+    time (measured: 0.13 vs 0.19 s a step, 3 codes, 9600 points). Without offsets the point
+    branch is the one computed once (``problem.features``); with them it is run again on the
+    shifted points."""
     B, N = z_style.shape[0], len(problem.pixel)
+    if cfg.objective == "paper":
+        features = (problem.features if delta is None
+                    else _point_features(problem.point_mlp, _offsets(problem, delta)))
+        return _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, features), problem, cfg)
     n_rays = int(problem.pixel.max()) + 1
     pixel = problem.pixel.expand(B, -1)
     with torch.no_grad():
-        u = _trunk(net, problem.cluster_verts, z_cut, z_style, problem.features).abs()
+        features = (problem.features if delta is None
+                    else _point_features(problem.point_mlp, _offsets(problem, delta)))
+        u = _trunk(net, problem.cluster_verts, z_cut, z_style, features).abs()
         mins = _ray_minima(u, problem.pixel, n_rays)
         point = torch.arange(N).expand(B, -1)
         nearest = torch.where(u == mins.gather(1, pixel), point, N)
         nearest = torch.full((B, n_rays), N).scatter_reduce(1, pixel, nearest, reduce="amin",
                                                             include_self=True)
         seen = torch.isfinite(mins[0])
-    u_near = _trunk(net, problem.cluster_verts, z_cut, z_style,
-                    problem.features[nearest[:, seen]])
+    index = nearest[:, seen]
+    near_features = (problem.features[index] if delta is None else
+                     _point_features(problem.point_mlp, _offsets(problem, delta, index)))
+    u_near = _trunk(net, problem.cluster_verts, z_cut, z_style, near_features)
     return _hinges(u_near.abs(), _ray_is_positive(problem, n_rays)[seen], problem, cfg)
 
 
@@ -402,16 +459,38 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     pts, ray, is_pos = pts[keep], ray[keep], is_pos[keep]
     if not is_pos.any():
         return None
+    # From the garment's own rays: the negative ones reach over the whole person.
+    depth_axis = _canonical_depth_axis(
+        pts[is_pos], torch.from_numpy(world.reshape(-1, 3)).float()[keep][is_pos], camera)
+    mirrored = torch.zeros(len(pts), dtype=torch.bool)
     if target.cluster == "shoes":  # right-foot points read the left shoe's field, mirrored
-        pts = pts * torch.where(pts[:, :1] < 0, torch.tensor([-1.0, 1, 1]), torch.ones(3))
+        mirrored = pts[:, 0] < 0
+        pts = pts * torch.where(mirrored[:, None], torch.tensor([-1.0, 1, 1]), torch.ones(3))
     weights = model.cluster(target.cluster)
     cverts = model.cluster_verts(target.cluster, shape)
     uv = np.stack([cols, rows], 1)[ray.numpy()] + 0.5
+    mlp = _point_mlp(weights.decoder, cverts)
+    with torch.no_grad():
+        features = _point_features(mlp, pts)
     return _Problem(
-        target=target, canon_points=pts, pixel=ray, is_positive=is_pos,
-        features=_point_features(weights.decoder, cverts, pts), cluster_verts=cverts, uv=uv,
+        target=target, canon_points=pts, pixel=ray, is_positive=is_pos, features=features,
+        cluster_verts=cverts, uv=uv,
         iso_mm=model.mesh_iso_mm(target.cluster, shape, cfg.mesh_resolution),
+        point_mlp=mlp, mirrored=mirrored, depth_axis=depth_axis,
     )
+
+
+def _canonical_depth_axis(canon: torch.Tensor, world: torch.Tensor, camera: Camera,
+                          ) -> torch.Tensor:
+    """The camera's viewing axis in the garment's canonical frame (3,), unit: the linear map
+    world ~ A canon + b fitted to the garment's points (N, 3) each (near one joint the
+    skinning is nearly rigid), a = A^T r / |A^T r| for the camera's axis r. An offset along
+    it moves the garment in depth only, which one image does not see. canon, world: (N, 3)
+    the same points in both frames (N >= 4, not all in one plane)."""
+    x = torch.cat([canon, torch.ones(len(canon), 1)], 1).double()
+    m = torch.linalg.lstsq(x, world.double()).solution  # (4, 3): world = x @ m
+    axis = m[:3] @ torch.tensor(camera.R_array[2], dtype=torch.float64)  # A^T r
+    return (axis / axis.norm().clamp_min(1e-12)).float()
 
 
 def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
@@ -456,7 +535,7 @@ def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
     return dataclasses.replace(
         problem, canon_points=problem.canon_points[keep], pixel=new_index[problem.pixel[keep]],
         is_positive=problem.is_positive[keep], features=problem.features[keep],
-        uv=problem.uv[keep.numpy()])
+        uv=problem.uv[keep.numpy()], mirrored=problem.mirrored[keep])
 
 
 def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
@@ -503,15 +582,34 @@ class _GarmentState:
     init_loss: float
     race: _Problem  # the rays the starts race on (the problem itself without a race)
     cfg: FitConfig  # the fitting parameters of its class (``FitConfig.for_class``)
+    theta: torch.Tensor | None = None  # (B, 3) offsets, delta = offset_max * tanh(theta)
 
-    def params(self) -> list[torch.Tensor]:
-        return [t for t in (self.z_cut, self.z_style) if t is not None]
+    def optimizer(self) -> torch.optim.Adam:
+        """Adam over the codes (``lr``) and the offsets (``offset_lr``); each group's
+        ``initial_lr`` is what the decay starts from."""
+        groups = [{"params": [t for t in (self.z_cut, self.z_style) if t is not None],
+                   "lr": self.cfg.lr, "initial_lr": self.cfg.lr}]
+        if self.theta is not None:
+            groups.append({"params": [self.theta], "lr": self.cfg.offset_lr,
+                           "initial_lr": self.cfg.offset_lr})
+        return torch.optim.Adam(groups)
+
+    def delta(self) -> torch.Tensor | None:
+        """(B, 3) metres, or None without offsets: across the camera's axis only (depth is
+        not seen; ``_canonical_depth_axis``)."""
+        if self.theta is None:
+            return None
+        delta = self.cfg.offset_max * torch.tanh(self.theta)
+        axis = self.problem.depth_axis
+        return delta - (delta @ axis)[:, None] * axis
 
     def keep(self, b: int) -> None:
         """End the race: go on from start ``b`` alone."""
         self.z_cut = (None if self.z_cut is None
                       else self.z_cut[b:b + 1].detach().requires_grad_(True))
         self.z_style = self.z_style[b:b + 1].detach().requires_grad_(True)
+        if self.theta is not None:
+            self.theta = self.theta[b:b + 1].detach().requires_grad_(True)
         self.names = self.names[b:b + 1]
 
 
@@ -562,13 +660,19 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         ranking = (_subset(problem, c.search_ray_fraction, seed=cfg.seed * 2**32 + key)
                    if searched else None)
         starts, init_loss = _best_starts(net, problem, ranking, cands, c)
-        z_cut, z_style = _stack([cands[i] for i in starts])
-        state.append(_GarmentState(problem, net, z_cut, z_style, [cands[i].name for i in starts],
-                                   init_loss, problem if len(starts) == 1 else ranking, c))
+        # With offsets the garment is fitted twice, without and with them, and the lower
+        # final data term is kept: the offset's freedom also lets Adam settle in a worse
+        # minimum where the body is right (a short hair slid 7 mm down, exact bodies).
+        for with_offset in (False, True) if c.offset_max > 0 else (False,):
+            z_cut, z_style = _stack([cands[i] for i in starts])
+            theta = torch.zeros(len(starts), 3, requires_grad=True) if with_offset else None
+            state.append(_GarmentState(problem, net, z_cut, z_style,
+                                       [cands[i].name for i in starts], init_loss,
+                                       problem if len(starts) == 1 else ranking, c, theta))
     curves: list[list[float]] = [[] for _ in state]
     # One Adam per garment (Adam is per element, so this equals one over all codes): ending a
     # race restarts only the optimiser of the garment that raced.
-    opts = [torch.optim.Adam(s.params(), lr=s.cfg.lr) for s in state]
+    opts = [s.optimizer() for s in state]
     last: list[np.ndarray] = [np.zeros(1) for _ in state]  # data term per start, latest
     for it in range(max((s.cfg.iterations for s in state), default=0)):
         total, active = 0.0, []
@@ -578,15 +682,17 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
                 continue
             if it == c.race_iterations and s.z_style.shape[0] > 1:  # its race is over
                 s.keep(int(np.argmin(last[k])) if it else 0)
-                opts[k] = torch.optim.Adam(s.params(), lr=c.lr)
+                opts[k] = s.optimizer()
             decay = (c.final_lr / c.lr) ** (1.0 / max(c.iterations - 1, 1))
             for group in opts[k].param_groups:
-                group["lr"] = c.lr * decay**it
+                group["lr"] = group["initial_lr"] * decay**it
             on = s.race if s.z_style.shape[0] > 1 else s.problem
-            data = _data_term(s.net, on, s.z_cut, s.z_style, c)  # (B,) one per start
+            data = _data_term(s.net, on, s.z_cut, s.z_style, c, s.delta())  # (B,) per start
             reg = (s.z_style**2).sum(1) + ((s.z_cut**2).sum(1) if s.z_cut is not None
                                            else 0.0)
             total = total + (data + c.lambda_z * reg).sum()
+            if s.theta is not None:
+                total = total + c.offset_prior * (s.theta**2).sum()
             last[k] = data.detach().numpy()
             curves[k].append(float(data.detach().min()))
             active.append(opts[k])
@@ -595,20 +701,32 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         total.backward()
         for opt in active:
             opt.step()
+    final = [curves[k][-1] if curves[k] else s.init_loss for k, s in enumerate(state)]
+    kept: dict[int, int] = {}  # id of the problem -> its state kept (the lower final term)
     for k, s in enumerate(state):
-        b = int(np.argmin(last[k])) if s.cfg.iterations else 0  # a race that never ended
+        other = kept.get(id(s.problem))
+        if other is None or final[k] < final[other]:
+            kept[id(s.problem)] = k
+    for s in state:
         for p in s.net.parameters():
             p.requires_grad_(True)
+    for k in kept.values():
+        s = state[k]
+        b = int(np.argmin(last[k])) if s.cfg.iterations else 0  # a race that never ended
+        paired = [final[j] for j, t in enumerate(state) if t.problem is s.problem and j != k]
         fits.append(GarmentFit(
             garment_class=s.problem.target.garment_class, cluster=s.problem.target.cluster,
             z_cut=None if s.z_cut is None else s.z_cut[b].detach().tolist(),
             z_style=s.z_style[b].detach().tolist(),
-            loss=curves[k][-1] if curves[k] else s.init_loss, initial_loss=s.init_loss,
+            loss=final[k], initial_loss=s.init_loss,
             init=s.names[b], iterations=s.cfg.iterations, num_points=len(s.problem.pixel),
             num_positive_pixels=int(s.problem.target.positive.sum()),
+            offset=None if s.theta is None else s.delta()[b].detach().tolist(),
+            paired_loss=paired[0] if paired else None,
         ))
-    debug = {"curves": {s.problem.target.garment_class: c for s, c in zip(state, curves)},
-             "points": {s.problem.target.garment_class: (s.problem.uv,
-                                                          s.problem.is_positive.numpy())
-                        for s in state}}
+    debug = {"curves": {state[k].problem.target.garment_class: curves[k]
+                        for k in kept.values()},
+             "points": {state[k].problem.target.garment_class:
+                        (state[k].problem.uv, state[k].problem.is_positive.numpy())
+                        for k in kept.values()}}
     return fits, debug

@@ -14,7 +14,9 @@ at once. A coat uses the upper-body model and starts from the open-jacket protot
 Inputs: ``bodies`` (json, refined by ``stages.body_refinement``), ``garment_masks`` (npz),
 ``person_masks`` (npz: which pixels each person owns; the bodies' depth and visibility are
 rendered here, from the refined bodies).
-Outputs: ``garment_fits`` (json, format ``smplicit-garment-fits/1``); debug ``fit_curves``
+Outputs: ``garment_fits`` (json, format ``smplicit-garment-fits/1``: per person ``id`` and
+``garments``, each a ``smplicit.fitting.GarmentFit``: class, cluster, z_cut, z_style, losses,
+``offset`` (metres in the canonical frame, or null; ``fit.offset_max``)); debug ``fit_curves``
 (png, loss per iteration) and ``fit_points`` (png, projected sample points: green on the
 garment's pixels, red elsewhere).
 """
@@ -169,7 +171,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="fit_garments", version="3",  # 3: per-class streams, small regions unknown
+    name="fit_garments", version="4",  # 3: per-class streams, small regions unknown; 4: offsets
     inputs=("bodies", "garment_masks", "person_masks"),
     outputs={"garment_fits": "json"},
     debug_outputs={"fit_curves": "png", "fit_points": "png"},

@@ -23,13 +23,14 @@ whole box) gives no mesh: it is skipped and listed under the person's ``empty_la
 
 Inputs: ``bodies`` (json, ``stages.body_input``), ``garment_fits`` (json,
 ``smplicit-garment-fits/1``: per person ``id`` and ``garments``, each with ``class``,
-``cluster``, ``z_cut`` (list or null), ``z_style``, ``loss``, ``iterations``).
+``cluster``, ``z_cut`` (list or null), ``z_style``, ``loss``, ``iterations``, optionally
+``offset``: 3 metres the canonical mesh is moved by before step 2, ``FitConfig.offset_max``).
 Outputs: ``layered_meshes`` (npz, ``stages.mesh_export``: ``p{P}__{L}__v`` float32 world
 vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshed),
 ``meshes`` (bundle: ``person{P}.glb`` with one named node per layer, ``person{P}_{L}.obj``),
 ``parameters`` (json, ``smplicit-mesh-parameters/1``: camera, body model, per person shape,
-pose, transl and every garment's z, meshing settings and weight hashes: what rebuilds the
-meshes; ``empty_layers``).
+pose, transl and every garment's z (and offset), meshing settings and weight hashes: what
+rebuilds the meshes; ``empty_layers``).
 
 The garment weights are files, not inputs: the cache key does not see them. After new
 weights, rerun with ``--force`` (``parameters`` records the sha256 of the ones used).
@@ -191,6 +192,15 @@ def _garment_code(garment: dict[str, Any], where: str) -> tuple[str, GarmentCode
     return layer, GarmentCode(cluster, z_cut, z_style, layer)
 
 
+def _offset(garment: dict[str, Any], where: str) -> np.ndarray | None:
+    """The garment's canonical-frame offset (3,) metres, or None (not fitted, or zero)."""
+    value = garment.get("offset")
+    if value is None:
+        return None
+    arr = _vector(value, 3, f"{where} offset").numpy()
+    return arr if np.any(arr != 0) else None
+
+
 def _fits_by_person(fits: dict[str, Any], ids: list[int]) -> dict[int, list[dict[str, Any]]]:
     if fits.get("format") != GARMENT_FITS_FORMAT:
         raise ValueError(f"garment_fits: expected format {GARMENT_FITS_FORMAT!r}, got "
@@ -255,6 +265,9 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
                   "z_cut": None if code.z_cut is None else [float(x) for x in garment["z_cut"]],
                   "z_style": [float(x) for x in garment["z_style"]],
                   "canonical_pose": spec.canonical_pose, "iso_mm": spec.iso_mm}
+        offset = _offset(garment, f"{where} ({layer})")
+        if offset is not None:
+            record["offset"] = [float(x) for x in offset]
         records.append(record)
         t0 = time.perf_counter()
         mesh, why = _mesh_canonical(model, code, person.shape, cfg)
@@ -264,6 +277,9 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
             empty.append(layer)
             log.info("person %d %s: empty (%s), %.2f s", person.id, layer, why, t_mesh)
             continue
+        if offset is not None:  # where the fit moved it (``FitConfig.offset_max``)
+            mesh = GarmentMesh(mesh.cluster, mesh.name,
+                               (mesh.vertices + offset).astype(np.float32), mesh.faces)
         if spec.canonical_pose not in canonical:
             with torch.no_grad():
                 verts = body.canonical(person.shape, spec.canonical_pose).vertices[0].numpy()

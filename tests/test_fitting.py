@@ -241,3 +241,85 @@ def test_a_coat_without_sleeves_is_reached_from_the_sleeve_starts(anny_body):
             assert fit.init.startswith("open-jacket+pc0"), fit.init  # a variant won the race
     # Measured: 0.73 from the jacket alone, 0.90 with the sleeve starts.
     assert ious["sleeve starts"] >= 0.85 and ious["sleeve starts"] > ious["jacket only"] + 0.1, ious
+
+
+def _hair_case(model, anny_body, truth, offset):
+    """Hair ``truth`` moved by ``offset`` (3,) metres in its canonical frame, seen from in
+    front of the head and a little above: (shape, camera, garment mask, body-visible, depth,
+    posed)."""
+    from smplicit.model import GarmentMesh
+
+    shape, pose = anny_body.default_shape(1), torch.zeros(1, 24, 3)
+    camera = Camera.look_at((0.0, 0.5, 0.8), (0.0, 0.42, 0.0), fov_y_deg=40, width=128,
+                            height=128)
+    with torch.no_grad():
+        posed = anny_body(shape, pose)
+    mesh = model.mesh_canonical(truth, shape, resolution=128)
+    moved = GarmentMesh(mesh.cluster, mesh.name, mesh.vertices + np.float32(offset), mesh.faces)
+    hair = model.pose_mesh(moved, shape, pose)
+    meshes = [RenderMesh("body", posed.vertices[0].numpy(), anny_body.faces.numpy()),
+              RenderMesh("hair", hair.vertices, hair.faces)]
+    index, body_only = render_index(meshes, camera), render_index(meshes[:1], camera)
+    return shape, camera, index.mesh_index == 1, index.mesh_index == 0, body_only.depth, posed
+
+
+def test_an_offset_moves_the_hair_back_onto_its_pixels(anny_body):
+    """Hair 2 cm above where the body puts it (a head estimated low): z alone cannot lift
+    it; with ``offset_max`` the fit finds the offset and covers the pixels."""
+    model = SMPLicit(anny_body)
+    truth, offset = model.prototype("long-hair"), (0.0, 0.02, 0.0)
+    shape, camera, garment, visible, depth, posed = _hair_case(model, anny_body, truth, offset)
+    assert garment.sum() > 400
+    target = GarmentTarget("hair", "hair", positive=garment, negative=~garment)
+    fitted = {}
+    for name, offset_max in (("z alone", 0.0), ("offset", 0.04)):
+        cfg = FitConfig(per_class={"hair": {"negative_weight": 2.0, "offset_max": offset_max}})
+        fit = fit_person(model, shape, posed, [target], camera, depth, visible, cfg)[0][0]
+        code = GarmentCode("hair", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
+        fitted[name] = (fit, _hair_case(model, anny_body, code, fit.offset or (0, 0, 0))[2])
+    assert fitted["z alone"][0].offset is None and fitted["z alone"][0].paired_loss is None
+    # Fitted with and without the offset, the one with it scored lower and was kept.
+    with_offset = fitted["offset"][0]
+    assert with_offset.paired_loss > with_offset.loss
+    np.testing.assert_allclose(with_offset.paired_loss, fitted["z alone"][0].loss, rtol=1e-6)
+    found = np.asarray(with_offset.offset)
+    ious = {name: iou(mask, garment) for name, (_, mask) in fitted.items()}
+    # Measured: offset (0.004, 0.015, -0.001) m; IoU 0.61 (z alone) -> 0.74 (the long-hair
+    # prototype itself is not reached from the mean in 50 iterations).
+    assert abs(found[1] - offset[1]) < 0.008 and np.abs(found[[0, 2]]).max() < 0.006, found
+    assert ious["offset"] >= 0.7 and ious["offset"] > ious["z alone"] + 0.08, ious
+
+
+def test_the_nearest_point_pass_carries_the_offsets_gradient(anny_body):
+    """With offsets the point branch runs on the shifted points: ``_data_term``'s value and
+    its gradient to the offsets equal those of the loss over every point; mirrored points
+    (the right shoe) move by the mirror image."""
+    from smplicit.fitting import _data_term, _loss, _offsets, _point_features, _stack, _trunk
+
+    model = SMPLicit(anny_body)
+    cfg = FitConfig()
+    problem = _upper_problem(model, anny_body, model.prototype("t-shirt"), cfg)
+    net = model.cluster("upper").decoder
+    codes = [model.prototype("t-shirt"), model.prototype("long-sleeves")]
+    deltas = []
+    for full in (False, True):
+        delta = torch.tensor([[0.01, -0.02, 0.005], [-0.01, 0.015, 0.0]], requires_grad=True)
+        z_cut, z_style = _stack(codes)
+        if full:
+            features = _point_features(problem.point_mlp, _offsets(problem, delta))
+            value = _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, features),
+                          problem, cfg)
+        else:
+            value = _data_term(net, problem, z_cut, z_style, cfg, delta)
+        value.sum().backward()
+        deltas.append((value.detach(), delta.grad))
+    torch.testing.assert_close(deltas[0][0], deltas[1][0], rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(deltas[0][1], deltas[1][1], rtol=1e-4, atol=1e-8)
+    assert float(deltas[0][1].abs().max()) > 0
+    mirrored = problem.mirrored.clone()
+    mirrored[:5] = True
+    shifted = _offsets(replace(problem, mirrored=mirrored), torch.tensor([[0.1, 0.2, 0.3]]))[0]
+    torch.testing.assert_close(shifted[:5] - problem.canon_points[:5],
+                               torch.tensor([0.1, -0.2, -0.3]).expand(5, 3))
+    torch.testing.assert_close(shifted[5:] - problem.canon_points[5:],
+                               torch.tensor([-0.1, -0.2, -0.3]).expand(len(shifted) - 5, 3))

@@ -486,3 +486,29 @@ def test_tops_lie_over_bottoms(anny_body, tmp_path):
     assert (offset[over][seen] - skirt_there[seen]).min() >= CLEARANCE - tol
     for verts in (upper, skirt):
         assert normal_offsets(verts, body_v, normals)[1].min() >= -tol
+
+
+def test_a_fitted_offset_moves_the_garment(stage_run, anny_body):
+    """A garment fitted with an offset (``FitConfig.offset_max``) is meshed where the fit put
+    it: its canonical mesh moved by it before the layers are resolved (zero pose: the same
+    move in the world, but for the vertices pushed out of the body), the offset recorded; a
+    malformed one is refused."""
+    from stages import mesh_layers
+    from stages.common import person_bodies
+
+    cfg = stage_run["cfg"]
+    model, _ = mesh_layers.garment_model(cfg)
+    _, (person,) = person_bodies(stage_run["bodies"], cfg.body)
+    upper = fit("upper", "upper", 6, 12)
+    offset = np.float32([0.02, 0.05, 0.0])
+    plain = mesh_layers.mesh_person(model, person, [upper], cfg)
+    shifted = mesh_layers.mesh_person(model, person, [{**upper, "offset": offset.tolist()}],
+                                      cfg)
+    a, b = plain.layers["upper"][0], shifted.layers["upper"][0]
+    assert len(a) == len(b)  # the same mesh
+    moved = np.abs(b - a - offset).max(1) < 1e-4
+    assert moved.mean() > 0.5, moved.mean()  # moved by the offset, where neither was pushed
+    assert shifted.garments[0]["offset"] == pytest.approx(offset.tolist())
+    assert "offset" not in plain.garments[0]
+    with pytest.raises(ValueError, match=r"\(upper\) offset: expected 3 finite numbers"):
+        mesh_layers.mesh_person(model, person, [{**upper, "offset": [0.0, 0.1]}], cfg)
