@@ -99,11 +99,13 @@ fit_garments:
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted with and without; the lower loss kept)
+    offset_keep_ratio: 1.0    # the offset is kept only where its final data term is below this share of the one without
     offset_lr: 0.2            # initial learning rate of the offset's tanh parameter (decayed as z's)
     offset_prior: 0.001       # weight of that parameter's square
     seed: 0                   # seed of the sample points
     per_class:                # per garment class, values replacing the ones above (giving per_class replaces all of it)
-      hair: {negative_weight: 2.0, offset_max: 0.05}  # few positive pixels a head: the fitted hair spread past them; a head a few pixels off: the hair may move
+      hair: {negative_weight: 2.0, offset_max: 0.05, offset_keep_ratio: 0.62}  # few positive pixels a head: the fitted hair spread past them; a head a few pixels off: the hair may move
+      upper: {offset_max: 0.03}  # a torso a few pixels off: the garment may move (coats too: better on the demo, but slower)
 
 mesh_layers:
   body:

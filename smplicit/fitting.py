@@ -24,8 +24,9 @@ Per-pixel minima are one ``scatter_reduce`` (no loop over pixels).
 
 Offsets (``offset_max``, by default for hair): the garment may also move in its canonical
 frame, across the camera's axis, to make up for the body estimate's error; its point branch
-then runs again each step on the moved points. Such a garment is fitted twice, with and
-without the offset, and the lower final data term wins.
+then runs again each step on the moved points. Such a garment is fitted twice, without and
+with the offset (a twin from the race's winner, or from the start without a race), and the
+offset is kept only where it lowers the final data term enough (``offset_keep_ratio``).
 
 Shoes: the model describes the left shoe; points of the right foot (x < 0 in the canonical
 frame) are evaluated at their mirror image, which is how the right shoe is meshed too.
@@ -129,10 +130,14 @@ class FitConfig:
     """Metres a garment may move in its canonical frame, to make up for the body estimate's
     error: ``delta = offset_max * tanh(theta)`` per axis, less its part along the camera's
     axis (depth, which one image does not see; ``_canonical_depth_axis``); theta is fitted
-    with z, and mesh_layers moves the canonical mesh by delta. The garment is fitted with and
-    without it, and the fit with the lower final data term is kept. 0 keeps the garment
-    where the body puts it. The paper fits z alone on a body it trusts; a head a few pixels
+    with z, and mesh_layers moves the canonical mesh by delta. The garment is fitted without
+    it and with it (a twin of the race's winner), and the offset kept only where it lowers
+    the final data term enough (``offset_keep_ratio``). 0 keeps the garment where the body
+    puts it. The paper fits z alone on a body it trusts; a head a few pixels
     low leaves the hair no code that covers the top of the head and clears the forehead."""
+    offset_keep_ratio: float = 1.0
+    """The fit with the offset is kept only when its final data term is below this share of
+    the one without."""
     offset_lr: float = 0.2
     """Initial learning rate of theta (decayed as z's is)."""
     offset_prior: float = 1e-3
@@ -140,7 +145,9 @@ class FitConfig:
     seed: int = 0
     """Seed of the sample points."""
     per_class: dict[str, dict[str, Any]] = dataclasses.field(
-        default_factory=lambda: {"hair": {"negative_weight": 2.0, "offset_max": 0.05}})
+        default_factory=lambda: {
+            "hair": {"negative_weight": 2.0, "offset_max": 0.05, "offset_keep_ratio": 0.62},
+            "upper": {"offset_max": 0.03}})
     """Per garment class (upper, coat, pants, skirt, hair, shoes), values that replace the
     fields above for the garments of that class, e.g. ``{"hair": {"positive_rays": 500}}``
     (``for_class``). Every garment of a person still runs in the same Adam loop: a class
@@ -149,10 +156,18 @@ class FitConfig:
     positive ones are few (100-500 pixels a head) and the fitted hair spread past them, beside
     the face. 1 -> 2 (session 8): demo hair IoU 0.43 -> 0.56 and 3D 14.6 -> 12.3 mm; fresh
     noisy set 0.55 -> 0.59 but 40.7 -> 45.1 mm (its unseen length); exact set (seed 0) 0.83
-    -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D. Hair may also move up to
-    5 cm (``offset_max``, session 9): a head a few pixels off leaves the hair no code that
-    fits; demo hair 0.56 -> 0.67 (3D 12.3 -> 14.8 mm), fresh noisy set 0.59 -> 0.72 (45.1 ->
-    41.4 mm); exact set 0.86 -> 0.86 (seed 0; 17.2 -> 20.4 mm)."""
+    -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D.
+
+    Offsets (session 9): hair may move up to 5 cm (a head a few pixels off leaves the hair no
+    code that fits), kept where they take the final data term below 0.62 of the fit without:
+    measured ratios 0.45-0.58 where the head was off (noisy set, demo), 0.67-0.82 on exact
+    bodies, where keeping them cost one hair 0.83 -> 0.77 IoU and 16 -> 21 mm (the offset
+    trims the model's misfit, not the body's error). Upper garments may move 3 cm, kept where
+    lower at all (ratios 0.3-0.97 either way). Coats too (``coat: {offset_max: 0.03}``) scored
+    better on the demo (0.823 -> 0.834: the opening moves, and the shirt seen through it,
+    demo_0104 0.29 -> 0.49) and alike on the fresh sets, but its twin took the demo's
+    five-garment person to 17.1-23.2 s (bar 20): not by default. Hair: demo 0.56 -> 0.67 IoU
+    (3D 12.3 -> 14.8 mm), fresh noisy set 0.59 -> 0.73 (45.1 -> 41.4 mm)."""
 
     def __post_init__(self) -> None:
         if self.search_dtype not in ("float32", "bfloat16"):
@@ -603,6 +618,15 @@ class _GarmentState:
         axis = self.problem.depth_axis
         return delta - (delta @ axis)[:, None] * axis
 
+    def twin(self) -> _GarmentState:
+        """This garment's fit with the offset: the same codes as fresh leaves, theta 0."""
+        z_cut, z_style = (None if self.z_cut is None
+                          else self.z_cut.detach().clone().requires_grad_(True),
+                          self.z_style.detach().clone().requires_grad_(True))
+        return dataclasses.replace(
+            self, z_cut=z_cut, z_style=z_style, names=list(self.names),
+            theta=torch.zeros(z_style.shape[0], 3, requires_grad=True))
+
     def keep(self, b: int) -> None:
         """End the race: go on from start ``b`` alone."""
         self.z_cut = (None if self.z_cut is None
@@ -660,15 +684,11 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         ranking = (_subset(problem, c.search_ray_fraction, seed=cfg.seed * 2**32 + key)
                    if searched else None)
         starts, init_loss = _best_starts(net, problem, ranking, cands, c)
-        # With offsets the garment is fitted twice, without and with them, and the lower
-        # final data term is kept: the offset's freedom also lets Adam settle in a worse
-        # minimum where the body is right (a short hair slid 7 mm down, exact bodies).
-        for with_offset in (False, True) if c.offset_max > 0 else (False,):
-            z_cut, z_style = _stack([cands[i] for i in starts])
-            theta = torch.zeros(len(starts), 3, requires_grad=True) if with_offset else None
-            state.append(_GarmentState(problem, net, z_cut, z_style,
-                                       [cands[i].name for i in starts], init_loss,
-                                       problem if len(starts) == 1 else ranking, c, theta))
+        z_cut, z_style = _stack([cands[i] for i in starts])
+        state.append(_GarmentState(problem, net, z_cut, z_style, [cands[i].name for i in starts],
+                                   init_loss, problem if len(starts) == 1 else ranking, c))
+        if c.offset_max > 0 and len(starts) == 1:  # no race: the twin starts now
+            state.append(state[-1].twin())
     curves: list[list[float]] = [[] for _ in state]
     # One Adam per garment (Adam is per element, so this equals one over all codes): ending a
     # race restarts only the optimiser of the garment that raced.
@@ -681,8 +701,14 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             if it >= c.iterations:  # this garment is done; the others go on
                 continue
             if it == c.race_iterations and s.z_style.shape[0] > 1:  # its race is over
-                s.keep(int(np.argmin(last[k])) if it else 0)
+                b = int(np.argmin(last[k])) if it else 0
+                s.keep(b)
                 opts[k] = s.optimizer()
+                if c.offset_max > 0:  # the twin with the offset goes on from the winner
+                    state.append(s.twin())  # and takes its first step in this iteration
+                    opts.append(state[-1].optimizer())
+                    curves.append(list(curves[k]))
+                    last.append(last[k][b:b + 1])
             decay = (c.final_lr / c.lr) ** (1.0 / max(c.iterations - 1, 1))
             for group in opts[k].param_groups:
                 group["lr"] = group["initial_lr"] * decay**it
@@ -702,10 +728,10 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         for opt in active:
             opt.step()
     final = [curves[k][-1] if curves[k] else s.init_loss for k, s in enumerate(state)]
-    kept: dict[int, int] = {}  # id of the problem -> its state kept (the lower final term)
-    for k, s in enumerate(state):
+    kept: dict[int, int] = {}  # id of the problem -> its state kept
+    for k, s in enumerate(state):  # the one without the offset comes first
         other = kept.get(id(s.problem))
-        if other is None or final[k] < final[other]:
+        if other is None or final[k] < s.cfg.offset_keep_ratio * final[other]:
             kept[id(s.problem)] = k
     for s in state:
         for p in s.net.parameters():

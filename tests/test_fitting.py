@@ -205,7 +205,7 @@ def test_per_class_values_fit_each_class_with_its_own(anny_body):
         model, anny_body, model.prototype("t-shirt"))
     coat = GarmentTarget("coat", "upper", target.positive, target.negative)
     base = FitConfig(iterations=12, race_iterations=4, positive_rays=120, negative_rays=80,
-                     search_codes=8)
+                     search_codes=8, per_class={})  # no default upper offset either
 
     def fit(cfg, targets):
         return {f.garment_class: f for f in
@@ -323,3 +323,27 @@ def test_the_nearest_point_pass_carries_the_offsets_gradient(anny_body):
                                torch.tensor([0.1, -0.2, -0.3]).expand(5, 3))
     torch.testing.assert_close(shifted[5:] - problem.canon_points[5:],
                                torch.tensor([-0.1, -0.2, -0.3]).expand(len(shifted) - 5, 3))
+
+
+def test_a_raced_garment_twins_with_the_offset_after_its_race(anny_body):
+    """With ``offset_max`` a raced garment goes on from the race's winner twice, without and
+    with the offset; ``offset_keep_ratio`` decides: 0 keeps the fit without (exactly the fit
+    of ``offset_max: 0``), a large one the fit with (from the same winner)."""
+    model = SMPLicit(anny_body)
+    shape, _, camera, _, visible, depth, posed, target = _upper_case(
+        model, anny_body, model.prototype("t-shirt"))
+    base = FitConfig(iterations=12, race_iterations=4, positive_rays=120, negative_rays=80,
+                     search_codes=8)
+
+    def fit(**values):
+        cfg = replace(base, per_class={"upper": values})
+        return fit_person(model, shape, posed, [target], camera, depth, visible, cfg)[0][0]
+
+    plain = fit()
+    never = fit(offset_max=0.03, offset_keep_ratio=0.0)
+    always = fit(offset_max=0.03, offset_keep_ratio=1e9)
+    assert plain.offset is None and plain.paired_loss is None
+    assert never.offset is None and never.z_style == plain.z_style and never.loss == plain.loss
+    assert always.offset is not None and always.init == plain.init
+    assert never.paired_loss == always.loss and always.paired_loss == plain.loss
+    assert 0 < np.abs(always.offset).max() <= 0.03
