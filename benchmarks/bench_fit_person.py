@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -20,18 +19,11 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
+from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
+
 from smplicit.body import build_body_model
 from smplicit.fitting import FitConfig, fit_person
 from smplicit.model import SMPLicit
-
-
-def best(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main() -> None:
@@ -48,8 +40,8 @@ def main() -> None:
         model, body, model.prototype("t-shirt"))
     for name, cfg in (("with the upper offset (default)", FitConfig()),
                       ("without offsets", FitConfig(per_class={}))):
-        seconds = best(lambda cfg=cfg: fit_person(model, shape, posed, [target], camera, depth,
-                                                  visible, cfg), args.repeats)
+        _, seconds = best_time(lambda cfg=cfg: fit_person(model, shape, posed, [target], camera,
+                                                          depth, visible, cfg), args.repeats)
         print(f"fit_person, one upper garment, {name}: {seconds:.2f} s")
 
 

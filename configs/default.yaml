@@ -98,7 +98,7 @@ fit_garments:
     search_dtype: bfloat16    # precision of that ranking (float32 or bfloat16); race and fit are float32
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
-    offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted with and without; the lower loss kept)
+    offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted without and with it; see offset_keep_ratio)
     offset_keep_ratio: 1.0    # the offset is kept only where its final data term is below this share of the one without
     offset_lr: 0.2            # initial learning rate of the offset's tanh parameter (decayed as z's)
     offset_prior: 0.001       # weight of that parameter's square
