@@ -22,11 +22,12 @@ iteration runs only fc0's bias, fc1..fc4 over the points, without gradient, and 
 with gradient at each ray's nearest point (the only one a minimum's gradient reaches).
 Per-pixel minima are one ``scatter_reduce`` (no loop over pixels).
 
-Offsets (``offset_max``, by default for hair): the garment may also move in its canonical
-frame, across the camera's axis, to make up for the body estimate's error; its point branch
-then runs again each step on the moved points. Such a garment is fitted twice, without and
-with the offset (a twin from the race's winner, or from the start without a race), and the
-offset is kept only where it lowers the final data term enough (``offset_keep_ratio``).
+Offsets (``offset_max``, by default for hair and upper garments): the garment may also move
+in its canonical frame, across the camera's axis, to make up for the body estimate's error;
+its point branch then runs again each step on the moved points. Such a garment is fitted
+twice, without and with the offset (a twin from the race's winner, or from the start without
+a race), and the offset is kept only where it lowers the final data term enough
+(``offset_keep_ratio``).
 
 Shoes: the model describes the left shoe; points of the right foot (x < 0 in the canonical
 frame) are evaluated at their mirror image, which is how the right shoe is meshed too.
@@ -133,8 +134,8 @@ class FitConfig:
     with z, and mesh_layers moves the canonical mesh by delta. The garment is fitted without
     it and with it (a twin of the race's winner), and the offset kept only where it lowers
     the final data term enough (``offset_keep_ratio``). 0 keeps the garment where the body
-    puts it. The paper fits z alone on a body it trusts; a head a few pixels
-    low leaves the hair no code that covers the top of the head and clears the forehead."""
+    puts it. The paper fits z alone on a body it trusts; a head a few pixels low leaves the
+    hair no code that covers the top of the head and clears the forehead."""
     offset_keep_ratio: float = 1.0
     """The fit with the offset is kept only when its final data term is below this share of
     the one without."""
@@ -229,7 +230,7 @@ class GarmentFit:
     num_positive_pixels: int
     offset: list[float] | None = None
     """Canonical-frame translation (3,) metres the garment is meshed at (``offset_max``);
-    None: none (not fitted, or the fit without it scored lower)."""
+    None: none (not fitted, or not kept: ``offset_keep_ratio``)."""
     paired_loss: float | None = None
     """With ``offset_max``: the final data term of the other fit of the pair (the one with
     the offset when ``offset`` is None, the one without it otherwise)."""
