@@ -43,6 +43,7 @@ inside an optimisation).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -221,12 +222,7 @@ def layer_clearance(surface_vertices, surface_normals, inner_layers: Sequence,
     spreads: ``layer_offsets`` spread of each inner layer (metres; default 0).
     Returns (M,) float64 metres, for ``push_outside``.
     """
-    if not (np.isfinite(clearance) and clearance >= 0):
-        raise ValueError(f"clearance must be >= 0 metres; got {clearance}")
-    spreads = [0.0] * len(inner_layers) if spreads is None else list(spreads)
-    if len(spreads) != len(inner_layers):
-        raise ValueError(f"one spread per inner layer: {len(inner_layers)} layers, "
-                         f"{len(spreads)} spreads")
+    spreads = _checked_spreads(clearance, inner_layers, spreads, "inner")
     surf = _points("surface_vertices", surface_vertices)
     inner = np.zeros(len(surf))
     for layer, spread in zip(inner_layers, spreads):
@@ -248,20 +244,17 @@ def push_over_layers(vertices, body_vertices, body_normals, region, inner_layers
     offset); elsewhere they are returned bit for bit. spreads: as in ``layer_clearance``.
     Returns (N, 3), vertices' dtype.
     """
-    verts, body, unit, region, spreads = _posed_setup(
-        vertices, body_vertices, body_normals, region, inner_layers, spreads, clearance, "inner")
+    verts, posed = _posed_setup(vertices, body_vertices, body_normals, region, inner_layers,
+                                spreads, clearance, "inner")
     out = verts.copy()
-    if len(verts) == 0 or not region.any():
+    if posed is None:
         return out
-    tree = cKDTree(body)
-    surf, surf_unit = body[region], unit[region]
+    surf, surf_unit, movable = posed.surf, posed.unit, posed.movable
     inner = np.full(len(surf), -np.inf)
-    for layer, spread in zip(inner_layers, spreads):
-        over = _over_region(layer, tree, region, "inner layer")
+    for layer, spread in zip(inner_layers, posed.spreads):
+        over = _over_region(layer, posed, "inner layer")
         if len(over):
             inner = np.maximum(inner, layer_offsets(surf, surf_unit, over, spread))
-    _, nearest = tree.query(verts, workers=-1)
-    movable = np.flatnonzero(region[nearest])
     if not np.isfinite(inner).any() or len(movable) == 0:
         return out
     # No inner layer under a surface vertex: a target no vertex falls short of.
@@ -283,29 +276,26 @@ def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layer
     inside). Vertices not over the region, or not under an outer layer, are returned bit for
     bit. Returns (N, 3), vertices' dtype.
     """
-    verts, body, unit, region, spreads = _posed_setup(
-        vertices, body_vertices, body_normals, region, outer_layers, spreads, clearance, "outer")
+    verts, posed = _posed_setup(vertices, body_vertices, body_normals, region, outer_layers,
+                                spreads, clearance, "outer")
     out = verts.copy()
-    if len(verts) == 0 or not region.any():
+    if posed is None:
         return out
-    tree = cKDTree(body)
-    surf, surf_unit = body[region], unit[region]
+    surf, surf_unit, movable = posed.surf, posed.unit, posed.movable
     floor = np.asarray(clearance if floor is None else floor, np.float64)
     if floor.ndim not in (0, 1) or (floor.ndim == 1 and floor.shape != (len(surf),)):
         raise ValueError(f"floor must be a float or ({len(surf)},) per region vertex; got "
                          f"shape {floor.shape}")
     floor = np.broadcast_to(floor, (len(surf),))
     lowest = np.full(len(surf), np.inf)
-    for layer, spread in zip(outer_layers, spreads):
-        over = _over_region(layer, tree, region, "outer layer")
+    for layer, spread in zip(outer_layers, posed.spreads):
+        over = _over_region(layer, posed, "outer layer")
         if len(over) == 0:
             continue
         index, offset = normal_offsets(over, surf, surf_unit)
         low = np.full(len(surf), np.inf)
         np.minimum.at(low, index, offset)
         lowest = np.minimum(lowest, _spread_over(low, surf, spread, np.minimum))
-    _, nearest = tree.query(verts, workers=-1)
-    movable = np.flatnonzero(region[nearest])
     if len(movable) == 0 or not np.isfinite(lowest).any():
         return out
     index, offset = normal_offsets(verts[movable], surf, surf_unit)
@@ -319,27 +309,50 @@ def pull_under_layers(vertices, body_vertices, body_normals, region, outer_layer
     return out
 
 
-def _posed_setup(vertices, body_vertices, body_normals, region, layers, spreads, clearance,
-                 kind: str):
-    """Checked arguments of ``push_over_layers`` / ``pull_under_layers``: vertices, body,
-    unit normals, region, spreads (one per layer)."""
-    verts = _points("vertices", vertices)
-    body, unit = _surface(body_vertices, body_normals)
-    region = np.asarray(region, bool)
-    if region.shape != (len(body),):
-        raise ValueError(f"region must be ({len(body)},) bool; got shape {region.shape}")
+def _checked_spreads(clearance: float, layers: Sequence, spreads: Sequence[float] | None,
+                     kind: str) -> list[float]:
+    """``clearance`` checked, and one spread per layer (default 0)."""
     if not (np.isfinite(clearance) and clearance >= 0):
         raise ValueError(f"clearance must be >= 0 metres; got {clearance}")
     spreads = [0.0] * len(layers) if spreads is None else list(spreads)
     if len(spreads) != len(layers):
         raise ValueError(f"one spread per {kind} layer: {len(layers)} layers, "
                          f"{len(spreads)} spreads")
-    return verts, body, unit, region, spreads
+    return spreads
 
 
-def _over_region(layer, tree: cKDTree, region: np.ndarray, what: str) -> np.ndarray:
+@dataclass
+class _PosedRegion:
+    """What ``push_over_layers`` and ``pull_under_layers`` share: the body's region."""
+
+    region: np.ndarray  # (M,) bool
+    tree: cKDTree  # over all the body's vertices
+    surf: np.ndarray  # (R, 3) the region's body vertices
+    unit: np.ndarray  # (R, 3) their unit normals
+    movable: np.ndarray  # indices of the garment's vertices whose nearest body vertex is in it
+    spreads: list[float]  # one per layer
+
+
+def _posed_setup(vertices, body_vertices, body_normals, region, layers, spreads, clearance,
+                 kind: str) -> tuple[np.ndarray, _PosedRegion | None]:
+    """Checked arguments of ``push_over_layers`` / ``pull_under_layers``: the vertices, and
+    the region (None when there are no vertices or the region is empty: nothing moves)."""
+    verts = _points("vertices", vertices)
+    body, unit = _surface(body_vertices, body_normals)
+    region = np.asarray(region, bool)
+    if region.shape != (len(body),):
+        raise ValueError(f"region must be ({len(body)},) bool; got shape {region.shape}")
+    spreads = _checked_spreads(clearance, layers, spreads, kind)
+    if len(verts) == 0 or not region.any():
+        return verts, None
+    tree = cKDTree(body)
+    movable = np.flatnonzero(region[tree.query(verts, workers=-1)[1]])
+    return verts, _PosedRegion(region, tree, body[region], unit[region], movable, spreads)
+
+
+def _over_region(layer, posed: _PosedRegion, what: str) -> np.ndarray:
     """The vertices (n, 3) of a layer whose nearest body vertex is in the region."""
     layer = _points(what, layer)
     if len(layer) == 0:
         return layer
-    return layer[region[tree.query(layer, workers=-1)[1]]]
+    return layer[posed.region[posed.tree.query(layer, workers=-1)[1]]]
