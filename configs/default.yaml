@@ -119,6 +119,14 @@ mesh_layers:
   resolution: 128             # effective marching-cubes grid per axis (narrow band refinement)
   clearance_mm: 3.0           # gap kept between the body and each garment, and between layers
   smooth_iterations: 0        # Laplacian smoothing steps on each garment mesh
+  outline:                    # last step: each garment's visible outline moved across the view onto its pixels
+    rounds: 2                 # render-and-move rounds; 0 keeps the meshes as the codes give them
+    max_step_px: 3.0          # largest step of an outline vertex per round, pixels
+    smoothness: 4.0           # edge weight: how far into the mesh an outline's step is carried
+    anchor: 0.001             # weight pulling every displacement to zero (an outline vertex weighs 1)
+    near_px: 1.0              # vertices this close to the visible outline may be outline vertices, pixels
+    depth_margin: 0.002       # what is seen just outside must lie this far behind (m): the garment's own edge
+    cg_iterations: 80         # conjugate-gradient iterations of the displacement solve
 
 render_check:
   iou_threshold: 0.5          # garments whose silhouette IoU is under this are flagged

@@ -287,7 +287,8 @@ def _mesh_from_grid(
     return MeshResult(verts.astype(np.float32), faces, num_evaluated)
 
 
-def _vertex_adjacency(num_verts: int, faces: np.ndarray) -> sparse.csr_matrix:
+def vertex_adjacency(num_verts: int, faces: np.ndarray) -> sparse.csr_matrix:
+    """(V, V) csr matrix, 1 where two vertices share an edge of ``faces`` (F, 3)."""
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])  # (3F, 2)
     rows = np.concatenate([edges[:, 0], edges[:, 1]])
     cols = np.concatenate([edges[:, 1], edges[:, 0]])
@@ -299,7 +300,7 @@ def _vertex_adjacency(num_verts: int, faces: np.ndarray) -> sparse.csr_matrix:
 
 def _face_labels(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) connected-component label of every face."""
-    _, labels = connected_components(_vertex_adjacency(len(verts), faces), directed=False)
+    _, labels = connected_components(vertex_adjacency(len(verts), faces), directed=False)
     return labels[faces[:, 0]]
 
 
@@ -386,7 +387,7 @@ def laplacian_smooth(
     verts (V, 3), faces (F, 3) -> (V, 3) float64. Shrinks slightly, like trimesh's
     ``filter_laplacian`` that the official code applies.
     """
-    adj = _vertex_adjacency(len(verts), faces)
+    adj = vertex_adjacency(len(verts), faces)
     degree = np.asarray(adj.sum(axis=1)).ravel()
     mean_op = sparse.diags(1.0 / np.maximum(degree, 1.0)) @ adj
     v = np.asarray(verts, dtype=np.float64)

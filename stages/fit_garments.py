@@ -7,7 +7,8 @@ Per person and garment class c (upper, coat, pants, skirt, hair, shoes) with at 
   that may lie over c (``garment_masks.occluded``, e.g. a coat over a T-shirt), or in a
   region of c too small to trust (``garment_masks.dropped``: a thin strand of hair is not
   evidence of no hair);
-- negative: everything else of the person, and the background.
+- negative: everything else of the person, and the background
+(``GarmentMasks.target_pixels``; ``mesh_layers`` moves the outlines onto the same pixels).
 Then ``smplicit.fitting.fit_person`` runs the paper's Eq. 2 for all of the person's garments
 at once. A coat uses the upper-body model and starts from the open-jacket prototype.
 
@@ -76,15 +77,11 @@ def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,
         garment fitted.
     """
     mine = owned[person]
-    others = owned.any(0) & ~mine
-    unowned_labelled = ~masks.background & ~owned.any(0)
     targets = []
     for k, cls in enumerate(masks.classes):
-        positive = masks.masks[k] & mine
-        if positive.sum() < fit.for_class(cls).min_pixels:
+        if (masks.masks[k] & mine).sum() < fit.for_class(cls).min_pixels:
             continue
-        unknown = others | unowned_labelled | masks.occluded[k] | masks.dropped[k]
-        negative = ((mine & ~masks.masks[k]) | masks.background) & ~unknown
+        positive, negative = masks.target_pixels(cls, owned, person)
         targets.append(GarmentTarget(cls, GARMENT_MODELS.get(cls, cls), positive, negative,
                                      person_negative=mine & negative))
     return targets

@@ -16,12 +16,20 @@ Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers
    top's hem where it sees the bottom; the bottom's waistband runs on unseen under it and
    must not show through.
 
+5. Outlines onto the pixels (``smplicit.outline_refine``, ``outline``): with every person's
+   layers in the scene, each garment's visible outline is moved across the view, a few pixels
+   at most, onto the outline of its pixels (``GarmentMasks.target_pixels``, the fit's
+   targets), the rest of the mesh following smoothly. The codes fit the shapes the model
+   knows, on a body a few pixels off; this takes up the last pixels along the outlines.
+   ``outline.rounds: 0`` leaves the meshes as the codes give them.
+
 Shoes: the cluster models the left shoe; the right one is its mirror image (``mirror_x`` in
 the canonical T-pose, resolved against the body again), both posed and merged into one
 ``shoes`` layer. A garment whose field never reaches the iso level (or lies below it in the
 whole box) gives no mesh: it is skipped and listed under the person's ``empty_layers``.
 
-Inputs: ``bodies`` (json, ``stages.body_input``), ``garment_fits`` (json,
+Inputs: ``bodies`` (json, ``stages.body_refinement``), ``garment_masks`` (npz,
+``stages.cloth_segmentation``), ``person_masks`` (npz, ``stages.person_masks``), ``garment_fits`` (json,
 ``smplicit-garment-fits/1``: per person ``id`` and ``garments``, each with ``class``,
 ``cluster``, ``z_cut`` (list or null), ``z_style``, ``loss``, ``iterations``, optionally
 ``offset``: 3 metres the canonical mesh is moved by before step 2, ``FitConfig.offset_max``).
@@ -30,7 +38,8 @@ vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshe
 ``meshes`` (bundle: ``person{P}.glb`` with one named node per layer, ``person{P}_{L}.obj``),
 ``parameters`` (json, ``smplicit-mesh-parameters/1``: camera, body model, per person shape,
 pose, transl and every garment's z (and offset), meshing settings and weight hashes: what
-rebuilds the meshes; ``empty_layers``).
+rebuilds the meshes up to step 5, which needs the masks too; per garment ``outline``:
+``smplicit.outline_refine.OutlineStats``; ``empty_layers``).
 
 The garment weights are files, not inputs: the cache key does not see them. After new
 weights, rerun with ``--force`` (``parameters`` records the sha256 of the ones used).
@@ -50,7 +59,7 @@ import torch
 
 from pipeline import Stage
 from smplicit.body import BodyConfig, build_body_model
-from smplicit.formats.label_maps import GARMENT_MODELS
+from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
 from smplicit.layers import (
     BOTTOM_LAYERS,
     INNER_LAYERS,
@@ -71,8 +80,9 @@ from smplicit.model import (
     build_garment_model,
 )
 from smplicit.network import DecoderConfig
+from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
 from stages.common import PersonBody, image_camera, person_bodies
-from stages.mesh_export import LAYERS, export_bundle, layered_to_npz
+from stages.mesh_export import LAYER_CLASS, LAYERS, export_bundle, layered_to_npz
 
 __all__ = ["GARMENT_FITS_FORMAT", "PARAMETERS_FORMAT", "STAGE", "MeshLayersConfig",
            "PersonLayers", "garment_model", "mesh_person", "run"]
@@ -101,6 +111,8 @@ class MeshLayersConfig:
     """Gap kept between the body and every garment, and between stacked garments, mm."""
     smooth_iterations: int = 0
     """Laplacian smoothing steps on each canonical garment mesh before layer resolution."""
+    outline: OutlineConfig = field(default_factory=OutlineConfig)
+    """Step 5: the garments' outlines moved onto their pixels (``rounds: 0`` turns it off)."""
 
 
 @dataclass
@@ -159,6 +171,10 @@ def _check_config(cfg: MeshLayersConfig) -> None:
     if cfg.smooth_iterations < 0:
         raise ValueError(f"mesh_layers.smooth_iterations: expected >= 0, got "
                          f"{cfg.smooth_iterations}")
+    try:
+        cfg.outline.check()
+    except ValueError as exc:
+        raise ValueError(f"mesh_layers.{exc}") from None
 
 
 def _vector(value: Any, length: int, what: str) -> torch.Tensor:
@@ -349,9 +365,45 @@ def _tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
                  [la for la in OVER_LAYERS[layer] if la in layers])
 
 
+def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
+              people_out: list[dict[str, Any]], inputs: dict[str, Any], camera,
+              cfg: OutlineConfig) -> None:
+    """Step 5 of the module doc, in place on ``layered``; each garment's record gets its
+    ``outline`` stats."""
+    if cfg.rounds <= 0:
+        return
+    masks = GarmentMasks.from_npz(inputs["garment_masks"])
+    if masks.background.shape != (camera.height, camera.width):
+        raise ValueError(f"garment_masks are {masks.background.shape[1]}x"
+                         f"{masks.background.shape[0]} pixels but the camera of bodies is "
+                         f"{camera.width}x{camera.height}")
+    ids = [int(i) for i in inputs["person_masks"]["ids"]]
+    owned = np.asarray(inputs["person_masks"]["owned"], bool)
+    meshes, targets, owners = [], [], []
+    for person in sorted(layered):
+        for layer, mesh in layered[person].items():
+            target = None
+            garment = LAYER_CLASS.get(layer)
+            if garment in masks.classes and person in ids:
+                target = OutlineTarget(*masks.target_pixels(garment, owned, ids.index(person)))
+            meshes.append(mesh)
+            targets.append(target)
+            owners.append((person, layer))
+    t0 = time.perf_counter()
+    vertices, stats = refine_outlines(meshes, targets, camera, cfg)
+    records = {(p["id"], g["class"]): g for p in people_out for g in p["garments"]}
+    for (person, layer), v, stat in zip(owners, vertices, stats):
+        layered[person][layer] = (v, layered[person][layer][1])
+        if stat is not None and (person, layer) in records:
+            records[person, layer]["outline"] = stat.to_dict()
+    log.info("outlines onto the pixels: %d garments, %d rounds, %.2f s",
+             sum(s is not None for s in stats), cfg.rounds, time.perf_counter() - t0)
+
+
 # -- the stage -----------------------------------------------------------------------------------
 def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
-    """inputs: ``bodies`` (json), ``garment_fits`` (json); see the module doc."""
+    """inputs: ``bodies``, ``garment_masks``, ``person_masks``, ``garment_fits``; see the
+    module doc."""
     _check_config(cfg)
     bodies = inputs["bodies"]
     camera = image_camera(bodies)  # meshes are posed in this camera's world frame
@@ -368,12 +420,13 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
             "id": person.id, "body_model": body.name, "shape": entry["shape"],
             "pose": entry["pose"], "transl": entry["transl"], "garments": result.garments,
             "layers": list(result.layers), "empty_layers": result.empty_layers})
+    _outlines(layered, people_out, inputs, camera, cfg.outline)
     used = sorted({g["cluster"] for p in people_out for g in p["garments"]})
     parameters = {
         "format": PARAMETERS_FORMAT, "image": bodies.get("image"),
         "camera": camera.to_dict(), "body_model": body.name, "body": asdict(cfg.body),
         "meshing": {"resolution": cfg.resolution, "clearance_mm": cfg.clearance_mm,
-                    "smooth_iterations": cfg.smooth_iterations,
+                    "smooth_iterations": cfg.smooth_iterations, "outline": asdict(cfg.outline),
                     "garments": asdict(cfg.garments)},
         "weights_sha256": {c: hashes.get(c) for c in used},
         "people": people_out,
@@ -386,11 +439,11 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 
 STAGE = Stage(
     # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
-    # 5: tops over bottoms
-    name="mesh_layers", version="5",
-    inputs=("bodies", "garment_fits"),
+    # 5: tops over bottoms; 6: outlines onto the pixels
+    name="mesh_layers", version="6",
+    inputs=("bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     config_cls=MeshLayersConfig, run=run,
     description="mesh the fitted garments, keep body < upper < coat and body < pants < skirt, "
-                "pose them, tops over bottoms",
+                "pose them, tops over bottoms, outlines onto the pixels",
 )

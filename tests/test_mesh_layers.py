@@ -19,6 +19,7 @@ import trimesh
 
 from pipeline import Graph, Item, Runner, StageStatus
 from pipeline.artifacts import read_artifact, write_artifact
+from smplicit.outline_refine import OutlineConfig
 from smplicit.layers import (
     edge_lengths,
     layer_clearance,
@@ -305,6 +306,17 @@ def garment_fits() -> dict:
         fit("shoes", "shoes", 0, 4), fit("hair", "hair", 6, 12), fit("pants", "pants", 6, 12)]}]}
 
 
+def blank_pixels(width: int = 128, height: int = 96) -> dict:
+    """``garment_masks`` and ``person_masks`` of an image of background only: step 5 has no
+    garment pixels to move outlines to (``tests/test_outline_refine.py`` tests it)."""
+    from smplicit.formats.label_maps import garment_masks, load_scheme
+
+    masks = garment_masks(np.zeros((height, width), np.uint8), load_scheme("cihp"))
+    return {"garment_masks": masks.to_npz(),
+            "person_masks": {"ids": np.array([3], np.int32),
+                             "owned": np.zeros((1, height, width), bool)}}
+
+
 @pytest.fixture(scope="module")
 def stage_run(anny_body, tmp_path_factory):
     """The stage run once in the runner; its outputs read back from disk."""
@@ -316,10 +328,16 @@ def stage_run(anny_body, tmp_path_factory):
         export_random_cluster(anny_body, cluster, weights, shift)
     bodies = one_person_bodies(anny_body)
     (root / "in").mkdir()
-    inputs = {"bodies": root / "in" / "bodies.json", "garment_fits": root / "in" / "fits.json"}
+    inputs = {"bodies": root / "in" / "bodies.json", "garment_fits": root / "in" / "fits.json",
+              "garment_masks": root / "in" / "masks.npz",
+              "person_masks": root / "in" / "people.npz"}
     write_artifact(inputs["bodies"], "json", bodies)
     write_artifact(inputs["garment_fits"], "json", garment_fits())
-    graph = Graph([mesh_layers.STAGE], item_inputs={"bodies": "json", "garment_fits": "json"})
+    for name, value in blank_pixels().items():
+        write_artifact(inputs[name], "npz", value)
+    graph = Graph([mesh_layers.STAGE], item_inputs={"bodies": "json", "garment_fits": "json",
+                                                    "garment_masks": "npz",
+                                                    "person_masks": "npz"})
     cfg = mesh_layers.MeshLayersConfig(garments=GarmentModelConfig(weights_dir=str(weights)),
                                        resolution=RESOLUTION)
     item = Item("one", inputs)
@@ -367,6 +385,7 @@ def test_parameters_rebuild_and_report_empty_layers(stage_run):
     assert params["format"] == "smplicit-mesh-parameters/1"
     assert params["camera"] == bodies["camera"] and params["body_model"] == "anny"
     assert params["meshing"]["resolution"] == RESOLUTION
+    assert params["meshing"]["outline"]["rounds"] == OutlineConfig().rounds
     assert set(params["weights_sha256"]) == {"upper", "shoes", "hair", "pants"}
     (person,) = params["people"]
     source = bodies["people"][0]
@@ -380,6 +399,10 @@ def test_parameters_rebuild_and_report_empty_layers(stage_run):
     assert person["empty_layers"] == ["pants", "hair"]
     assert "does not cross the iso level" in garments["hair"]["reason"]
     assert "does not cross the iso level" in garments["pants"]["reason"]
+    # step 5 ran for the meshed garments, with no garment pixels to move them to
+    assert garments["coat"]["outline"] == {"outline_vertices": [], "mean_step_px": [],
+                                           "max_shift_px": 0.0}
+    assert "outline" not in garments["hair"]  # no mesh
     assert params["empty_layers"] == [{"person": 3, "layer": "pants"},
                                       {"person": 3, "layer": "hair"}]
     json.dumps(params, allow_nan=False)
@@ -421,7 +444,7 @@ def test_bad_fits_are_refused_with_a_message(stage_run):
 
     def run_with(garments, fmt="smplicit-garment-fits/1", pid=3):
         fits = {"format": fmt, "people": [{"id": pid, "garments": garments}]}
-        return mesh_layers.run({"bodies": bodies, "garment_fits": fits}, cfg)
+        return mesh_layers.run({"bodies": bodies, "garment_fits": fits, **blank_pixels()}, cfg)
 
     with pytest.raises(ValueError, match="expected format"):
         run_with([], fmt="other/1")
@@ -434,8 +457,15 @@ def test_bad_fits_are_refused_with_a_message(stage_run):
     with pytest.raises(ValueError, match="two garments of class 'upper'"):
         run_with([fit("upper", "upper", 6, 12), fit("upper", "upper", 6, 12)])
     with pytest.raises(ValueError, match="resolution"):
-        mesh_layers.run({"bodies": bodies, "garment_fits": {}},
+        mesh_layers.run({"bodies": bodies, "garment_fits": {}, **blank_pixels()},
                         mesh_layers.MeshLayersConfig(resolution=100))
+    with pytest.raises(ValueError, match="mesh_layers.outline.max_step_px"):
+        mesh_layers.run({"bodies": bodies, "garment_fits": {}, **blank_pixels()},
+                        mesh_layers.MeshLayersConfig(outline=OutlineConfig(max_step_px=-1.0)))
+    with pytest.raises(ValueError, match="garment_masks are 64x48 pixels but the camera"):
+        mesh_layers.run({"bodies": bodies, "garment_fits": {"format": "smplicit-garment-fits/1",
+                                                            "people": []},
+                         **blank_pixels(64, 48)}, cfg)
     only_body = run_with([])  # no garments: the body layer alone
     assert set(only_body["layered_meshes"]) == {"p3__body__v", "p3__body__f"}
     assert set(only_body["meshes"]) == {"person3.glb", "person3_body.obj"}

@@ -477,6 +477,27 @@ class GarmentMasks:
         """(H, W) bool mask of one garment class."""
         return self.masks[self.classes.index(garment)]
 
+    def target_pixels(self, garment: str, owned: np.ndarray,
+                      person: int) -> tuple[np.ndarray, np.ndarray]:
+        """(positive, negative) (H, W) bool pixels of ``garment`` for one person; pixels in
+        neither are unknown.
+
+        owned: (P, H, W) bool pixels of each person (``person_masks``); person: index into it.
+        Positive: the class, owned by the person. Unknown: owned by another person, labelled
+        but owned by nobody, covered by a class that may lie over it (``occluded``: a coat
+        over a T-shirt), or a region of the class too small to trust (``dropped``: a thin
+        strand of hair is not evidence of no hair). Negative: the rest of the person's pixels,
+        and the background.
+        """
+        k = self.classes.index(garment)
+        mine = owned[person]
+        others = owned.any(0) & ~mine
+        unowned_labelled = ~self.background & ~owned.any(0)
+        unknown = others | unowned_labelled | self.occluded[k] | self.dropped[k]
+        positive = self.masks[k] & mine
+        negative = ((mine & ~self.masks[k]) | self.background) & ~unknown
+        return positive, negative
+
     def skin_part(self, part: str) -> np.ndarray:
         """(H, W) bool skin of one body part (``SKIN_PARTS``)."""
         return self.skin_parts[SKIN_PARTS.index(part)]
