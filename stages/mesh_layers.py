@@ -21,7 +21,10 @@ Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers
    at most, onto the outline of its pixels (``GarmentMasks.target_pixels``, the fit's
    targets), the rest of the mesh following smoothly. The codes fit the shapes the model
    knows, on a body a few pixels off; this takes up the last pixels along the outlines.
-   ``outline.rounds: 0`` leaves the meshes as the codes give them.
+   ``outline.rounds: 0`` leaves the meshes as the codes give them (and skips step 6).
+6. The body inside again: where an outline moved a garment into its (posed) body, the
+   vertices are pushed back out to ``clearance_mm`` (``smplicit.layers.push_outside``). A body
+   a few pixels off would otherwise show through the garment that now sits on its pixels.
 
 Shoes: the cluster models the left shoe; the right one is its mirror image (``mirror_x`` in
 the canonical T-pose, resolved against the body again), both posed and merged into one
@@ -370,8 +373,6 @@ def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
               cfg: OutlineConfig) -> None:
     """Step 5 of the module doc, in place on ``layered``; each garment's record gets its
     ``outline`` stats."""
-    if cfg.rounds <= 0:
-        return
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     if masks.background.shape != (camera.height, camera.width):
         raise ValueError(f"garment_masks are {masks.background.shape[1]}x"
@@ -400,6 +401,21 @@ def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
              sum(s is not None for s in stats), cfg.rounds, time.perf_counter() - t0)
 
 
+def _body_inside_again(layers: dict[str, tuple[np.ndarray, np.ndarray]],
+                       records: list[dict[str, Any]], clearance: float) -> None:
+    """Step 6 of the module doc, in place on one person's posed ``layers``."""
+    body_v, faces = layers["body"]
+    body_n = vertex_normals(body_v, faces)
+    for layer, (verts, faces_l) in list(layers.items()):
+        if layer == "body":
+            continue
+        pushed = push_outside(verts, body_v, body_n, clearance)
+        layers[layer] = (pushed.astype(np.float32), faces_l)
+        record = next((r for r in records if r["class"] == layer), None)
+        if record is not None and "outline" in record:
+            record["outline"]["pushed_out_of_body"] = int(np.any(pushed != verts, axis=1).sum())
+
+
 # -- the stage -----------------------------------------------------------------------------------
 def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     """inputs: ``bodies``, ``garment_masks``, ``person_masks``, ``garment_fits``; see the
@@ -420,7 +436,11 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
             "id": person.id, "body_model": body.name, "shape": entry["shape"],
             "pose": entry["pose"], "transl": entry["transl"], "garments": result.garments,
             "layers": list(result.layers), "empty_layers": result.empty_layers})
-    _outlines(layered, people_out, inputs, camera, cfg.outline)
+    if cfg.outline.rounds > 0:
+        _outlines(layered, people_out, inputs, camera, cfg.outline)
+        for person in people_out:
+            _body_inside_again(layered[person["id"]], person["garments"],
+                               cfg.clearance_mm / 1000.0)
     used = sorted({g["cluster"] for p in people_out for g in p["garments"]})
     parameters = {
         "format": PARAMETERS_FORMAT, "image": bodies.get("image"),
@@ -439,8 +459,8 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 
 STAGE = Stage(
     # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
-    # 5: tops over bottoms; 6: outlines onto the pixels
-    name="mesh_layers", version="6",
+    # 5: tops over bottoms; 6: outlines onto the pixels; 7: then the body inside again
+    name="mesh_layers", version="7",
     inputs=("bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     config_cls=MeshLayersConfig, run=run,

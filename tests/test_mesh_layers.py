@@ -400,8 +400,9 @@ def test_parameters_rebuild_and_report_empty_layers(stage_run):
     assert "does not cross the iso level" in garments["hair"]["reason"]
     assert "does not cross the iso level" in garments["pants"]["reason"]
     # step 5 ran for the meshed garments, with no garment pixels to move them to
-    assert garments["coat"]["outline"] == {"outline_vertices": [], "mean_step_px": [],
-                                           "max_shift_px": 0.0}
+    outline = garments["coat"]["outline"]
+    assert (outline["outline_vertices"], outline["max_shift_px"]) == ([], 0.0)
+    assert outline["pushed_out_of_body"] >= 0  # step 6
     assert "outline" not in garments["hair"]  # no mesh
     assert params["empty_layers"] == [{"person": 3, "layer": "pants"},
                                       {"person": 3, "layer": "hair"}]
@@ -542,3 +543,18 @@ def test_a_fitted_offset_moves_the_garment(stage_run, anny_body):
     assert "offset" not in plain.garments[0]
     with pytest.raises(ValueError, match=r"\(upper\) offset: expected 3 finite numbers"):
         mesh_layers.mesh_person(model, person, [{**upper, "offset": [0.0, 0.1]}], cfg)
+
+
+def test_step_6_puts_the_body_back_inside_a_garment_an_outline_moved_into_it():
+    from stages import mesh_layers
+
+    body = trimesh.creation.icosphere(subdivisions=3, radius=0.2)
+    inner = trimesh.creation.icosphere(subdivisions=3, radius=0.18)  # moved into the body
+    layers = {"body": (body.vertices.astype(np.float32), body.faces.astype(np.int32)),
+              "upper": ((inner.vertices + [0.03, 0.0, 0.0]).astype(np.float32),
+                        inner.faces.astype(np.int32))}
+    records = [{"class": "upper", "outline": {"outline_vertices": [5]}}]
+    mesh_layers._body_inside_again(layers, records, clearance=0.003)
+    radius = np.linalg.norm(layers["upper"][0], axis=1)
+    assert radius.min() > 0.2  # outside the body sphere (its vertices are at 0.2)
+    assert 0 < records[0]["outline"]["pushed_out_of_body"] <= len(inner.vertices)
