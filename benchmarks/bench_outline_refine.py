@@ -11,6 +11,7 @@ posed garments have 25k-75k, its shoes up to 160k), side by side 3 m from a 512 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -35,7 +36,7 @@ def main() -> None:
     from test_outline_refine import iou, plate
 
     camera = Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), fov_y_deg=41.0)
-    n = int(round(np.sqrt(args.vertices)))
+    n = math.isqrt(args.vertices)
     px = 3.0 / camera.fx
     xs = (np.arange(args.garments) - (args.garments - 1) / 2) * 0.45
     garments = [plate(0.18, n=n, x0=x) for x in xs]

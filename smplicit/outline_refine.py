@@ -24,9 +24,11 @@ One round (``OutlineConfig.rounds`` of them):
    that may hide the garment: another person's, a coat over a T-shirt); at most
    ``max_step_px``.
 4. The displacement d (V, 2) of every vertex minimises
-   ``sum_outline |d_i - step_i|^2 + anchor sum_i |d_i|^2 + smoothness sum_edges |d_i - d_j|^2``
-   (a sparse SPD system, ``cg_iterations`` of Jacobi-preconditioned conjugate gradients): the
-   interior follows its outline, so a garment posed two pixels off moves as a whole.
+   ``sum_outline (n_i . d_i - step_i)^2 + anchor sum_i |d_i|^2
+   + smoothness sum_edges |d_i - d_j|^2`` (n_i the outline's normal; a sparse SPD system,
+   ``cg_iterations`` of Jacobi-preconditioned conjugate gradients). An outline vertex is held
+   only across its outline, free to slide along it, and the interior follows: a garment posed
+   two pixels off moves as a whole.
 5. In camera coordinates, x += d_u z / fx and y += d_v z / fy.
 """
 
@@ -168,14 +170,13 @@ def _steps(cam_points: np.ndarray, camera: Camera, mesh_id: int, index: np.ndarr
 
 def _displacement(num_verts: int, faces: np.ndarray, outline: np.ndarray, normals: np.ndarray,
                   steps: np.ndarray, cfg: OutlineConfig) -> np.ndarray:
-    """(V, 2) pixels: step 4. An outline vertex is held only along its normal (its step's
-    direction), so a garment posed off moves as a whole, its outline sliding along itself."""
-    smooth = cfg.anchor * sparse.identity(num_verts) + cfg.smoothness * _laplacian(num_verts,
-                                                                                   faces)
-    w = outline.astype(np.float64)
-    nu, nv = w * normals[:, 0], w * normals[:, 1]
-    system = sparse.bmat([[smooth + sparse.diags(nu * normals[:, 0]), sparse.diags(nu * normals[:, 1])],
-                          [sparse.diags(nv * normals[:, 0]), smooth + sparse.diags(nv * normals[:, 1])]]).tocsr()
+    """(V, 2) pixels: step 4 of the module doc."""
+    smooth = (cfg.anchor * sparse.identity(num_verts)
+              + cfg.smoothness * _laplacian(num_verts, faces))
+    # Unknowns (d_u of every vertex, then d_v); an outline vertex adds n n^T to its 2x2 block.
+    nu, nv = outline * normals[:, 0], outline * normals[:, 1]
+    system = sparse.bmat([[smooth + sparse.diags(nu * nu), sparse.diags(nu * nv)],
+                          [sparse.diags(nu * nv), smooth + sparse.diags(nv * nv)]]).tocsr()
     jacobi = sparse.diags(1.0 / system.diagonal())
     rhs = np.concatenate([nu * steps, nv * steps])
     d = cg(system, rhs, M=jacobi, maxiter=max(cfg.cg_iterations, 1), rtol=1e-6)[0]
@@ -220,6 +221,10 @@ def refine_outlines(meshes: Sequence[tuple[np.ndarray, np.ndarray]],
         index = np.where(passed.mesh_index >= 0, np.asarray(drawn)[passed.mesh_index], -1)
         new = {}
         for k in moved:
+            if not (index == k).any():  # hidden: no outline to move
+                stats[k].outline_vertices.append(0)
+                stats[k].mean_step_px.append(0.0)
+                continue
             cam_points = vertices[k].astype(np.float64) @ rot.T + trans
             outline, normals, steps = _steps(cam_points, camera, k, index, passed.depth,
                                              targets[k], cfg)

@@ -32,10 +32,11 @@ the canonical T-pose, resolved against the body again), both posed and merged in
 whole box) gives no mesh: it is skipped and listed under the person's ``empty_layers``.
 
 Inputs: ``bodies`` (json, ``stages.body_refinement``), ``garment_masks`` (npz,
-``stages.cloth_segmentation``), ``person_masks`` (npz, ``stages.person_masks``), ``garment_fits`` (json,
-``smplicit-garment-fits/1``: per person ``id`` and ``garments``, each with ``class``,
-``cluster``, ``z_cut`` (list or null), ``z_style``, ``loss``, ``iterations``, optionally
-``offset``: 3 metres the canonical mesh is moved by before step 2, ``FitConfig.offset_max``).
+``stages.cloth_segmentation``) and ``person_masks`` (npz, ``stages.person_masks``): step 5's
+pixels, ``garment_fits`` (json, ``smplicit-garment-fits/1``: per person ``id`` and
+``garments``, each with ``class``, ``cluster``, ``z_cut`` (list or null), ``z_style``,
+``loss``, ``iterations``, optionally ``offset``: 3 metres the canonical mesh is moved by
+before step 2, ``FitConfig.offset_max``).
 Outputs: ``layered_meshes`` (npz, ``stages.mesh_export``: ``p{P}__{L}__v`` float32 world
 vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshed),
 ``meshes`` (bundle: ``person{P}.glb`` with one named node per layer, ``person{P}_{L}.obj``),

@@ -19,7 +19,6 @@ import trimesh
 
 from pipeline import Graph, Item, Runner, StageStatus
 from pipeline.artifacts import read_artifact, write_artifact
-from smplicit.outline_refine import OutlineConfig
 from smplicit.layers import (
     edge_lengths,
     layer_clearance,
@@ -31,6 +30,7 @@ from smplicit.layers import (
     vertex_normals,
 )
 from smplicit.model import GarmentModelConfig
+from smplicit.outline_refine import OutlineConfig
 from stages.mesh_export import layered_from_npz
 
 CLEARANCE = 0.003

@@ -121,3 +121,14 @@ def test_bad_settings_and_mismatched_masks_are_refused():
     (same,), (stats,) = refine_outlines([garment], [ok], cam, OutlineConfig())  # no pixels
     np.testing.assert_array_equal(same, garment[0])
     assert stats.outline_vertices == []
+
+
+def test_a_garment_hidden_behind_another_surface_stays():
+    cam = camera()
+    garment = plate(0.2)
+    truth = silhouette(plate(0.2, x0=2.0 * metres_per_px(cam)), cam)
+    wall = plate(0.5, z=0.5)  # in front of all of it
+    (moved, _), (stats, _) = refine_outlines([garment, wall], [OutlineTarget(truth, ~truth),
+                                                              None], cam, OutlineConfig())
+    np.testing.assert_array_equal(moved, garment[0])
+    assert stats.outline_vertices == [0, 0] and stats.max_shift_px == 0.0
