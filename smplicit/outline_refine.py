@@ -108,6 +108,9 @@ class OutlineStats:
     """Per round, the mean |step| of those, pixels."""
     max_shift_px: float = 0.0
     """Largest total move of a vertex across the view, pixels (at the vertex's depth)."""
+    first_steps: np.ndarray | None = None
+    """(N, 3) float32 (u, v, step px) of the first round's outline vertices, for debug
+    pictures (not in ``to_dict``)."""
 
     def to_dict(self) -> dict:
         return {"outline_vertices": self.outline_vertices,
@@ -231,6 +234,11 @@ def refine_outlines(meshes: Sequence[tuple[np.ndarray, np.ndarray]],
             stats[k].outline_vertices.append(int(outline.sum()))
             stats[k].mean_step_px.append(float(np.abs(steps[outline]).mean())
                                          if outline.any() else 0.0)
+            if stats[k].first_steps is None:
+                uv = cam_points[:, :2] / cam_points[:, 2:3] * [camera.fx, camera.fy]
+                uv += [camera.cx, camera.cy]
+                stats[k].first_steps = np.concatenate(
+                    [uv[outline], steps[outline, None]], 1).astype(np.float32)
             if not outline.any():
                 continue
             d = _displacement(len(vertices[k]), faces[k], outline, normals, steps, cfg)

@@ -43,7 +43,8 @@ vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshe
 ``parameters`` (json, ``smplicit-mesh-parameters/1``: camera, body model, per person shape,
 pose, transl and every garment's z (and offset), meshing settings and weight hashes: what
 rebuilds the meshes up to step 5, which needs the masks too; per garment ``outline``:
-``smplicit.outline_refine.OutlineStats``; ``empty_layers``).
+``smplicit.outline_refine.OutlineStats``; ``empty_layers``); debug ``outline_steps`` (png:
+step 5's first round, each outline vertex at its pixel, green stepping out, red in).
 
 The garment weights are files, not inputs: the cache key does not see them. After new
 weights, rerun with ``--force`` (``parameters`` records the sha256 of the ones used).
@@ -371,9 +372,9 @@ def _tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
 
 def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
               people_out: list[dict[str, Any]], inputs: dict[str, Any], camera,
-              cfg: OutlineConfig) -> None:
+              cfg: OutlineConfig) -> np.ndarray:
     """Step 5 of the module doc, in place on ``layered``; each garment's record gets its
-    ``outline`` stats."""
+    ``outline`` stats. Returns the debug picture ``outline_steps``."""
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     if masks.background.shape != (camera.height, camera.width):
         raise ValueError(f"garment_masks are {masks.background.shape[1]}x"
@@ -400,6 +401,25 @@ def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
             records[person, layer]["outline"] = stat.to_dict()
     log.info("outlines onto the pixels: %d garments, %d rounds, %.2f s",
              sum(s is not None for s in stats), cfg.rounds, time.perf_counter() - t0)
+    return _outline_picture(masks, stats)
+
+
+def _outline_picture(masks: GarmentMasks, stats: list) -> np.ndarray:
+    """(H, W, 3) uint8 debug picture of step 5's first round: the garment pixels light grey,
+    each outline vertex at its pixel, green where it stepped out, red in, black about still."""
+    picture = np.full((*masks.background.shape, 3), 255, np.uint8)
+    picture[masks.masks.any(0)] = (215, 215, 215)
+    H, W = masks.background.shape
+    for stat in stats:
+        if stat is None or stat.first_steps is None or not len(stat.first_steps):
+            continue
+        u, v, step = stat.first_steps.T
+        j = np.clip(u.astype(np.int64), 0, W - 1)
+        i = np.clip(v.astype(np.int64), 0, H - 1)
+        colour = np.where((step > 0.25)[:, None], [30, 160, 50],
+                          np.where((step < -0.25)[:, None], [210, 40, 40], [0, 0, 0]))
+        picture[i, j] = colour
+    return picture
 
 
 def _body_inside_again(layers: dict[str, tuple[np.ndarray, np.ndarray]],
@@ -437,8 +457,9 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
             "id": person.id, "body_model": body.name, "shape": entry["shape"],
             "pose": entry["pose"], "transl": entry["transl"], "garments": result.garments,
             "layers": list(result.layers), "empty_layers": result.empty_layers})
+    picture = np.full((camera.height, camera.width, 3), 255, np.uint8)
     if cfg.outline.rounds > 0:
-        _outlines(layered, people_out, inputs, camera, cfg.outline)
+        picture = _outlines(layered, people_out, inputs, camera, cfg.outline)
         for person in people_out:
             _body_inside_again(layered[person["id"]], person["garments"],
                                cfg.clearance_mm / 1000.0)
@@ -455,7 +476,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
                          for la in p["empty_layers"]],
     }
     return {"layered_meshes": layered_to_npz(layered), "meshes": export_bundle(layered),
-            "parameters": parameters}
+            "parameters": parameters, "outline_steps": picture}
 
 
 STAGE = Stage(
@@ -464,6 +485,7 @@ STAGE = Stage(
     name="mesh_layers", version="7",
     inputs=("bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
+    debug_outputs={"outline_steps": "png"},
     config_cls=MeshLayersConfig, run=run,
     description="mesh the fitted garments, keep body < upper < coat and body < pants < skirt, "
                 "pose them, tops over bottoms, outlines onto the pixels",

@@ -469,6 +469,7 @@ def test_bad_fits_are_refused_with_a_message(stage_run):
                          **blank_pixels(64, 48)}, cfg)
     only_body = run_with([])  # no garments: the body layer alone
     assert set(only_body["layered_meshes"]) == {"p3__body__v", "p3__body__f"}
+    assert only_body["outline_steps"].shape == (96, 128, 3)  # debug picture, image-sized
     assert set(only_body["meshes"]) == {"person3.glb", "person3_body.obj"}
 
 
