@@ -96,6 +96,7 @@ fit_garments:
     search_clusters: [upper, pants, skirt]  # clusters searched (hair: its hidden length behind the back is not seen; shoes: no z_cut)
     search_ray_fraction: 0.6  # share of the rays the search ranks those codes on (forward only) and races on
     search_dtype: bfloat16    # precision of that ranking (float32 or bfloat16); race and fit are float32
+    nearest_dtype: bfloat16   # precision of the pass over all points that picks each ray's nearest (float32 or bfloat16); loss and gradient there stay float32
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted without and with it; see offset_keep_ratio)

@@ -122,6 +122,14 @@ class FitConfig:
     """Precision of that screening (bfloat16 or float32); the race and the fit stay float32.
     bfloat16 picked the same starts on the fresh exact set and took one person's fit from
     19.6 to 13.1 s (mean of two runs each) at a ray fraction of 0.6."""
+    nearest_dtype: str = "bfloat16"
+    """Precision of each step's forward pass over all the points, which only picks every
+    ray's nearest point (bfloat16 or float32); the loss and its gradient at those points stay
+    float32 (``objective: silhouette``). bfloat16 (session 10; this CPU has AMX: a 256-wide
+    layer 4.6x faster): the demo's five-garment person 17.1 -> 11.5 s; IoU / 3D mm
+    float32 -> bfloat16: demo 0.938 / 17.3 -> 0.937 / 17.2, fresh noisy set 0.941 / 19.3 ->
+    0.941 / 19.3, fresh exact set 0.964 / 0.967 / 0.964 -> 0.960 / 0.966 / 0.964 and
+    7.7 / 7.9 / 8.7 -> 7.8 / 7.8 / 8.7 mm (seeds 0 / 1 / 2)."""
     race_starts: int = 4
     """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
     on); a start's initial score predicts its final loss badly, so a short race decides."""
@@ -171,8 +179,10 @@ class FitConfig:
     (3D 12.3 -> 14.8 mm), fresh noisy set 0.59 -> 0.73 (45.1 -> 41.4 mm)."""
 
     def __post_init__(self) -> None:
-        if self.search_dtype not in ("float32", "bfloat16"):
-            raise ValueError(f"search_dtype must be float32 or bfloat16; got {self.search_dtype!r}")
+        for name in ("search_dtype", "nearest_dtype"):
+            if getattr(self, name) not in ("float32", "bfloat16"):
+                raise ValueError(f"{name} must be float32 or bfloat16; got "
+                                 f"{getattr(self, name)!r}")
         # Not per class: one seed per person; the level the objective hinges at must be the
         # one mesh_layers meshes.
         fields = {f.name for f in dataclasses.fields(self)} - {"per_class", "seed",
@@ -370,7 +380,9 @@ def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
     with torch.no_grad():
         features = (problem.features if delta is None
                     else _point_features(problem.point_mlp, _offsets(problem, delta)))
-        u = _trunk(net, problem.cluster_verts, z_cut, z_style, features).abs()
+        dtype = torch.bfloat16 if cfg.nearest_dtype == "bfloat16" else torch.float32
+        u = _trunk(net, problem.cluster_verts, z_cut, z_style, features.to(dtype),
+                   compute_dtype=dtype).abs()
         mins = _ray_minima(u, problem.pixel, n_rays)
         point = torch.arange(N).expand(B, -1)
         nearest = torch.where(u == mins.gather(1, pixel), point, N)

@@ -137,11 +137,13 @@ def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
 
 def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     """``_data_term`` evaluates with gradient only each ray's nearest point; value and
-    gradient must equal those of the loss over every point."""
+    gradient must equal those of the loss over every point. With ``nearest_dtype: bfloat16``
+    (the default) only the choice of those points is made in bfloat16: close, not equal (a
+    near tie can pick another point)."""
     from smplicit.fitting import _data_term, _loss, _stack, _trunk
 
     model = SMPLicit(anny_body)
-    cfg = FitConfig()
+    cfg = FitConfig(nearest_dtype="float32")
     problem = _upper_problem(model, anny_body, model.prototype("t-shirt"), cfg)
     net = model.cluster("upper").decoder
     gen = torch.Generator().manual_seed(3)
@@ -158,6 +160,16 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     torch.testing.assert_close(fast_style.grad, full_style.grad, rtol=1e-4, atol=1e-8)
     torch.testing.assert_close(fast_cut.grad, full_cut.grad, rtol=1e-4, atol=1e-8)
     assert float(full_style.grad.abs().max()) > 0
+    bf_cut, bf_style = _stack(codes)
+    bf = _data_term(net, problem, bf_cut, bf_style, replace(cfg, nearest_dtype="bfloat16"))
+    bf.sum().backward()
+    assert bf.dtype == torch.float32
+    torch.testing.assert_close(bf, full.detach(), rtol=0.03, atol=1e-6)
+    cosine = torch.nn.functional.cosine_similarity(bf_style.grad.flatten(),
+                                                   full_style.grad.flatten(), dim=0)
+    assert float(cosine) > 0.98
+    with pytest.raises(ValueError, match="nearest_dtype"):
+        FitConfig(nearest_dtype="float16")
 
 
 def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
@@ -297,7 +309,7 @@ def test_the_nearest_point_pass_carries_the_offsets_gradient(anny_body):
     from smplicit.fitting import _data_term, _loss, _offsets, _point_features, _stack, _trunk
 
     model = SMPLicit(anny_body)
-    cfg = FitConfig()
+    cfg = FitConfig(nearest_dtype="float32")  # exact: the points picked in float32
     problem = _upper_problem(model, anny_body, model.prototype("t-shirt"), cfg)
     net = model.cluster("upper").decoder
     codes = [model.prototype("t-shirt"), model.prototype("long-sleeves")]
