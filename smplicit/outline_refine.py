@@ -147,9 +147,9 @@ def _laplacian(num_verts: int, faces: np.ndarray) -> sparse.csr_matrix:
 
 def _steps(cam_points: np.ndarray, camera: Camera, mesh_id: int, index: np.ndarray,
            depth: np.ndarray, target: OutlineTarget,
-           cfg: OutlineConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(V,) bool outline vertices, (V, 2) outward normals and (V,) steps along them, pixels
-    (steps 2 and 3)."""
+           cfg: OutlineConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(V,) bool outline vertices, (V, 2) outward normals, (V,) steps along them and (V, 2)
+    the vertices' pixel positions, pixels (steps 2 and 3)."""
     z = cam_points[:, 2]
     front = z > 1e-6
     uv = np.stack([camera.fx * cam_points[:, 0] / np.where(front, z, 1.0) + camera.cx,
@@ -168,14 +168,14 @@ def _steps(cam_points: np.ndarray, camera: Camera, mesh_id: int, index: np.ndarr
     unknown = ~target.positive[pi, pj] & ~target.negative[pi, pj]
     step = np.where(unknown & (step < 0), 0.0, step)
     step = np.clip(np.nan_to_num(step, posinf=0.0, neginf=0.0), -cfg.max_step_px, cfg.max_step_px)
-    return outline, normal, np.where(outline, step, 0.0)
+    return outline, normal, np.where(outline, step, 0.0), uv
 
 
-def _displacement(num_verts: int, faces: np.ndarray, outline: np.ndarray, normals: np.ndarray,
+def _displacement(laplacian: sparse.csr_matrix, outline: np.ndarray, normals: np.ndarray,
                   steps: np.ndarray, cfg: OutlineConfig) -> np.ndarray:
     """(V, 2) pixels: step 4 of the module doc."""
-    smooth = (cfg.anchor * sparse.identity(num_verts)
-              + cfg.smoothness * _laplacian(num_verts, faces))
+    num_verts = laplacian.shape[0]
+    smooth = cfg.anchor * sparse.identity(num_verts) + cfg.smoothness * laplacian
     # Unknowns (d_u of every vertex, then d_v); an outline vertex adds n n^T to its 2x2 block.
     nu, nv = outline * normals[:, 0], outline * normals[:, 1]
     system = sparse.bmat([[smooth + sparse.diags(nu * nu), sparse.diags(nu * nv)],
@@ -218,6 +218,7 @@ def refine_outlines(meshes: Sequence[tuple[np.ndarray, np.ndarray]],
              if t is not None and t.positive.any() and len(faces[k])]
     start = [vertices[k].astype(np.float64) for k in range(len(meshes))]
     rot, trans = camera.R_array, camera.t_array
+    laplacians = {k: _laplacian(len(vertices[k]), faces[k]) for k in moved} if cfg.rounds else {}
     for _ in range(cfg.rounds if moved else 0):
         drawn = [k for k in range(len(meshes)) if len(vertices[k]) >= 3 and len(faces[k])]
         passed = render_index([RenderMesh(str(k), vertices[k], faces[k]) for k in drawn], camera)
@@ -229,19 +230,17 @@ def refine_outlines(meshes: Sequence[tuple[np.ndarray, np.ndarray]],
                 stats[k].mean_step_px.append(0.0)
                 continue
             cam_points = vertices[k].astype(np.float64) @ rot.T + trans
-            outline, normals, steps = _steps(cam_points, camera, k, index, passed.depth,
-                                             targets[k], cfg)
+            outline, normals, steps, uv = _steps(cam_points, camera, k, index, passed.depth,
+                                                 targets[k], cfg)
             stats[k].outline_vertices.append(int(outline.sum()))
             stats[k].mean_step_px.append(float(np.abs(steps[outline]).mean())
                                          if outline.any() else 0.0)
             if stats[k].first_steps is None:
-                uv = cam_points[:, :2] / cam_points[:, 2:3] * [camera.fx, camera.fy]
-                uv += [camera.cx, camera.cy]
                 stats[k].first_steps = np.concatenate(
                     [uv[outline], steps[outline, None]], 1).astype(np.float32)
             if not outline.any():
                 continue
-            d = _displacement(len(vertices[k]), faces[k], outline, normals, steps, cfg)
+            d = _displacement(laplacians[k], outline, normals, steps, cfg)
             z = cam_points[:, 2:3]
             cam_points[:, :2] += d * z / np.array([camera.fx, camera.fy])
             new[k] = ((cam_points - trans) @ rot).astype(np.float32)
