@@ -72,6 +72,7 @@ def parse_args(argv):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from smplicit.precision import probe_precision
     from stages.discover import DiscoveryError, discover
     from stages.graph import build_graph
     from stages.report import write_report
@@ -92,14 +93,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for name, reason in found.skipped:
         print(f"skipped {name}: {reason}", file=sys.stderr)
+    precision = probe_precision()  # once here; stages and workers read the per-machine cache
     try:
-        runner = Runner(graph, args.out, found.items, configs, options_from_args(args))
+        runner = Runner(graph, args.out, found.items, configs, options_from_args(args),
+                        facts={"precision": precision.describe()})
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     summary = runner.run()
     report, summary_json = write_report(args.out, summary, [i.name for i in found.items],
-                                        skipped=found.skipped)
+                                        skipped=found.skipped,
+                                        machine={"precision": precision.to_dict()})
     print(summary.table())
     for result in summary.results:
         if result.message:

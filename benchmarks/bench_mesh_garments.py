@@ -1,15 +1,17 @@
 """Seconds to mesh each shipped prototype as the pipeline does (``SMPLicit.mesh_canonical``).
 
     python benchmarks/bench_mesh_garments.py [--threads 2] [--resolution 128] [--repeats 3]
-                                             [--compare-projection] [--compare-band N]
+        [--precision auto|float32|bfloat16] [--compare-projection] [--compare-band N]
 
 bench_meshing.py times the narrow-band marching cubes on an analytic surface; this times the
 whole delivered mesh of a learned garment on the average Anny body: the folded decoder,
 the narrow band at an effective ``resolution``^3 grid, the projection of the shell onto the
 learned surface and the component filters. Rows: every prototype of every cluster with
-shipped weights, best of --repeats, then the same without the projection.
+shipped weights, best of --repeats, then the same without the projection. --precision is the
+band's and the projection's (``mesh_layers.band_dtype``, ``projection_grad_dtype``; ``auto``:
+this machine's probe, printed first).
 --compare-projection adds, per prototype, the projection alone with a float32 and a bfloat16
-backward (``SMPLicit.projection_grad_dtype``) and how far the bfloat16 one moves vertices.
+backward and how far the bfloat16 one moves vertices.
 --compare-band N meshes every prototype and N random codes per cluster with the narrow band
 of each cluster's ``ClusterSpec.band_dilate``, with dilate=2 at every level, and densely
 (every sample of the grid), and counts the faces each band mesh lacks or adds.
@@ -29,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
 from smplicit.model import SMPLicit, project_to_surface
+from smplicit.precision import probe_precision, resolve_dtype
 
 
 def main() -> None:
@@ -36,26 +39,28 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto")
     parser.add_argument("--compare-projection", action="store_true")
     parser.add_argument("--compare-band", type=int, default=None, metavar="N")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     model = SMPLicit()
     shape = model.body.default_shape(1)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
-          f"resolution {args.resolution}, clusters {', '.join(model.available())}")
+    print(f"{probe_precision().describe()}\ntorch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads, resolution {args.resolution}, precision "
+          f"{args.precision}, clusters {', '.join(model.available())}")
     if args.compare_band is not None:
-        compare_band(model, shape, args.resolution, args.compare_band)
+        compare_band(model, shape, args.resolution, args.compare_band, args.precision)
         return
     times = []
+    dtypes = {"band_dtype": args.precision, "projection_grad_dtype": args.precision}
     for name in model.prototype_names():
         code = model.prototype(name)
-        model.mesh_canonical(code, shape, args.resolution)  # warm-up: body, folding caches
-        mesh, dt = best_time(lambda code=code: model.mesh_canonical(code, shape, args.resolution),
-                             args.repeats)
-        _, dt_shell = best_time(
-            lambda code=code: model.mesh_canonical(code, shape, args.resolution, project=False),
-            args.repeats)
+        run = lambda code=code, **kw: model.mesh_canonical(code, shape, args.resolution,
+                                                           **dtypes, **kw)
+        run()  # warm-up: body, folding caches
+        mesh, dt = best_time(run, args.repeats)
+        _, dt_shell = best_time(lambda run=run: run(project=False), args.repeats)
         times.append(dt)
         print(f"{code.cluster:6s} {name:14s} {dt:6.2f} s  ({dt_shell:5.2f} s unprojected)  "
               f"{len(mesh.faces):7,} faces")
@@ -82,8 +87,9 @@ def compare_projection(model: SMPLicit, code, shape: torch.Tensor, resolution: i
           f"{gap_mm.mean():.4f} mm mean, {gap_mm.max():.3f} mm max from float32")
 
 
-def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int) -> None:
-    """Band meshes vs the dense one, on the shell ``mesh_canonical`` extracts (bfloat16)."""
+def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
+                 precision: str) -> None:
+    """Band meshes vs the dense one, on the shell ``mesh_canonical`` extracts."""
     from smplicit.meshing import mesh_udf, mesh_udf_dense
     from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 
@@ -93,7 +99,8 @@ def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int) 
     differ: dict[str, list[bool]] = {"spec": [], "two": []}
     for code in codes:
         with torch.no_grad():
-            field = model.folded([code], shape, compute_dtype=model.band_dtype).udf_fn(0)
+            field = model.folded([code], shape,
+                                 compute_dtype=resolve_dtype(precision)).udf_fn(0)
             lo, hi = (t.numpy() for t in model.box(code.cluster, shape))
         iso = model.mesh_iso_mm(code.cluster, shape, resolution) / 1000 * UDF_UNITS_PER_METRE
         dense = mesh_udf_dense(field, lo, hi, resolution, iso)

@@ -95,8 +95,8 @@ fit_garments:
     search_codes: 128         # codes drawn from the latent statistics, scored with the mean and the prototypes as starts
     search_clusters: [upper, pants, skirt]  # clusters searched (hair: its hidden length behind the back is not seen; shoes: no z_cut)
     search_ray_fraction: 0.6  # share of the rays the search ranks those codes on (forward only) and races on
-    search_dtype: bfloat16    # precision of that ranking (float32 or bfloat16); race and fit are float32
-    nearest_dtype: bfloat16   # precision of the pass over all points that picks each ray's nearest (float32 or bfloat16); loss and gradient there stay float32
+    search_dtype: auto        # precision of that ranking: auto (bfloat16 only where a probe finds this CPU faster in it), float32 or bfloat16; race and fit are float32
+    nearest_dtype: auto       # precision of the pass over all points that picks each ray's nearest (auto, float32, bfloat16); loss and gradient there stay float32
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted without and with it; see offset_keep_ratio)
@@ -128,6 +128,8 @@ mesh_layers:
     near_px: 1.0              # vertices this close to the visible outline may be outline vertices, pixels
     depth_margin: 0.002       # what is seen just outside must lie this far behind (m): the garment's own edge
     cg_iterations: 80         # conjugate-gradient iterations of the displacement solve
+  band_dtype: auto            # precision of the narrow-band evaluation and the projection's first step (auto, float32, bfloat16)
+  projection_grad_dtype: auto # precision of the projection's backward pass (auto, float32, bfloat16)
 
 render_check:
   iou_threshold: 0.5          # garments whose silhouette IoU is under this are flagged

@@ -81,6 +81,8 @@ class Runner:
         items: the items, as found by discovery; names must be unique folder names.
         configs: stage name -> config instance; stages left out get ``config_cls()``.
         options: selection, force, debug, parallelism.
+        facts: what the caller measured about this machine (e.g. the compute precision
+            chosen), logged at the start of every run.
 
     Raises:
         ValueError: bad item names, ``only`` naming unknown items, configs of the wrong type.
@@ -88,8 +90,10 @@ class Runner:
     """
 
     def __init__(self, graph: Graph, out_dir: Path, items: Sequence[Item],
-                 configs: Mapping[str, Any] | None = None, options: RunOptions | None = None):
+                 configs: Mapping[str, Any] | None = None, options: RunOptions | None = None,
+                 facts: Mapping[str, Any] | None = None):
         self.graph = graph
+        self.facts = dict(facts or {})
         self.out_dir = Path(out_dir)
         self.options = options or RunOptions()
         if self.options.workers < 1:
@@ -170,6 +174,8 @@ class Runner:
         log.info("run of %s over %d items; plan %s (selected %s); options %s\nconfig:\n%s",
                  self.graph, len(self.items), list(self.plan), list(self.selected),
                  dataclasses.asdict(self.options), text.rstrip())
+        for name, value in self.facts.items():
+            log.info("%s: %s", name, value)
 
     def _run_items(self, log_file: Path) -> list[StageResult]:
         progress = self.options.progress

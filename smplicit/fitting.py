@@ -48,6 +48,7 @@ from smplicit.camera import Camera
 from smplicit.formats.label_maps import GARMENT_CLASSES
 from smplicit.model import GarmentCode, SMPLicit
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+from smplicit.precision import check_dtype_name, resolve_dtype, resolved_name
 from smplicit.udf_eval import FoldedDecoder
 
 # How far from the canonical body a garment's surface can be, metres (skirts flare, hair hangs).
@@ -118,18 +119,15 @@ class FitConfig:
     0.812 -> 0.825, 3D 11.2 -> 8.8 mm (one skirt 64.7 -> 13.9 mm picked a better start);
     demo 0.710 -> 0.719, 18.1 -> 18.1 mm; fresh noisy set 0.765 -> 0.762, 21.3 -> 21.7 mm.
     Slowest person of the three sets 8.2 -> 15.6 s (bar 20)."""
-    search_dtype: str = "bfloat16"
-    """Precision of that screening (bfloat16 or float32); the race and the fit stay float32.
-    bfloat16 picked the same starts on the fresh exact set and took one person's fit from
-    19.6 to 13.1 s (mean of two runs each) at a ray fraction of 0.6."""
-    nearest_dtype: str = "bfloat16"
+    search_dtype: str = "auto"
+    """Precision of that screening: ``auto`` (bfloat16 where this CPU runs it faster,
+    ``smplicit.precision``), ``float32`` or ``bfloat16``; the race and the fit stay float32.
+    The screening only has to order codes: bfloat16 picked the same starts as float32 on the
+    development sets (``docs/experiments.md``)."""
+    nearest_dtype: str = "auto"
     """Precision of each step's forward pass over all the points, which only picks every
-    ray's nearest point (bfloat16 or float32); the loss and its gradient at those points stay
-    float32 (``objective: silhouette``). bfloat16 (session 10; this CPU has AMX: a 256-wide
-    layer 4.6x faster): the demo's five-garment person 17.1 -> 11.5 s; IoU / 3D mm
-    float32 -> bfloat16: demo 0.938 / 17.3 -> 0.937 / 17.2, fresh noisy set 0.941 / 19.3 ->
-    0.941 / 19.3, fresh exact set 0.964 / 0.967 / 0.964 -> 0.960 / 0.966 / 0.964 and
-    7.7 / 7.9 / 8.7 -> 7.8 / 7.8 / 8.7 mm (seeds 0 / 1 / 2)."""
+    ray's nearest point (``auto``, ``float32`` or ``bfloat16``); the loss and its gradient at
+    those points stay float32 (``objective: silhouette``)."""
     race_starts: int = 4
     """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
     on); a start's initial score predicts its final loss badly, so a short race decides."""
@@ -180,9 +178,7 @@ class FitConfig:
 
     def __post_init__(self) -> None:
         for name in ("search_dtype", "nearest_dtype"):
-            if getattr(self, name) not in ("float32", "bfloat16"):
-                raise ValueError(f"{name} must be float32 or bfloat16; got "
-                                 f"{getattr(self, name)!r}")
+            check_dtype_name(getattr(self, name), name)
         # Not per class: one seed per person; the level the objective hinges at must be the
         # one mesh_layers meshes.
         fields = {f.name for f in dataclasses.fields(self)} - {"per_class", "seed",
@@ -196,6 +192,11 @@ class FitConfig:
                 raise ValueError(f"per_class.{name}: {', '.join(unknown)} cannot be set per "
                                  f"class; allowed: {', '.join(sorted(fields))}")
             self.for_class(name)  # each class's own values are checked too
+
+    def cache_content(self) -> dict[str, str]:
+        """What ``auto`` precisions mean on this machine, for the pipeline's cache keys."""
+        return {name: resolved_name(getattr(self, name))
+                for name in ("search_dtype", "nearest_dtype")}
 
     def for_class(self, garment_class: str) -> FitConfig:
         """The configuration garments of ``garment_class`` are fitted with."""
@@ -380,7 +381,7 @@ def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
     with torch.no_grad():
         features = (problem.features if delta is None
                     else _point_features(problem.point_mlp, _offsets(problem, delta)))
-        dtype = torch.bfloat16 if cfg.nearest_dtype == "bfloat16" else torch.float32
+        dtype = resolve_dtype(cfg.nearest_dtype)
         u = _trunk(net, problem.cluster_verts, z_cut, z_style, features.to(dtype),
                    compute_dtype=dtype).abs()
         mins = _ray_minima(u, problem.pixel, n_rays)
@@ -570,11 +571,11 @@ def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
             chunk: int = 8) -> torch.Tensor:
     """Data term of each candidate code on ``problem`` (len(cands),), forward only.
 
-    In bfloat16 (``FitConfig.search_dtype``): this ranking of a hundred codes on every ray is
-    most of a search's cost, and it only has to order codes.
+    In ``FitConfig.search_dtype``: this ranking of a hundred codes on every ray is most of a
+    search's cost, and it only has to order codes.
     """
     out = []
-    dtype = getattr(torch, cfg.search_dtype)
+    dtype = resolve_dtype(cfg.search_dtype)
     with torch.no_grad():
         features = problem.features.to(dtype)
         for i in range(0, len(cands), chunk):

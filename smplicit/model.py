@@ -22,6 +22,7 @@ import torch
 from smplicit.body import BodyModel, BodyOutput, build_body_model
 from smplicit.clusters import CLUSTERS, ClusterSpec, cluster_box, get_spec
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, GarmentDecoder
+from smplicit.precision import resolve_dtype
 from smplicit.udf_eval import FoldedDecoder
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -201,18 +202,6 @@ class SMPLicit:
         self.project_meshes = True
         """Default of ``mesh_canonical(project=...)``: held-out Chamfer with / without
         (``python -m smplicit.evaluate --cluster pants --n 4 [--project]``): 1.57 / 4.20 mm."""
-        self.band_dtype = torch.bfloat16
-        """Precision of the narrow-band evaluation in ``mesh_canonical`` and of the
-        projection's first step (its last step's length is always the float32 field).
-        bfloat16 evaluates 3x faster (long skirt 2.12 -> 0.72 s, T-shirt 0.84 -> 0.33 s at
-        128) and, once projected, the meshes differ from the float32 ones by 0.002-0.013 mm
-        Chamfer (``/tmp/s5/bf16_mesh.py``, session 5)."""
-        self.projection_grad_dtype = torch.bfloat16
-        """Precision of the gradient's backward pass in the projection (its last step's
-        length is the float32 field). On the 12 prototypes at 128, bfloat16 projects 1.5-1.7x
-        faster than float32 (long skirt 0.77 -> 0.49 s) and moves vertices 0.003-0.005 mm
-        mean (at most 1.9 mm, at a few) from the float32 result
-        (``benchmarks/bench_mesh_garments.py --compare-projection``)."""
         if official:
             if not weights_dir:
                 raise ValueError("official SMPLicit needs the folder of the official "
@@ -351,7 +340,8 @@ class SMPLicit:
     def mesh_canonical(self, code: GarmentCode, shape: torch.Tensor, resolution: int = 128,
                        iso_mm: float | None = None, project: bool | None = None,
                        min_component_ratio: float = 0.05,
-                       drop_sheets: bool = True) -> GarmentMesh:
+                       drop_sheets: bool = True, band_dtype: str = "auto",
+                       projection_grad_dtype: str = "auto") -> GarmentMesh:
         """Mesh a garment in its canonical pose on the body of ``shape`` (1, S).
 
         project: move the vertices of the marching-cubes shell (the level ``iso_mm``) down the
@@ -361,13 +351,18 @@ class SMPLicit:
         are dropped (0 keeps every floater).
         drop_sheets: drop the second sheet of a closed shell (``meshing.drop_nested_sheets``
         within ``sheet_gap``; the projection would lay it onto the first).
+        band_dtype: precision of the narrow-band evaluation and of the projection's first step
+            (``auto``, ``float32``, ``bfloat16``; ``smplicit.precision``); the last step's
+            length is always the float32 field's, which corrects the first step's error.
+        projection_grad_dtype: precision of the projection's backward pass (same choices).
         """
         from smplicit.meshing import drop_nested_sheets, mesh_udf
 
+        band_dt, grad_dt = resolve_dtype(band_dtype), resolve_dtype(projection_grad_dtype)
         with torch.no_grad():
             folded = self.folded([code], shape)
-            band = (folded if self.band_dtype == torch.float32
-                    else self.folded([code], shape, compute_dtype=self.band_dtype))
+            band = (folded if band_dt == torch.float32
+                    else self.folded([code], shape, compute_dtype=band_dt))
             lo, hi = self.box(code.cluster, shape)
         iso_mm = iso_mm if iso_mm is not None else self.mesh_iso_mm(code.cluster, shape,
                                                                     resolution)
@@ -382,8 +377,8 @@ class SMPLicit:
                                                  _sheet_gap(lo, hi, iso_mm, resolution))
         if (self.project_meshes if project is None else project) and len(vertices):
             vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000,
-                                          grad_dtype=self.projection_grad_dtype,
-                                          first_field=band)
+                                          grad_dtype=grad_dt,
+                                          first_field=None if band is folded else band)
         return GarmentMesh(code.cluster, code.name, vertices, faces)
 
     def sheet_gap(self, cluster: str, shape: torch.Tensor, resolution: int) -> float:

@@ -46,8 +46,9 @@ rebuilds the meshes up to step 5, which needs the masks too; per garment ``outli
 ``smplicit.outline_refine.OutlineStats``; ``empty_layers``); debug ``outline_steps`` (png:
 step 5's first round, each outline vertex at its pixel, green stepping out, red in).
 
-The garment weights are files, not inputs: the cache key does not see them. After new
-weights, rerun with ``--force`` (``parameters`` records the sha256 of the ones used).
+The garment weights are files, not inputs; the cache key sees them through their content
+hashes (``GarmentModelConfig.cache_content``), and ``parameters`` records the sha256 of the
+ones used.
 """
 
 from __future__ import annotations
@@ -86,6 +87,7 @@ from smplicit.model import (
 )
 from smplicit.network import DecoderConfig
 from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
+from smplicit.precision import check_dtype_name, resolved_name
 from stages.common import PersonBody, image_camera, person_bodies
 from stages.mesh_export import LAYER_CLASS, LAYERS, export_bundle, layered_to_npz
 
@@ -118,6 +120,21 @@ class MeshLayersConfig:
     """Laplacian smoothing steps on each canonical garment mesh before layer resolution."""
     outline: OutlineConfig = field(default_factory=OutlineConfig)
     """Step 5: the garments' outlines moved onto their pixels (``rounds: 0`` turns it off)."""
+    band_dtype: str = "auto"
+    """Precision of step 1's narrow-band evaluation and of the projection's first step:
+    ``auto`` (bfloat16 where this CPU runs it faster, ``smplicit.precision``), ``float32`` or
+    ``bfloat16``. The projection's last step is float32 whatever this says."""
+    projection_grad_dtype: str = "auto"
+    """Precision of the projection's backward pass (same choices)."""
+
+    def __post_init__(self) -> None:
+        for name in ("band_dtype", "projection_grad_dtype"):
+            check_dtype_name(getattr(self, name), name)
+
+    def cache_content(self) -> dict[str, str]:
+        """What ``auto`` precisions mean on this machine, for the pipeline's cache keys."""
+        return {name: resolved_name(getattr(self, name))
+                for name in ("band_dtype", "projection_grad_dtype")}
 
 
 @dataclass
@@ -242,7 +259,8 @@ def _fits_by_person(fits: dict[str, Any], ids: list[int]) -> dict[int, list[dict
 def _mesh_canonical(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
                     cfg: MeshLayersConfig) -> tuple[GarmentMesh | None, str]:
     """The canonical mesh, or (None, why) when the field gives no surface."""
-    mesh = model.mesh_canonical(code, shape, cfg.resolution)
+    mesh = model.mesh_canonical(code, shape, cfg.resolution, band_dtype=cfg.band_dtype,
+                                projection_grad_dtype=cfg.projection_grad_dtype)
     if len(mesh.faces) == 0:  # the field stays above, or below, the iso level in the whole box
         return None, "field does not cross the iso level in the box (no surface)"
     if cfg.smooth_iterations:
@@ -469,6 +487,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
         "camera": camera.to_dict(), "body_model": body.name, "body": asdict(cfg.body),
         "meshing": {"resolution": cfg.resolution, "clearance_mm": cfg.clearance_mm,
                     "smooth_iterations": cfg.smooth_iterations, "outline": asdict(cfg.outline),
+                    "precision": cfg.cache_content(),
                     "garments": asdict(cfg.garments)},
         "weights_sha256": {c: hashes.get(c) for c in used},
         "people": people_out,
@@ -481,8 +500,9 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 
 STAGE = Stage(
     # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
-    # 5: tops over bottoms; 6: outlines onto the pixels; 7: then the body inside again
-    name="mesh_layers", version="7",
+    # 5: tops over bottoms; 6: outlines onto the pixels; 7: then the body inside again;
+    # 8: precision per machine (recorded in parameters)
+    name="mesh_layers", version="8",
     inputs=("bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     debug_outputs={"outline_steps": "png"},

@@ -360,17 +360,22 @@ def render_html(reports: list[ItemReport], data: dict[str, Any]) -> str:
 
 
 def write_report(out_dir: Path, summary: RunSummary | None, items: list[str],
-                 skipped: list[tuple[str, str]] | None = None) -> tuple[Path, Path]:
+                 skipped: list[tuple[str, str]] | None = None,
+                 machine: dict[str, Any] | None = None) -> tuple[Path, Path]:
     """Write ``OUT/report.html`` and ``OUT/summary.json`` (atomically) for ``items``.
 
     summary: the run's ``RunSummary``, or None to report from what is on disk only.
     skipped: (image file name, reason) of inputs that discovery left out.
+    machine: facts about the machine the run ran on (``precision``: the probe's verdict),
+        stored under ``machine`` in summary.json.
     Returns (report.html path, summary.json path).
     """
     out_dir = Path(out_dir)
     skipped = list(skipped or [])
     reports = collect(out_dir, summary, list(items))
     data = summary_dict(reports, summary, skipped)
+    if machine:
+        data["machine"] = machine
     html_path, json_path = out_dir / REPORT_NAME, out_dir / SUMMARY_NAME
     text = json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n"
     atomic_write_bytes(json_path, text.encode("utf-8"))
