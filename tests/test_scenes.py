@@ -88,3 +88,16 @@ def test_body_estimates_follow_the_schema_and_noise(scene, tmp_path):
         err = np.abs(np.asarray(person.pose) - truth.pose[0].numpy())
         assert 0 < np.degrees(err).mean() < 10  # a few degrees per joint
     assert set(np.unique(scene.instance_segmentation)) <= {0} | {p.id for p in est.people}
+
+
+def test_a_body_whose_chest_slab_holds_no_vertex_still_dresses(anny_body):
+    """Seed 500 draws a body with no vertex within 1 cm of the chest joint's height near the
+    midline; the upper garment's frame then takes the nearest central vertices."""
+    from smplicit.synth.garment_fitted import _slab
+
+    v = np.array([[0.0, 0.02, 0.1], [0.01, -0.03, -0.1], [0.3, 0.0, 0.0], [0.02, 0.5, 0.0]])
+    assert len(_slab(v, 0.0, 0.05)) == 3  # none within 1 cm: the 8 (here 3) nearest central
+    assert len(_slab(v, 0.0, 0.05, half_y=0.05, fewest=2)) == 2  # enough inside: those alone
+    scene = generate_scene("chest", 500, SceneConfig(max_people=3, spp=1, width=64, height=48),
+                           anny_body)
+    assert scene.people

@@ -111,6 +111,17 @@ def _unit(v: np.ndarray) -> np.ndarray:
 # -- upper body ---------------------------------------------------------------------------
 
 
+def _slab(v: np.ndarray, y: float, half_x: float, half_y: float = 0.01,
+          fewest: int = 3) -> np.ndarray:
+    """Vertices (n, 3) within ``half_y`` of height ``y`` and ``half_x`` of the midline; where
+    fewer than ``fewest`` lie there (a body's vertices can straddle so thin a slab), the 8
+    central vertices nearest that height."""
+    central = v[np.abs(v[:, 0]) < half_x]
+    dy = np.abs(central[:, 1] - y)
+    inside = central[dy < half_y]
+    return inside if len(inside) >= fewest else central[np.argsort(dy)[:8]]
+
+
 @dataclass
 class UpperFrame:
     """Landmarks of a T-posed body that the upper-garment fields use (metres)."""
@@ -136,10 +147,9 @@ class UpperFrame:
         s, r = _arm_coordinates(v, sh["left"], wr["left"])
         upper_arm = (s > 0.15) & (s < 0.35) & (r < 0.15)
         y_neck = float(ctx.joint("neck")[1])
-        slab = v[(np.abs(v[:, 1] - y_neck) < 0.01) & (np.abs(v[:, 0]) < 0.15)]
+        slab = _slab(v, y_neck, 0.15)
         hip, knee = ctx.joint("left_hip")[1], ctx.joint("left_knee")[1]
-        chest = v[np.abs(v[:, 1] - ctx.joint("spine3")[1]) < 0.01]
-        chest = chest[np.abs(chest[:, 0]) < 0.05]
+        chest = _slab(v, float(ctx.joint("spine3")[1]), 0.05)
         return cls(
             shoulder=sh,
             wrist=wr,

@@ -1,0 +1,3 @@
+from smplicit.benchmark.cli import main
+
+raise SystemExit(main())

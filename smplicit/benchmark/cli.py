@@ -1,0 +1,179 @@
+"""The command: generate each condition's scenes, run the pipeline, score, write the tables."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from smplicit.benchmark.data import generate_condition
+from smplicit.benchmark.report import compare, load_results, markdown
+from smplicit.benchmark.run import fit_seconds_per_person, machine_info, run_pipeline
+from smplicit.benchmark.score import score_condition
+from smplicit.benchmark.suites import RESERVED_SEED_START, SUITES, ConditionSpec, Suite
+from smplicit.benchmark.views import MIN_PIXELS
+from smplicit.evaluate_scenes import MISSING_PENALTY_MM
+
+__all__ = ["RESULTS_FORMAT", "check_bars", "main", "run_condition"]
+
+RESULTS_FORMAT = "smplicit-benchmark/1"
+log = logging.getLogger("smplicit.benchmark")
+
+
+def _timings(run_dir: Path, pipeline, metrics: dict) -> None:
+    fits = fit_seconds_per_person(run_dir)
+    metrics["fit_seconds_per_person"] = float(np.mean(fits)) if fits else None
+    metrics["fit_seconds_per_person_max"] = max(fits) if fits else None
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    total = sum((summary.get("timings") or {}).get("stage_seconds_total", {}).values())
+    people = metrics.get("num_people") or 0
+    metrics["stage_seconds_per_person"] = total / people if people and total else None
+    metrics["pipeline_seconds"] = pipeline.seconds
+    metrics["peak_memory_mib"] = pipeline.peak_rss_mib
+
+
+def _precision(run_dir: Path) -> dict | None:
+    path = run_dir / "summary.json"
+    if not path.is_file():
+        return None
+    return (json.loads(path.read_text()).get("machine") or {}).get("precision")
+
+
+def run_condition(suite: Suite, spec: ConditionSpec, root: Path, body, threads: int,
+                  max_images: int | None = None) -> dict:
+    """Generate, run and score one condition; its results.json entry (``error`` set when
+    something failed, with whatever could be scored)."""
+    t0 = time.perf_counter()
+    entry: dict = {"error": None}
+    try:
+        data = generate_condition(suite, spec, root / "data", body, max_images)
+        entry.update(seeds=data.seeds, failed_seeds=data.failed_seeds)
+        log.info("%s: %d scenes (seeds %s) in %.0f s; running the pipeline", spec.name,
+                 len(data.seeds), data.seeds, time.perf_counter() - t0)
+        run_dir = root / "run"
+        pipeline = run_pipeline(data.input / "images", run_dir, suite.overrides,
+                                root / "pipeline.log", threads)
+        entry["returncode"] = pipeline.returncode
+        if pipeline.returncode != 0:
+            entry["error"] = (f"the pipeline exited with {pipeline.returncode} (its output: "
+                              f"{pipeline.console})")
+        log.info("%s: pipeline done in %.0f s (exit %d); scoring", spec.name, pipeline.seconds,
+                 pipeline.returncode)
+        score = score_condition(data.truth, run_dir, body, spec.alignment,
+                                suite.heldout_angles, suite.samples)
+        _timings(run_dir, pipeline, score.metrics)
+        if data.corruption:
+            score.metrics["parse_changed_fraction"] = float(np.mean(
+                [c["changed_fraction"] for c in data.corruption.values()]))
+        entry.update(metrics=score.metrics, missing=score.missing, extra=score.extra,
+                     unmeshed=score.unmeshed, garments=score.garments, views=score.views,
+                     alignment=score.alignment, corruption=data.corruption,
+                     precision=_precision(run_dir))
+    except Exception as exc:  # noqa: BLE001 -- one condition's failure is reported, not raised
+        entry["error"] = f"{type(exc).__name__}: {exc}"
+        entry["traceback"] = traceback.format_exc()
+        log.error("%s failed: %s", spec.name, entry["traceback"])
+    entry["seconds"] = time.perf_counter() - t0
+    return entry
+
+
+def check_bars(suite: Suite, conditions: dict) -> list[dict]:
+    """One row per (condition, bar) of ``suite.bars``."""
+    bars = suite.bars
+    if bars is None:
+        return []
+    rows = []
+    for name, entry in conditions.items():
+        m = entry.get("metrics", {})
+        checks = [("pipeline completed", float(entry.get("returncode", 1) == 0), 1.0, ">="),
+                  ("fitted garments without a mesh", m.get("num_unmeshed"), 0.0, "<="),
+                  ("iou_parse", m.get("iou_parse"), bars.min_iou_parse, ">="),
+                  ("iou_input_truth", m.get("iou_input_truth"), bars.min_iou_input_truth, ">="),
+                  ("coverage", m.get("coverage"), bars.min_coverage, ">="),
+                  ("chamfer_mm_matched", m.get("chamfer_mm_matched"), bars.max_chamfer_mm,
+                   "<=")]
+        for bar, value, limit, op in checks:
+            passed = value is not None and (value >= limit if op == ">=" else value <= limit)
+            rows.append({"condition": name, "bar": f"{bar} {op} {limit:g}", "value": value,
+                         "passed": bool(passed)})
+    return rows
+
+
+def _parse(argv):
+    ap = argparse.ArgumentParser(prog="python -m smplicit.benchmark",
+                                 description="Held-out benchmark on reserved seeds.")
+    ap.add_argument("--suite", choices=sorted(SUITES), required=True)
+    ap.add_argument("--out", type=Path, required=True, help="folder for scenes, runs, results")
+    ap.add_argument("--compare", type=Path, metavar="OLD.json",
+                    help="an earlier results.json: print and tabulate the deltas")
+    ap.add_argument("--keep-going", action="store_true",
+                    help="go on with the other conditions after one fails")
+    ap.add_argument("--threads", type=int, default=0,
+                    help="torch threads per pipeline process (0: the libraries' default, every "
+                         "core; 1 keeps times comparable when other jobs share the cores)")
+    ap.add_argument("--conditions", help="comma-separated subset (a partial run, for timing)")
+    ap.add_argument("--max-images", type=int,
+                    help="at most this many images per condition (a partial run, for timing)")
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pipeline.artifacts import atomic_write_bytes
+    from smplicit.body import build_body_model
+
+    args = _parse(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    suite = SUITES[args.suite]
+    specs = list(suite.conditions)
+    if args.conditions:
+        specs = [suite.condition(c.strip()) for c in args.conditions.split(",")]
+    old = load_results(args.compare) if args.compare else None
+    partial = [x for x in (f"conditions {args.conditions}" if args.conditions else None,
+                           f"at most {args.max_images} images" if args.max_images else None) if x]
+    t0 = time.perf_counter()
+    body = build_body_model()
+    results = {"format": RESULTS_FORMAT, "suite": suite.name, "budget_minutes": suite.minutes,
+               "reserved_seed_start": RESERVED_SEED_START, "overrides": list(suite.overrides),
+               "heldout_angles": list(suite.heldout_angles), "samples": suite.samples,
+               "missing_penalty_mm": MISSING_PENALTY_MM, "min_view_pixels": MIN_PIXELS,
+               "machine": machine_info(args.threads), "partial": ", ".join(partial) or None,
+               "conditions": {}}
+    for spec in specs:
+        entry = run_condition(suite, spec, args.out / spec.name, body, args.threads,
+                              args.max_images)
+        results["conditions"][spec.name] = entry
+        if entry["error"] and not args.keep_going:
+            log.error("stopping after %s (use --keep-going to go on)", spec.name)
+            break
+    precision = next((e["precision"] for e in results["conditions"].values()
+                      if e.get("precision")), None)
+    results["machine"]["precision"] = precision.get("chosen") if precision else None
+    results["machine"]["precision_probe"] = precision
+    results["bars"] = check_bars(suite, results["conditions"])
+    results["wall_seconds"] = time.perf_counter() - t0
+    deltas = compare(results, old) if old is not None else None
+    label = None
+    if old is not None:
+        label = str(args.compare)
+        if old.get("suite") != suite.name:  # other scenes: the deltas are not like for like
+            label += f", suite {old.get('suite')!r}, other scenes"
+            log.warning("comparing suite %s with results of suite %s", suite.name,
+                        old.get("suite"))
+    text = markdown(results, deltas, label)
+    atomic_write_bytes(args.out / "results.json",
+                       (json.dumps(results, indent=1, allow_nan=False) + "\n").encode())
+    atomic_write_bytes(args.out / "results.md", text.encode())
+    print(text)
+    failed = [c for c, e in results["conditions"].items() if e["error"]]
+    failed_bars = [b for b in results["bars"] if not b["passed"]]
+    if failed or failed_bars:
+        print(f"FAILED: conditions {failed}, bars "
+              f"{[(b['condition'], b['bar']) for b in failed_bars]}")
+        return 1
+    return 0

@@ -1,0 +1,77 @@
+"""The scenes of one benchmark condition, written as the pipeline's input.
+
+``DIR/truth/`` is always a native folder with the ground truth (``gt/``); the pipeline reads
+``DIR/input/`` (the same folder for native conditions, the original SMPLicit layout for
+``frankmocap``). Corrupted conditions write the corrupted parse to ``truth/`` too (the
+truth the scores use is the geometry in ``gt/``, never the parse).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from smplicit.benchmark.suites import ConditionSpec, Suite, seed_block
+
+__all__ = ["ConditionData", "generate_condition"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ConditionData:
+    """Where a condition's scenes are and which seeds made them."""
+
+    truth: Path
+    """Native folder with ``gt/``."""
+    input: Path
+    """The folder whose ``images/`` the pipeline runs on."""
+    seeds: list[int] = field(default_factory=list)
+    failed_seeds: list[dict] = field(default_factory=list)
+    """{"seed", "error"} of the seeds whose scene could not be generated (skipped)."""
+    corruption: dict[str, dict] = field(default_factory=dict)
+    """image -> {"changed_fraction", "operations"} for corrupted conditions."""
+
+
+def generate_condition(suite: Suite, spec: ConditionSpec, root: Path, body,
+                       max_images: int | None = None) -> ConditionData:
+    """Generate ``spec``'s scenes (the first seeds of its block that generate) under
+    ``root``; ``max_images`` caps their number (for timing a piece of a suite)."""
+    from smplicit.synth.corrupt import corrupt_labels
+    from smplicit.synth.scenes import generate_scene, write_scene
+
+    wanted = spec.images if max_images is None else min(spec.images, max_images)
+    truth = root / "truth"
+    data = ConditionData(truth, truth if spec.layout == "native" else root / "input")
+    for seed in seed_block(suite, spec.name):
+        if len(data.seeds) == wanted:
+            break
+        name = f"{spec.name}_{seed}"
+        try:
+            scene = generate_scene(name, seed, spec.scene, body)
+        except Exception as exc:  # noqa: BLE001 -- a seed that cannot be built is listed
+            log.warning("%s: seed %d cannot be generated: %s: %s", spec.name, seed,
+                        type(exc).__name__, exc)
+            data.failed_seeds.append({"seed": seed, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        if spec.corrupt:
+            result = corrupt_labels(scene.cloth_segmentation, seed, scene.instance_segmentation)
+            scene = replace(scene, cloth_segmentation=result.labels)
+            data.corruption[name] = {"changed_fraction": result.changed_fraction,
+                                     "operations": result.operations}
+        write_scene(scene, truth, gt_meshes=False)
+        data.seeds.append(seed)
+    if len(data.seeds) < wanted:
+        raise RuntimeError(f"{spec.name}: only {len(data.seeds)} of {wanted} scenes could be "
+                           f"generated from seeds {seed_block(suite, spec.name)}")
+    if spec.layout == "frankmocap":
+        from smplicit.synth.original_layout import write_original_layout
+
+        write_original_layout(truth, data.input, body)
+    elif spec.layout != "native":
+        raise ValueError(f"{spec.name}: unknown layout {spec.layout!r} (native, frankmocap)")
+    (root / "seeds.json").write_text(json.dumps(
+        {"seeds": data.seeds, "failed_seeds": data.failed_seeds}, indent=1))
+    return data
