@@ -1,17 +1,19 @@
 """Seconds to fit all garments of one person, per precision, side by side.
 
     python benchmarks/bench_fit_person.py --run out/demo [--only IMAGE ...] [--threads 2]
-        [--precisions auto float32 bfloat16]
+        [--configs auto float32 bfloat16 baseline]
     python benchmarks/bench_fit_person.py              # the tests' T-shirt case alone
 
 With ``--run``: the ``fit_garments`` stage is rerun in memory on every image of a finished
-pipeline run (its refined bodies, garment masks and person masks), once per precision:
-``auto`` (the default config: what this machine's probe chose), then ``float32`` and
-``bfloat16`` forced for both the search and the nearest-point pass (the start search is on
-in all three, as by default). Per person it prints the seconds of each, and at the end the
-median and slowest person of each. Runs alternate per image, so a drift in the machine's
-speed hits every precision alike. Where bfloat16 is emulated (10-50x slower), time it on one
-image: ``--only demo_0100 --precisions bfloat16 float32``.
+pipeline run (its refined bodies, garment masks and person masks), once per config:
+``auto`` (the defaults: the precision this machine's probe chose), ``float32`` and
+``bfloat16`` (the defaults with that precision forced for the search and the nearest-point
+pass), and ``baseline``: float32 with the brute-force search (every code ranked on the
+search's rays, no first screening) and a full nearest-point pass every step. Per person it
+prints the seconds of each, and at the end the median and slowest person of each. Runs
+alternate per image, so a drift in the machine's speed hits every config alike. Where
+bfloat16 is emulated (10-50x slower), time it on one image: ``--only demo_0100 --configs
+bfloat16 float32``.
 
 Without ``--run``: one upper garment (the fitting tests' T-shirt at 160 x 160), best of
 ``--repeats``.
@@ -40,7 +42,7 @@ from timing import best_time  # benchmarks/timing.py (the script's folder is on 
 
 from smplicit.precision import probe_precision
 
-PRECISIONS = ("auto", "float32", "bfloat16")
+CONFIGS = ("auto", "float32", "bfloat16", "baseline")
 _PERSON_LINE = re.compile(r"person (\d+): (\d+) garments fitted in ([\d.]+) s")
 
 
@@ -71,13 +73,20 @@ def _config(name: str):
     from stages.fit_garments import FitGarmentsConfig
 
     cfg = FitGarmentsConfig()
+    return dataclasses.replace(cfg, fit=_fit_config(cfg.fit, name))
+
+
+def _fit_config(fit, name: str):
+    """The default ``FitConfig`` ``fit`` as the bench's config ``name`` changes it."""
     if name == "auto":
-        return cfg
-    return dataclasses.replace(cfg, fit=dataclasses.replace(cfg.fit, search_dtype=name,
-                                                            nearest_dtype=name))
+        return fit
+    if name == "baseline":
+        return dataclasses.replace(fit, search_dtype="float32", nearest_dtype="float32",
+                                   screen_ray_fraction=0.0, nearest_window=0)
+    return dataclasses.replace(fit, search_dtype=name, nearest_dtype=name)
 
 
-def bench_run(run: Path, only: list[str] | None, precisions: list[str]) -> None:
+def bench_run(run: Path, only: list[str] | None, configs: list[str]) -> None:
     from stages import fit_garments
 
     images = sorted(p.name for p in run.iterdir()
@@ -93,23 +102,23 @@ def bench_run(run: Path, only: list[str] | None, precisions: list[str]) -> None:
     garments: dict[tuple[str, int], int] = {}
     for image in images:
         inputs = _stage_inputs(run, image)
-        for name in precisions:
+        for name in configs:
             handler.times.clear()
             fit_garments.run(inputs, _config(name))
             for pid, n, seconds in handler.times:
                 rows.setdefault((image, pid), {})[name] = seconds
                 garments[(image, pid)] = n
     print(f"{'image':<14} {'person':>6} {'garments':>8} " + " ".join(f"{n:>9}" for n in
-                                                                     precisions))
+                                                                     configs))
     for (image, pid), t in rows.items():
         print(f"{image:<14} {pid:>6} {garments[(image, pid)]:>8} "
-              + " ".join(f"{t.get(n, float('nan')):>8.1f}s" for n in precisions))
+              + " ".join(f"{t.get(n, float('nan')):>8.1f}s" for n in configs))
     for stat, fn in (("median", statistics.median), ("slowest", max), ("total", sum)):
         print(f"{stat + ' person' * (stat != 'total'):<30} " + " ".join(
-            f"{fn([t[n] for t in rows.values() if n in t]):>8.1f}s" for n in precisions))
+            f"{fn([t[n] for t in rows.values() if n in t]):>8.1f}s" for n in configs))
 
 
-def bench_case(repeats: int, precisions: list[str]) -> None:
+def bench_case(repeats: int, configs: list[str]) -> None:
     import test_fitting as cases
 
     from smplicit.body import build_body_model
@@ -120,8 +129,8 @@ def bench_case(repeats: int, precisions: list[str]) -> None:
     model = SMPLicit(body)
     shape, _, camera, _, visible, depth, posed, target = cases._upper_case(
         model, body, model.prototype("t-shirt"))
-    for name in precisions:
-        cfg = FitConfig() if name == "auto" else FitConfig(search_dtype=name, nearest_dtype=name)
+    for name in configs:
+        cfg = _fit_config(FitConfig(), name)
         _, seconds = best_time(lambda cfg=cfg: fit_person(model, shape, posed, [target], camera,
                                                           depth, visible, cfg), repeats)
         print(f"fit_person, one upper garment, {name}: {seconds:.2f} s")
@@ -131,7 +140,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=Path, help="a finished pipeline run (its OUT folder)")
     parser.add_argument("--only", nargs="*", help="images of the run to time")
-    parser.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=list(PRECISIONS))
+    parser.add_argument("--configs", nargs="+", choices=CONFIGS,
+                        default=["auto", "float32", "baseline"])
     parser.add_argument("--repeats", type=int, default=3, help="without --run: best of")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
@@ -141,9 +151,9 @@ def main() -> None:
     print(f"{probe.describe()}\ncpu flags: {' '.join(probe.machine['flags'])}; caps: "
           f"{probe.machine['caps'] or 'none'}; threads {args.threads}")
     if args.run:
-        bench_run(args.run, args.only, args.precisions)
+        bench_run(args.run, args.only, args.configs)
     else:
-        bench_case(args.repeats, args.precisions)
+        bench_case(args.repeats, args.configs)
     print(f"total {time.perf_counter() - t0:.0f} s")
 
 

@@ -97,6 +97,10 @@ fit_garments:
     search_ray_fraction: 0.6  # share of the rays the search ranks those codes on (forward only) and races on
     search_dtype: auto        # precision of that ranking: auto (bfloat16 only where a probe finds this CPU faster in it), float32 or bfloat16; race and fit are float32
     nearest_dtype: auto       # precision of the pass over all points that picks each ray's nearest (auto, float32, bfloat16); loss and gradient there stay float32
+    screen_ray_fraction: 0.15 # all searched codes are first screened on this share of the rays ...
+    screen_keep: 16           # ... and only this many best ranked on search_ray_fraction (screen_ray_fraction 0: no screening)
+    nearest_window: 3         # between full passes, each ray's nearest point is looked for this many samples either side of the last one (0: always a full pass)
+    nearest_refresh: 10       # a full nearest-point pass every this many iterations (and during the race)
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted without and with it; see offset_keep_ratio)

@@ -128,6 +128,19 @@ class FitConfig:
     """Precision of each step's forward pass over all the points, which only picks every
     ray's nearest point (``auto``, ``float32`` or ``bfloat16``); the loss and its gradient at
     those points stay float32 (``objective: silhouette``)."""
+    screen_ray_fraction: float = 0.15
+    """Share of each garment's rays on which all the searched codes are screened first; only
+    the ``screen_keep`` best are then ranked on ``search_ray_fraction`` of the rays. 0 (or not
+    below ``search_ray_fraction``) ranks every code on that share directly."""
+    screen_keep: int = 16
+    """Codes the first screening keeps for the ranking."""
+    nearest_window: int = 3
+    """Between full passes, each ray's nearest point is looked for only among the samples
+    this many places either side of the one found last (0: every step is a full pass). The
+    gradient is the same wherever the nearest point stays inside the window."""
+    nearest_refresh: int = 10
+    """A full nearest-point pass every this many iterations, and in every iteration of the
+    race (``race_iterations``), while the codes still move far."""
     race_starts: int = 4
     """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
     on); a start's initial score predicts its final loss badly, so a short race decides."""
@@ -179,6 +192,9 @@ class FitConfig:
     def __post_init__(self) -> None:
         for name in ("search_dtype", "nearest_dtype"):
             check_dtype_name(getattr(self, name), name)
+        if self.nearest_window < 0 or self.nearest_refresh < 1:
+            raise ValueError(f"nearest_window must be >= 0 and nearest_refresh >= 1; got "
+                             f"{self.nearest_window}, {self.nearest_refresh}")
         # Not per class: one seed per person; the level the objective hinges at must be the
         # one mesh_layers meshes.
         fields = {f.name for f in dataclasses.fields(self)} - {"per_class", "seed",
@@ -362,34 +378,60 @@ def _hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: _Problem,
     return terms
 
 
+def _nearest(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
+             delta: torch.Tensor | None = None,
+             candidates: torch.Tensor | None = None) -> torch.Tensor:
+    """Each ray's nearest point to the garment's surface (smallest |C|) for B codes, forward
+    only, in ``cfg.nearest_dtype``: (B, R) indices into the problem's points.
+
+    candidates: (M,) point indices looked at (``_window``); None looks at every point. A ray
+    none of whose points is a candidate gets N (the number of points)."""
+    B, N = z_style.shape[0], len(problem.pixel)
+    n_rays = int(problem.pixel.max()) + 1
+    with torch.no_grad():
+        index = torch.arange(N) if candidates is None else candidates
+        if delta is None:
+            features = problem.features if candidates is None else problem.features[index]
+        else:
+            features = _point_features(problem.point_mlp,
+                                       _offsets(problem, delta, index.expand(B, -1)))
+        dtype = resolve_dtype(cfg.nearest_dtype)
+        u = _trunk(net, problem.cluster_verts, z_cut, z_style, features.to(dtype),
+                   compute_dtype=dtype).abs()
+        pixel = problem.pixel[index].expand(B, -1)
+        mins = _ray_minima(u, pixel[0], n_rays)
+        point = torch.where(u == mins.gather(1, pixel), index.expand(B, -1), N)
+        return torch.full((B, n_rays), N).scatter_reduce(1, pixel, point, reduce="amin",
+                                                         include_self=True)
+
+
+def _window(problem: _Problem, nearest: torch.Tensor, width: int) -> torch.Tensor:
+    """(M,) indices of the points at most ``width`` samples along their ray from the ray's
+    nearest point of any of the B codes, nearest (B, R). A ray's points are contiguous and
+    in depth order (``build_problem``), so samples along it are indices apart."""
+    ref = nearest[:, problem.pixel]  # (B, N) each point's ray's nearest point, per code
+    gap = (torch.arange(len(problem.pixel)) - ref).abs().amin(0)
+    return torch.nonzero(gap <= width).squeeze(1)
+
+
 def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
-               delta: torch.Tensor | None = None) -> torch.Tensor:
+               delta: torch.Tensor | None = None,
+               nearest: torch.Tensor | None = None) -> torch.Tensor:
     """``_loss`` of B codes (B,), with gradients to z (and to the offsets delta (B, 3), metres,
     when given). For the silhouette objective only each ray's nearest point carries a
-    gradient (that of its minimum), so all points are evaluated without gradient, and only the
-    nearest point of every ray again with it: the same value and gradient in two thirds of the
-    time (measured: 0.13 vs 0.19 s a step, 3 codes, 9600 points). Without offsets the point
-    branch is the one computed once (``problem.features``); with them it is run again on the
-    shifted points."""
-    B, N = z_style.shape[0], len(problem.pixel)
+    gradient (that of its minimum), so the nearest points are found without gradient
+    (``_nearest``, or given as ``nearest`` (B, R)) and only they are evaluated again with it:
+    the same value and gradient in two thirds of the time (measured: 0.13 vs 0.19 s a step,
+    3 codes, 9600 points). Without offsets the point branch is the one computed once
+    (``problem.features``); with them it is run again on the shifted points."""
     if cfg.objective == "paper":
         features = (problem.features if delta is None
                     else _point_features(problem.point_mlp, _offsets(problem, delta)))
         return _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, features), problem, cfg)
     n_rays = int(problem.pixel.max()) + 1
-    pixel = problem.pixel.expand(B, -1)
-    with torch.no_grad():
-        features = (problem.features if delta is None
-                    else _point_features(problem.point_mlp, _offsets(problem, delta)))
-        dtype = resolve_dtype(cfg.nearest_dtype)
-        u = _trunk(net, problem.cluster_verts, z_cut, z_style, features.to(dtype),
-                   compute_dtype=dtype).abs()
-        mins = _ray_minima(u, problem.pixel, n_rays)
-        point = torch.arange(N).expand(B, -1)
-        nearest = torch.where(u == mins.gather(1, pixel), point, N)
-        nearest = torch.full((B, n_rays), N).scatter_reduce(1, pixel, nearest, reduce="amin",
-                                                            include_self=True)
-        seen = torch.isfinite(mins[0])
+    if nearest is None:
+        nearest = _nearest(net, problem, z_cut, z_style, cfg, delta)
+    seen = nearest[0] < len(problem.pixel)  # rays with a point
     index = nearest[:, seen]
     near_features = (problem.features[index] if delta is None else
                      _point_features(problem.point_mlp, _offsets(problem, delta, index)))
@@ -586,16 +628,22 @@ def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
 
 
 def _best_starts(net, problem: _Problem, ranking: _Problem | None,
-                 cands: list[GarmentCode], cfg: FitConfig) -> tuple[list[int], float]:
+                 cands: list[GarmentCode], cfg: FitConfig,
+                 seed: int = 0) -> tuple[list[int], float]:
     """Indices of the starting codes, best first, and the best's data term on all the rays.
     Without a search (``ranking`` None): the one best candidate on all the rays. With one:
-    the ``cfg.race_starts`` best on the ``ranking`` share of the rays; the race that follows
-    (on the same rays) decides among them."""
+    the ``cfg.race_starts`` best on the ``ranking`` share of the rays (after a first screening
+    of every code on ``cfg.screen_ray_fraction`` of the rays, seeded by ``seed``); the race
+    that follows (on the ranking rays) decides among them."""
     if ranking is None:
         losses = _losses(net, problem, cands, cfg)
         return [int(losses.argmin())], float(losses.min())
-    ranked = _losses(net, ranking, cands, cfg).argsort()[:max(cfg.race_starts, 1)]
-    starts = [int(i) for i in ranked]
+    pool = list(range(len(cands)))
+    if 0 < cfg.screen_ray_fraction < cfg.search_ray_fraction and len(cands) > cfg.screen_keep:
+        screen = _subset(ranking, cfg.screen_ray_fraction / cfg.search_ray_fraction, seed)
+        pool = [int(i) for i in _losses(net, screen, cands, cfg).argsort()[:cfg.screen_keep]]
+    ranked = _losses(net, ranking, [cands[i] for i in pool], cfg).argsort()
+    starts = [pool[int(i)] for i in ranked[:max(cfg.race_starts, 1)]]
     return starts, float(_losses(net, problem, [cands[starts[0]]], cfg)[0])
 
 
@@ -612,6 +660,7 @@ class _GarmentState:
     race: _Problem  # the rays the starts race on (the problem itself without a race)
     cfg: FitConfig  # the fitting parameters of its class (``FitConfig.for_class``)
     theta: torch.Tensor | None = None  # (B, 3) offsets, delta = offset_max * tanh(theta)
+    nearest: torch.Tensor | None = None  # (B, R) each ray's nearest point, the last step's
 
     def optimizer(self) -> torch.optim.Adam:
         """Adam over the codes (``lr``) and the offsets (``offset_lr``); each group's
@@ -649,6 +698,7 @@ class _GarmentState:
         if self.theta is not None:
             self.theta = self.theta[b:b + 1].detach().requires_grad_(True)
         self.names = self.names[b:b + 1]
+        self.nearest = None  # they were the race's rays
 
 
 def _code_tensors(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
@@ -697,7 +747,8 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         # only has to tell starts apart.
         ranking = (_subset(problem, c.search_ray_fraction, seed=cfg.seed * 2**32 + key)
                    if searched else None)
-        starts, init_loss = _best_starts(net, problem, ranking, cands, c)
+        starts, init_loss = _best_starts(net, problem, ranking, cands, c,
+                                         seed=cfg.seed * 2**32 + key + 1)
         z_cut, z_style = _stack([cands[i] for i in starts])
         state.append(_GarmentState(problem, net, z_cut, z_style, [cands[i].name for i in starts],
                                    init_loss, problem if len(starts) == 1 else ranking, c))
@@ -727,7 +778,13 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
             for group in opts[k].param_groups:
                 group["lr"] = group["initial_lr"] * decay**it
             on = s.race if s.z_style.shape[0] > 1 else s.problem
-            data = _data_term(s.net, on, s.z_cut, s.z_style, c, s.delta())  # (B,) per start
+            if c.objective != "paper":  # only the silhouette objective has nearest points
+                full = (s.nearest is None or c.nearest_window == 0 or it < c.race_iterations
+                        or it % c.nearest_refresh == 0)
+                s.nearest = _nearest(s.net, on, s.z_cut, s.z_style, c, s.delta(), None if full
+                                     else _window(on, s.nearest, c.nearest_window))
+            data = _data_term(s.net, on, s.z_cut, s.z_style, c, s.delta(),
+                              nearest=s.nearest)  # (B,) per start
             reg = (s.z_style**2).sum(1) + ((s.z_cut**2).sum(1) if s.z_cut is not None
                                            else 0.0)
             total = total + (data + c.lambda_z * reg).sum()

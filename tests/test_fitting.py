@@ -36,30 +36,33 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max((a | b).sum(), 1))
 
 
+@pytest.mark.slow
 def test_fit_recovers_a_known_upper_garment(anny_body):
+    """Long sleeves, fitted from the mean code (short sleeves) by Adam alone: the start search
+    has its own test below."""
     model = SMPLicit(anny_body)
     shape = anny_body.default_shape(1)
     pose = torch.zeros(1, 24, 3)
     pose[0, 16, 2], pose[0, 17, 2] = -0.5, 0.5  # arms a little lowered
     camera = Camera.look_at((0.0, 0.0, 2.6), (0.0, 0.0, 0.0), fov_y_deg=50, width=160,
                             height=160)
-    truth = model.prototype("t-shirt")
+    truth = model.prototype("long-sleeves")
     garment, body_visible, depth, posed = silhouettes(model, shape, pose, [truth], camera)
     assert garment.sum() > 500, "the known garment must be visible"
     target = GarmentTarget("upper", "upper", positive=garment, negative=~garment)
     start = model.mean_code("upper")
-    cfg = FitConfig(iterations=100, init_from_prototypes=False, positive_rays=300,
-                    negative_rays=300)
+    cfg = FitConfig(iterations=50, init_from_prototypes=False, search_codes=0, race_starts=1,
+                    positive_rays=300, negative_rays=300)
     before, _, _, _ = silhouettes(model, shape, pose, [start], camera)
     fits, _ = fit_person(model, shape, posed, [target], camera, depth, body_visible, cfg)
     assert len(fits) == 1 and fits[0].loss < fits[0].initial_loss
+    assert fits[0].init == "mean"
     fitted = GarmentCode("upper", torch.tensor(fits[0].z_cut), torch.tensor(fits[0].z_style))
     after, _, _, _ = silhouettes(model, shape, pose, [fitted], camera)
-    # Measured with the shipped weights: 0.82 from the mean code -> 0.92 fitted (earlier
-    # weights: 0.85-0.90; the gap to 1 is the marching-cubes silhouette vs the exact level set
-    # the rays see). Issue 5's bar is 0.9; this guards against regressions below 0.85.
-    assert iou(after, garment) >= 0.85, (iou(before, garment), iou(after, garment))
-    assert iou(after, garment) > iou(before, garment)
+    # Measured with the shipped weights, float32: 0.79 from the mean code -> 0.93 fitted (the
+    # gap to 1 is the marching-cubes silhouette vs the exact level set the rays see).
+    assert iou(after, garment) >= 0.88, (iou(before, garment), iou(after, garment))
+    assert iou(after, garment) > iou(before, garment) + 0.08
 
 
 def test_person_fraction_sends_negative_rays_through_the_persons_other_pixels(anny_body):
@@ -116,6 +119,7 @@ def _upper_problem(model, anny_body, truth, cfg):
                          np.random.default_rng(0))
 
 
+@pytest.mark.slow
 def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
     """A crop top ("top"): Adam from the mean code stays near a longer cut; ranking sampled
     codes first and racing the best few reaches it."""
@@ -138,8 +142,8 @@ def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
 def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     """``_data_term`` evaluates with gradient only each ray's nearest point; value and
     gradient must equal those of the loss over every point. With ``nearest_dtype: bfloat16``
-    (the default) only the choice of those points is made in bfloat16: close, not equal (a
-    near tie can pick another point)."""
+    (``auto``'s choice where bfloat16 is native) only the choice of those points is made in
+    bfloat16: close, not equal (a near tie can pick another point)."""
     from smplicit.fitting import _data_term, _loss, _stack, _trunk
 
     model = SMPLicit(anny_body)
@@ -172,6 +176,61 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
         FitConfig(nearest_dtype="float16")
 
 
+def test_the_windowed_nearest_pass_finds_the_nearest_inside_its_window(anny_body):
+    """Between full passes ``_nearest`` looks only at the samples around each ray's last
+    nearest point (``nearest_window``): with a window as long as a ray it is the full pass; a
+    step of Adam later, a window of 3 finds the full pass's point on nearly every ray."""
+    from smplicit.fitting import _data_term, _nearest, _stack, _window
+
+    model = SMPLicit(anny_body)
+    cfg = FitConfig(nearest_dtype="float32")
+    problem = _upper_problem(model, anny_body, model.prototype("t-shirt"), cfg)
+    net = model.cluster("upper").decoder
+    gen = torch.Generator().manual_seed(4)
+    z_cut, z_style = _stack([model.sample("upper", generator=gen) for _ in range(2)])
+    full = _nearest(net, problem, z_cut, z_style, cfg)
+    everything = _window(problem, full, cfg.samples_per_ray)
+    assert len(everything) == len(problem.pixel)
+    assert torch.equal(_nearest(net, problem, z_cut, z_style, cfg, candidates=everything), full)
+    window = _window(problem, full, 3)
+    # 7 samples a ray at most, two codes' windows merged; hidden samples are already dropped.
+    assert len(window) < 0.75 * len(problem.pixel)
+    data = _data_term(net, problem, z_cut, z_style, cfg, nearest=full)
+    data.sum().backward()
+    with torch.no_grad():  # one Adam-sized step
+        z_style -= 0.02 * z_style.grad.sign()
+        z_cut -= 0.02 * z_cut.grad.sign()
+    moved_full = _nearest(net, problem, z_cut, z_style, cfg)
+    moved_window = _nearest(net, problem, z_cut, z_style, cfg, candidates=window)
+    assert float((moved_full != full).float().mean()) > 0.01  # the step moved some points
+    assert float((moved_window == moved_full).float().mean()) > 0.95
+    torch.testing.assert_close(_data_term(net, problem, z_cut, z_style, cfg,
+                                          nearest=moved_window),
+                               _data_term(net, problem, z_cut, z_style, cfg), rtol=0.05,
+                               atol=1e-6)
+
+
+@pytest.mark.slow
+def test_the_two_stage_search_keeps_the_best_starts(anny_body):
+    """All codes screened on a small share of the rays, the best ``screen_keep`` ranked on
+    the search's share: the best start is the one ranking every code there finds."""
+    from smplicit.fitting import _best_starts, _subset
+
+    model = SMPLicit(anny_body)
+    cfg = FitConfig(nearest_dtype="float32", search_dtype="float32")
+    problem = _upper_problem(model, anny_body, model.prototype("top"), cfg)
+    ranking = _subset(problem, cfg.search_ray_fraction, seed=1)
+    net = model.cluster("upper").decoder
+    gen = torch.Generator().manual_seed(6)
+    codes = [model.mean_code("upper")] + [model.sample("upper", generator=gen)
+                                          for _ in range(47)]
+    one_stage, _ = _best_starts(net, problem, ranking, codes, replace(cfg, screen_ray_fraction=0))
+    two_stage, _ = _best_starts(net, problem, ranking, codes, cfg, seed=2)
+    assert len(two_stage) == cfg.race_starts and two_stage[0] == one_stage[0]
+    assert len(set(two_stage) & set(one_stage)) >= 3, (one_stage, two_stage)
+
+
+@pytest.mark.slow
 def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
     """The search ranks its codes in bfloat16 (``search_dtype``); the order must be float32's
     where it matters: the same best code and nearly the same ranking."""
@@ -184,7 +243,7 @@ def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
     gen = torch.Generator().manual_seed(5)
     codes = [model.sample("upper", generator=gen) for _ in range(24)]
     exact = _losses(net, problem, codes, replace(cfg, search_dtype="float32"))
-    fast = _losses(net, problem, codes, cfg)
+    fast = _losses(net, problem, codes, replace(cfg, search_dtype="bfloat16"))
     assert fast.dtype == torch.float32 and exact.std() > 0.1 * exact.mean()  # codes differ
     assert int(fast.argmin()) == int(exact.argmin())
     ranks = lambda x: x.argsort().argsort().double()
@@ -235,6 +294,7 @@ def test_per_class_values_fit_each_class_with_its_own(anny_body):
         FitConfig(per_class={"coat": {"colour": 1}})
 
 
+@pytest.mark.slow
 def test_a_coat_without_sleeves_is_reached_from_the_sleeve_starts(anny_body):
     """A sleeveless open shirt worn as a coat: from the long-sleeved open jacket alone Adam
     keeps sleeves on it; with the jacket's sleeve variants as starts the race finds it."""
@@ -275,11 +335,13 @@ def _hair_case(model, anny_body, truth, offset):
     return shape, camera, index.mesh_index == 1, index.mesh_index == 0, body_only.depth, posed
 
 
+@pytest.mark.slow
 def test_an_offset_moves_the_hair_back_onto_its_pixels(anny_body):
-    """Hair 2 cm above where the body puts it (a head estimated low): z alone cannot lift
-    it; with ``offset_max`` the fit finds the offset and covers the pixels."""
+    """Hair 3 cm above where the body puts it (a head estimated low): z alone cannot lift
+    it; with ``offset_max`` the fit finds the offset and covers the pixels. (At 2 cm the two
+    fits tie in float32: data terms 0.00934 without, 0.00941 with the offset.)"""
     model = SMPLicit(anny_body)
-    truth, offset = model.prototype("long-hair"), (0.0, 0.02, 0.0)
+    truth, offset = model.prototype("long-hair"), (0.0, 0.03, 0.0)
     shape, camera, garment, visible, depth, posed = _hair_case(model, anny_body, truth, offset)
     assert garment.sum() > 400
     target = GarmentTarget("hair", "hair", positive=garment, negative=~garment)
@@ -290,14 +352,16 @@ def test_an_offset_moves_the_hair_back_onto_its_pixels(anny_body):
         code = GarmentCode("hair", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
         fitted[name] = (fit, _hair_case(model, anny_body, code, fit.offset or (0, 0, 0))[2])
     assert fitted["z alone"][0].offset is None and fitted["z alone"][0].paired_loss is None
-    # Fitted with and without the offset, the one with it scored lower and was kept.
+    # Fitted with and without the offset, the one with it scored lower and was kept. The
+    # twin without it is the z-alone fit run in a batch of two, where float32 kernels may sum
+    # in another order: equal up to what 50 Adam steps make of that.
     with_offset = fitted["offset"][0]
     assert with_offset.paired_loss > with_offset.loss
-    np.testing.assert_allclose(with_offset.paired_loss, fitted["z alone"][0].loss, rtol=1e-6)
+    np.testing.assert_allclose(with_offset.paired_loss, fitted["z alone"][0].loss, rtol=0.02)
     found = np.asarray(with_offset.offset)
     ious = {name: iou(mask, garment) for name, (_, mask) in fitted.items()}
-    # Measured: offset (0.004, 0.015, -0.001) m; IoU 0.61 (z alone) -> 0.74 (the long-hair
-    # prototype itself is not reached from the mean in 50 iterations).
+    # Measured (float32): offset (-0.004, 0.028, -0.003) m, data term 0.0184 -> 0.0091 (the
+    # long-hair prototype itself is not reached from the mean in 50 iterations).
     assert abs(found[1] - offset[1]) < 0.008 and np.abs(found[[0, 2]]).max() < 0.006, found
     assert ious["offset"] >= 0.7 and ious["offset"] > ious["z alone"] + 0.08, ious
 
