@@ -81,6 +81,7 @@ def _part_pixels(body, shape, pose, transl) -> list[tuple[np.ndarray, np.ndarray
     return [(index == i, m) for i, m in enumerate(masks)]
 
 
+@pytest.mark.slow
 def test_body_parts_pull_a_hand_held_in_front_of_the_body(anny_body, one_thread):
     """Forearms held forward, in front of the torso: an estimate with the forearms swung
     sideways projects mostly inside the silhouette, where the whole-body terms see nothing

@@ -182,6 +182,7 @@ def test_official_needs_smpl_and_matching_checkpoints(official_files, anny_body,
                                                            "upper"]
 
 
+@pytest.mark.slow
 def test_pipeline_runs_with_smpl_and_official_checkpoints(official_files, smpl,
                                                           synthetic_smpl_path, anny_body,
                                                           tmp_path):

@@ -56,6 +56,7 @@ def test_default_yaml_matches_the_dataclasses():
     assert set(written) == set(graph.names)
 
 
+@pytest.mark.slow
 def test_run_cache_and_partial_rerun(tiny_dataset, tmp_path):
     from pipeline.runner import Runner
 
@@ -135,6 +136,7 @@ def test_bad_inputs_fail_alone(tiny_dataset, tmp_path):
     assert "160x112" in m2[failed2[0]]["error"] or "112" in m2[failed2[0]]["error"]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(os.name != "posix", reason="uses SIGKILL")
 def test_killed_run_resumes_identically(tiny_dataset, tmp_path):
     cmd = [sys.executable, str(ROOT / "run_pipeline.py"), "--images",

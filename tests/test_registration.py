@@ -157,6 +157,7 @@ def test_native_estimates_pass_through(tmp_path):
     assert bodies["people"][0]["shape"] == [0.5] * 6
 
 
+@pytest.mark.slow
 def test_original_layout_with_18_detections_runs_end_to_end(anny_body, tmp_path):
     """16 people, one empty FrankMocap entry and one mis-detection in one image, in the
     original SMPLicit layout (FrankMocap pickle, palette label map, instance map)."""

@@ -15,6 +15,7 @@ pytestmark = pytest.mark.skipif(not (WEIGHTS_DIR / "skirt.pt").exists(),
                                 reason="needs the shipped skirt weights")
 
 
+@pytest.mark.slow
 def test_surface_queries_pull_a_spurious_hem_up_to_the_true_one(anny_body):
     model = SMPLicit(anny_body)
     weights = model.cluster("skirt")

@@ -13,7 +13,10 @@ top of it exactly as in SMPL.
 
 from __future__ import annotations
 
+import ctypes
 import logging
+import os
+import tempfile
 
 import torch
 
@@ -29,6 +32,43 @@ PELVIS_CANONICAL = (0.0, -0.22, 0.0)
 _ANNY_TO_CANONICAL = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 _ANNY_CACHE: dict[str, object] = {}
+_WARP_NOTICES = ("Warp CUDA warning: Could not find or load the NVIDIA CUDA driver",
+                 "available.")
+
+
+def _has_cuda_driver() -> bool:
+    for name in ("libcuda.so.1", "libcuda.so", "nvcuda.dll"):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            pass
+    return False
+
+
+def init_warp_quietly() -> None:
+    """Initialise warp (Anny imports it) without its notices on a machine without a CUDA
+    driver: its banner goes through its logger, its "no CUDA driver" warning straight to file
+    descriptor 2 from native code, so stderr is caught while ``warp.init`` runs and every
+    other line is passed on. With a driver, warp starts as it always does."""
+    import warp
+
+    if _has_cuda_driver():
+        return
+    warp.config.log_level = logging.WARNING
+    with tempfile.TemporaryFile() as caught:
+        saved = os.dup(2)
+        try:
+            os.dup2(caught.fileno(), 2)
+            warp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        caught.seek(0)
+        for line in caught.read().decode("utf-8", "replace").splitlines():
+            if line.strip() and not line.strip().startswith(_WARP_NOTICES):
+                os.write(2, (line + "\n").encode())
+    log.debug("warp initialised without a CUDA driver (CPU only)")
 
 
 def load_anny(**kwargs):
@@ -36,6 +76,7 @@ def load_anny(**kwargs):
     while Anny writes its ~0.8 GB cache, later builds ~1 s."""
     key = repr(sorted(kwargs.items()))
     if key not in _ANNY_CACHE:
+        init_warp_quietly()
         import anny
 
         log.info("building the Anny model (the first build on a machine takes about a minute)")
