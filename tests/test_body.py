@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -213,3 +214,21 @@ def test_restricted_unpickler(tmp_path):
     junk.write_bytes(b"not a pickle")
     with pytest.raises(ValueError, match="junk.pkl"):
         load_pickle(junk)
+
+
+def test_building_anny_prints_no_warp_notice_without_a_cuda_driver():
+    """warp (which Anny imports) announces itself and warns of the missing CUDA driver on
+    stderr; on a machine without a driver the first lines a user reads are the project's."""
+    import subprocess
+    import sys
+
+    from smplicit.body.anny_backend import _has_cuda_driver
+
+    if _has_cuda_driver():
+        pytest.skip("this machine has a CUDA driver: warp's own start-up is left alone")
+    code = ("import sys; from smplicit.body import build_body_model; build_body_model(); "
+            "print('built', file=sys.stderr)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True, cwd=Path(__file__).resolve().parents[1])
+    assert "built" in done.stderr
+    assert "Warp" not in done.stderr and "Warp" not in done.stdout, done.stderr
