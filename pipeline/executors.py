@@ -12,11 +12,13 @@ items are independent, and one process per item keeps each item's manifest singl
 from __future__ import annotations
 
 import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol, TypeVar
 
-__all__ = ["Executor", "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor"]
+__all__ = ["Executor", "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor",
+           "threads_per_worker"]
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -41,12 +43,34 @@ class SerialExecutor:
                 yield index, exc
 
 
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+"""What torch, MKL and OpenBLAS size their thread pools by, read when they start."""
+
+
+def threads_per_worker(workers: int, cores: int | None = None) -> int:
+    """Threads each of ``workers`` processes may use so that workers x threads stays within
+    the cores (at least 1): two OpenMP pools contending for the same cores run several
+    times slower than one."""
+    return max(1, (cores or os.cpu_count() or 1) // max(workers, 1))
+
+
+def _start_worker(threads: int, initializer: Callable[..., Any] | None,
+                  initargs: tuple[Any, ...]) -> None:
+    """Caps the worker's thread pools (unless the user set them) before any library starts
+    them, then runs the caller's initializer."""
+    for name in THREAD_VARIABLES:
+        os.environ.setdefault(name, str(threads))
+    if initializer is not None:
+        initializer(*initargs)
+
+
 class ProcessExecutor:
     """Runs jobs in ``workers`` local processes.
 
     The spawn start method: fork would copy the parent's threads and locks (torch's thread
     pools, tqdm's monitor) into children, which deadlocks at random; spawn starts clean.
-    ``initializer(*initargs)`` runs once in each worker (the runner sets up logging there).
+    ``initializer(*initargs)`` runs once in each worker (the runner sets up logging there),
+    after the worker's thread pools are capped to ``threads_per_worker``.
     """
 
     def __init__(self, workers: int, initializer: Callable[..., Any] | None = None,
@@ -62,8 +86,10 @@ class ProcessExecutor:
         if not jobs:
             return
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=context,
-                                 initializer=self.initializer, initargs=self.initargs) as pool:
+        workers = min(self.workers, len(jobs))
+        start = (threads_per_worker(workers), self.initializer, self.initargs)
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                 initializer=_start_worker, initargs=start) as pool:
             futures = {pool.submit(fn, job): index for index, job in enumerate(jobs)}
             for future in as_completed(futures):
                 try:

@@ -509,3 +509,28 @@ def test_replacing_garment_weights_in_place_reruns_fitting_and_meshing(tmp_path)
         (tmp_path / "upper.pt").write_bytes(b"retrained weights")
         assert stage_key(stage, cfg, hashes) != before, stage.name
         (tmp_path / "upper.pt").write_bytes(b"first weights")
+
+
+def _thread_caps(_job) -> dict:
+    import os
+
+    from pipeline.executors import THREAD_VARIABLES
+
+    return {name: os.environ.get(name) for name in THREAD_VARIABLES}
+
+
+def test_worker_processes_share_the_cores_between_their_threads(monkeypatch):
+    """Two workers on two cores get one thread each; a user's own setting is kept."""
+    from pipeline.executors import ProcessExecutor, threads_per_worker
+
+    assert threads_per_worker(2, cores=2) == 1 and threads_per_worker(3, cores=2) == 1
+    assert threads_per_worker(2, cores=16) == 8 and threads_per_worker(1, cores=4) == 4
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's choice wins
+    expected = str(threads_per_worker(2))
+    results = dict(ProcessExecutor(2).map_unordered(_thread_caps, [0, 1]))
+    assert len(results) == 2
+    for caps in results.values():
+        assert caps == {"OMP_NUM_THREADS": expected, "MKL_NUM_THREADS": "3",
+                        "OPENBLAS_NUM_THREADS": expected}, caps
