@@ -11,7 +11,9 @@ Outputs:
   ``image``, ``image_size`` [W, H] of the actual image, ``camera`` (native) or null,
   ``registration_required``, ``people`` (kept persons), ``dropped`` (persons under
   ``min_score``, with their score), ``unusable_detections`` (FrankMocap entries that were
-  None). A native person is the file's entry; a FrankMocap person has ``id`` (detection index
+  None), ``merged_detections`` (FrankMocap entries repeating an earlier detection, as its
+  body demo writes them: merged into it, each with the one kept) and ``notes`` (what else was
+  tolerated). A native person is the file's entry; a FrankMocap person has ``id`` (detection index
   + 1; not yet matched to instance-map ids), ``detection_index``, ``body_model`` "smpl",
   ``shape`` (10 betas), ``pose`` (24 x 3 axis-angle), ``transl`` null, ``bbox``, ``score`` null,
   ``weak_perspective`` {s, tx, ty, bbox_top_left, bbox_scale_ratio, crop_size},
@@ -24,6 +26,7 @@ Outputs:
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +36,8 @@ import numpy as np
 from pipeline import Stage
 from smplicit.formats.body_estimates import BodyEstimateError, BodyEstimates
 from smplicit.formats.frankmocap import CROP_SIZE, FrankMocapPrediction, parse_frankmocap
+
+log = logging.getLogger(__name__)
 
 __all__ = ["BODIES_FORMAT", "STAGE", "BodyInputConfig", "run"]
 
@@ -110,7 +115,14 @@ def _frankmocap(data: bytes, image_size: tuple[int, int]):
               "people": [_frankmocap_person(d) for d in prediction.detections],
               "dropped": [],
               "unusable_detections": [{"detection_index": u.index, "reason": u.reason}
-                                      for u in prediction.unusable]}
+                                      for u in prediction.unusable],
+              "merged_detections": [{"detection_index": u.index, "reason": u.reason}
+                                    for u in prediction.merged],
+              "notes": list(prediction.notes)}
+    for entry in bodies["merged_detections"]:
+        log.info("detection %d %s", entry["detection_index"], entry["reason"])
+    for note in prediction.notes:
+        log.warning("%s", note)
     return bodies, vertices
 
 
@@ -127,7 +139,7 @@ def run(inputs: dict[str, Any], cfg: BodyInputConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_input", version="2",
+    name="body_input", version="3",  # 3: repeated FrankMocap detections merged
     inputs=("body_estimates", "image"),
     outputs={"body_predictions": "json", "image_vertices": "npz"},
     config_cls=BodyInputConfig, run=run,

@@ -362,8 +362,9 @@ def test_cloth_segmentation_stage_sizes_instances_and_palette():
 
 
 def test_frankmocap_with_and_without_vertices_and_a_none_entry(tmp_path):
-    entries = [frankmocap_entry(0, "both"), None, frankmocap_entry(0, "smpl"),
-               frankmocap_entry(2, "none")]
+    recovered_entry = frankmocap_entry(0, "smpl")  # the same vertices, another pose: not a repeat
+    recovered_entry["pred_body_pose"] = recovered_entry["pred_body_pose"] + np.float32(0.01)
+    entries = [frankmocap_entry(0, "both"), None, recovered_entry, frankmocap_entry(2, "none")]
     path = frankmocap_file(tmp_path / "img_prediction_result.pkl", entries)
     prediction = read_frankmocap(path)
     assert prediction.smpl_type == "smpl" and prediction.image_path == "./images/img.jpg"
@@ -383,6 +384,32 @@ def test_frankmocap_with_and_without_vertices_and_a_none_entry(tmp_path):
     np.testing.assert_allclose(direct, literal_weak_perspective(
         given.vertices_smpl.astype(np.float64), given.camera, given.bbox_top_left, 0.6),
         rtol=0, atol=1e-9)
+
+
+def test_frankmocap_repeated_detections_are_merged_as_the_body_demo_writes_them(tmp_path):
+    """FrankMocap's body demo can list N detections twice, the second time without vertex
+    arrays, beside N boxes: one detection each (with vertices), the boxes paired with them."""
+    a, b = frankmocap_entry(0, "both"), frankmocap_entry(1, "both")
+    repeat = lambda e: {k: v for k, v in e.items() if not k.startswith("pred_vertices")}
+    boxes = [np.array([30, 10, 100, 200]), np.array([200, 15, 90, 210])]
+    path = frankmocap_file(tmp_path / "img_prediction_result.pkl",
+                           [a, b, repeat(a), repeat(b)], bboxes=boxes)
+    prediction = read_frankmocap(path)
+    assert [d.index for d in prediction.detections] == [0, 1]
+    assert all(d.vertices_img_source == "file" for d in prediction.detections)
+    assert [d.bbox.tolist() for d in prediction.detections] == [b.tolist() for b in boxes]
+    assert [(m.index, m.reason.split(" (")[0]) for m in prediction.merged] == [
+        (2, "repeats detection 0"), (3, "repeats detection 1")]
+    assert not prediction.unusable and not prediction.notes
+    # The repeat first, the full entry second: the one with vertices is kept.
+    prediction = read_frankmocap(frankmocap_file(tmp_path / "b.pkl", [repeat(a), a],
+                                                 bboxes=boxes[:1]))
+    assert [d.index for d in prediction.detections] == [1]
+    assert prediction.detections[0].vertices_img is not None
+    # Boxes that pair with nothing are left out, and said so.
+    prediction = read_frankmocap(frankmocap_file(tmp_path / "c.pkl", [a, b], bboxes=boxes * 2))
+    assert [d.bbox for d in prediction.detections] == [None, None]
+    assert "4 boxes for 2 entries" in prediction.notes[0]
 
 
 def test_frankmocap_wrong_shape_malicious_pickle_and_zero_people(tmp_path):

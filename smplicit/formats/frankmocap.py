@@ -29,6 +29,7 @@ is ``smplicit.body.registration``.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 from dataclasses import dataclass
@@ -159,6 +160,11 @@ class FrankMocapPrediction:
     """Usable detections, in file order."""
     unusable: tuple[UnusableDetection, ...]
     """Entries that are None (or empty), kept with the reason."""
+    merged: tuple[UnusableDetection, ...] = ()
+    """Entries that repeat an earlier detection (same crop, camera, pose and shape), merged
+    into it; ``reason`` names the one kept."""
+    notes: tuple[str, ...] = ()
+    """What the reader tolerated (e.g. boxes it could not pair with detections)."""
 
 
 def assumed_camera(image_size: tuple[int, int], focal_factor: float):
@@ -310,13 +316,8 @@ def parse_frankmocap(data: Any, source: str = "<FrankMocap prediction>") -> Fran
         raise FrankMocapError(f"{source}: 'pred_output_list' must be a list, "
                               f"got {type(outputs).__name__}")
     bboxes = data.get("body_bbox_list")
-    if bboxes is None:
-        bboxes = [None] * len(outputs)
-    elif len(bboxes) != len(outputs):
-        raise FrankMocapError(f"{source}: 'body_bbox_list' has {len(bboxes)} boxes but "
-                              f"'pred_output_list' has {len(outputs)} entries")
-    detections, unusable = [], []
-    for index, (entry, bbox) in enumerate(zip(outputs, bboxes, strict=True)):
+    detections, unusable, merged, notes = [], [], [], []
+    for index, entry in enumerate(outputs):
         if entry is None or (isinstance(entry, dict) and not entry):
             unusable.append(UnusableDetection(index, "FrankMocap gave no prediction for this "
                                                      "detection (entry is empty)"))
@@ -324,10 +325,54 @@ def parse_frankmocap(data: Any, source: str = "<FrankMocap prediction>") -> Fran
         if not isinstance(entry, dict):
             raise FrankMocapError(f"{source}: detection {index}: expected a dict or None, got "
                                   f"{type(entry).__name__}")
-        detections.append(_parse_detection(entry, index, bbox, source))
+        detections.append(_parse_detection(entry, index, None, source))
+    detections, merged = _merge_repeats(detections)
+    # FrankMocap's body demo can list each detection twice (the second time without vertex
+    # arrays) while body_bbox_list has one box per detection: pair the boxes with what is left.
+    if bboxes is not None:
+        if len(bboxes) == len(outputs):
+            by_index = dict(enumerate(bboxes))
+            boxes = [by_index[d.index] for d in detections]
+        elif len(bboxes) == len(detections) and not unusable:
+            boxes = list(bboxes)
+        else:
+            boxes = [None] * len(detections)
+            notes.append(f"'body_bbox_list' has {len(bboxes)} boxes for {len(outputs)} entries "
+                         f"({len(detections)} distinct detections): boxes not used")
+        detections = [dataclasses.replace(d, bbox=None if b is None else _array(
+            {"body_bbox_list": b}, "body_bbox_list", ((1, 4), (4,)),
+            f"{source}: detection {d.index}", np.float64)) for d, b in zip(detections, boxes,
+                                                                          strict=True)]
     return FrankMocapPrediction(source=source, demo_type=demo_type, smpl_type=smpl_type,
                                 image_path=str(data.get("image_path", "")),
-                                detections=tuple(detections), unusable=tuple(unusable))
+                                detections=tuple(detections), unusable=tuple(unusable),
+                                merged=tuple(merged), notes=tuple(notes))
+
+
+def _same_detection(a: FrankMocapDetection, b: FrankMocapDetection) -> bool:
+    return (np.array_equal(a.bbox_top_left, b.bbox_top_left)
+            and a.bbox_scale_ratio == b.bbox_scale_ratio
+            and np.array_equal(a.camera, b.camera) and np.array_equal(a.pose, b.pose)
+            and np.array_equal(a.betas, b.betas))
+
+
+def _merge_repeats(detections: list[FrankMocapDetection],
+                   ) -> tuple[list[FrankMocapDetection], list[UnusableDetection]]:
+    """Detections without repeats, and the repeats merged away. Of a detection and its
+    repeats, the first one with vertex arrays is kept (else the first)."""
+    kept: list[FrankMocapDetection] = []
+    merged: list[UnusableDetection] = []
+    for d in detections:
+        twin = next((k for k, e in enumerate(kept) if _same_detection(e, d)), None)
+        if twin is None:
+            kept.append(d)
+            continue
+        first = kept[twin]
+        if first.vertices_img is None and d.vertices_img is not None:
+            kept[twin], d, first = d, first, d
+        merged.append(UnusableDetection(d.index, f"repeats detection {first.index} (same crop, "
+                                                 "camera, pose and shape): merged into it"))
+    return sorted(kept, key=lambda e: e.index), merged
 
 
 def read_frankmocap(path: str | Path) -> FrankMocapPrediction:
