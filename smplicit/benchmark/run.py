@@ -69,21 +69,12 @@ def fit_seconds_per_person(out: Path) -> list[float]:
     return [float(m.group(3)) for m in _FIT_LINE.finditer(logs[-1].read_text(errors="replace"))]
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text(errors="replace").splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "model name":
-                return value.strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def machine_info(threads: int) -> dict:
     """The machine the benchmark ran on (the compute precision is added per run)."""
     import torch
 
-    return {"cpu": _cpu_model(), "cores": os.cpu_count(), "threads": threads or None,
+    from smplicit.precision import machine_fingerprint
+
+    return {"cpu": machine_fingerprint()["cpu"], "cores": os.cpu_count(), "threads": threads or None,
             "torch": torch.__version__, "python": platform.python_version(),
             "numpy": np.__version__}
