@@ -406,6 +406,10 @@ def test_frankmocap_repeated_detections_are_merged_as_the_body_demo_writes_them(
                                                  bboxes=boxes[:1]))
     assert [d.index for d in prediction.detections] == [1]
     assert prediction.detections[0].vertices_img is not None
+    # The same pose and crop with other vertices is another detection, not a repeat.
+    other = dict(a, pred_vertices_img=a["pred_vertices_img"] + np.float32(1))
+    prediction = read_frankmocap(frankmocap_file(tmp_path / "d.pkl", [a, other]))
+    assert [d.index for d in prediction.detections] == [0, 1] and not prediction.merged
     # Boxes that pair with nothing are left out, and said so.
     prediction = read_frankmocap(frankmocap_file(tmp_path / "c.pkl", [a, b], bboxes=boxes * 2))
     assert [d.bbox for d in prediction.detections] == [None, None]

@@ -350,6 +350,11 @@ def parse_frankmocap(data: Any, source: str = "<FrankMocap prediction>") -> Fran
 
 
 def _same_detection(a: FrankMocapDetection, b: FrankMocapDetection) -> bool:
+    """Same crop, camera, pose and shape, and vertex arrays that do not differ (the body
+    demo's repeats carry none)."""
+    for x, y in ((a.vertices_img, b.vertices_img), (a.vertices_smpl, b.vertices_smpl)):
+        if x is not None and y is not None and not np.array_equal(x, y):
+            return False
     return (np.array_equal(a.bbox_top_left, b.bbox_top_left)
             and a.bbox_scale_ratio == b.bbox_scale_ratio
             and np.array_equal(a.camera, b.camera) and np.array_equal(a.pose, b.pose)
