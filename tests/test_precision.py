@@ -41,7 +41,8 @@ def test_the_verdict_is_cached_per_machine_and_per_kernel_cap(fresh_cache, monke
         return 10.0 if dtype == torch.float32 else 2.0  # bfloat16 5x faster: native
 
     monkeypatch.setattr(precision, "_time_chain", fake_chain)
-    monkeypatch.delenv("ATEN_CPU_CAPABILITY", raising=False)
+    for name in precision.CAP_VARIABLES:  # .ci/run's second pass sets them all
+        monkeypatch.delenv(name, raising=False)
     first = precision.probe_precision()
     assert first.chosen == "bfloat16" and len(calls) == 2
     files = list(fresh_cache.glob("precision-*.json"))
