@@ -16,6 +16,7 @@ so a capped run never reuses an uncapped verdict.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -80,9 +81,11 @@ class PrecisionProbe:
         return asdict(self)
 
 
-def _cpu_model_and_flags() -> tuple[str, list[str]]:
-    """(model name, the flags that decide bfloat16 speed) from /proc/cpuinfo where it exists."""
-    model, flags = platform.processor() or platform.machine(), []
+@functools.cache
+def _cpu_model_and_flags() -> tuple[str, tuple[str, ...]]:
+    """(model name, the flags that decide bfloat16 speed) from /proc/cpuinfo where it exists;
+    read once a process (every fitting step resolves its precision)."""
+    model, flags = platform.processor() or platform.machine(), ()
     try:
         text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
     except OSError:
@@ -94,7 +97,7 @@ def _cpu_model_and_flags() -> tuple[str, list[str]]:
             model = value.strip()
         elif key in ("flags", "Features") and not flags:
             wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "bf16", "sve")
-            flags = sorted(f for f in value.split() if f in wanted)
+            flags = tuple(sorted(f for f in value.split() if f in wanted))
     return model, flags
 
 
@@ -108,7 +111,7 @@ def machine_fingerprint() -> dict:
         capability = "unknown"
     return {
         "cpu": cpu,
-        "flags": flags,
+        "flags": list(flags),
         "torch": torch.__version__,
         "capability": capability,
         "caps": {k: os.environ[k] for k in CAP_VARIABLES if k in os.environ},
