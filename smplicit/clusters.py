@@ -46,7 +46,7 @@ class ClusterSpec:
     band's truncation rule can miss surface in large or flat cells; (2,) gave the dense
     128^3 mesh face for face on all 12 prototypes and 30 samples, and (2, 0) did too for
     every cluster but upper, whose 11 x 8 x 4 mm cells lost up to 0.3 % of the surface
-    without the fine ring (session 7); (2, 0) evaluates 37-49 % fewer points. Check:
+    without the fine ring; (2, 0) evaluates 37-49 % fewer points. Check:
     ``python benchmarks/bench_mesh_garments.py --compare-band 6``."""
     fixed_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     """A box that does not follow the body (official checkpoints): (min, max), metres; its

@@ -114,7 +114,7 @@ class FitConfig:
     fresh exact-body set: hair 3D 20 -> 30 mm); nor shoes (no z_cut; 0.96 IoU already)."""
     search_ray_fraction: float = 0.6
     """Share of each garment's rays the search screens its codes on (forward only), and the
-    race runs on. 0.3 -> 0.6 (session 6, ``evaluate_scenes``, with the upper weights from
+    race runs on. 0.3 -> 0.6 (``evaluate_scenes``, with the upper weights from
     before the opening samples): fresh exact-body set IoU
     0.812 -> 0.825, 3D 11.2 -> 8.8 mm (one skirt 64.7 -> 13.9 mm picked a better start);
     demo 0.710 -> 0.719, 18.1 -> 18.1 mm; fresh noisy set 0.765 -> 0.762, 21.3 -> 21.7 mm.
@@ -174,11 +174,11 @@ class FitConfig:
     with more ``iterations`` goes on alone once the others have stopped. Giving it replaces
     the whole mapping (keep hair's entry). Hair weighs its negative pixels double: its
     positive ones are few (100-500 pixels a head) and the fitted hair spread past them, beside
-    the face. 1 -> 2 (session 8): demo hair IoU 0.43 -> 0.56 and 3D 14.6 -> 12.3 mm; fresh
+    the face. 1 -> 2: demo hair IoU 0.43 -> 0.56 and 3D 14.6 -> 12.3 mm; fresh
     noisy set 0.55 -> 0.59 but 40.7 -> 45.1 mm (its unseen length); exact set (seed 0) 0.83
     -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D.
 
-    Offsets (session 9): hair may move up to 5 cm (a head a few pixels off leaves the hair no
+    Offsets: hair may move up to 5 cm (a head a few pixels off leaves the hair no
     code that fits), kept where they take the final data term below 0.62 of the fit without:
     measured ratios 0.45-0.58 where the head was off (noisy set, demo), 0.67-0.82 on exact
     bodies, where keeping them cost one hair 0.83 -> 0.77 IoU and 16 -> 21 mm (the offset

@@ -160,7 +160,7 @@ def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int =
             step but the last, whose length always comes from ``folded``. The last step
             corrects the first's error: on held-out fits the delivered meshes' Chamfer moved
             by <= 0.01 mm mean per cluster (pants 1.936 -> 1.938, upper 1.334 -> 1.329,
-            skirt 1.601 -> 1.602 mm; ``/tmp/s7/projvar.py``, session 7), the meshing 12-15 %
+            skirt 1.601 -> 1.602 mm; an ad-hoc script), the meshing 12-15 %
             faster.
     Returns:
         (V, 3) float32.

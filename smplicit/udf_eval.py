@@ -81,7 +81,7 @@ def zero_subnormals_(tensors) -> None:
 
     Training calls this after each optimiser step, for the reason ``_flush_denormals`` gives:
     upper decoder, 2 threads, 60 steps of 12 x 1536 points from the shipped run's checkpoint,
-    16 -> 10 s (``/tmp/s6/finetune.py``, session 6). A weight this small adds nothing that
+    16 -> 10 s (an ad-hoc fine-tune). A weight this small adds nothing that
     float32 can represent to any activation.
     """
     with torch.no_grad():

@@ -71,7 +71,7 @@ class SilhouetteFitConfig:
     transl_prior: float = 30.0
     """Weight of |transl - estimate|^2 across the image plane (metres^2).
 
-    ``iterations``, ``pose_prior`` and this were tuned together (session 5) on the mean 2D
+    ``iterations``, ``pose_prior`` and this were tuned together on the mean 2D
     vertex error to the true bodies, on three synthetic sets: noisy estimates (fresh set,
     demo) and exact ones, where every pixel moved is drift. From 60 / 5 / 200 to 100 / 2 /
     30: noisy 3.45 -> 2.54 px, demo 4.23 -> 3.77 px, exact 0.44 -> 0.60 px. Weaker priors
