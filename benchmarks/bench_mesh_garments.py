@@ -12,9 +12,10 @@ band's and the projection's (``mesh_layers.band_dtype``, ``projection_grad_dtype
 this machine's probe, printed first).
 --compare-projection adds, per prototype, the projection alone with a float32 and a bfloat16
 backward and how far the bfloat16 one moves vertices.
---compare-band N meshes every prototype and N random codes per cluster with the narrow band
-of each cluster's ``ClusterSpec.band_dilate``, with dilate=2 at every level, and densely
-(every sample of the grid), and counts the faces each band mesh lacks or adds.
+--compare-band N meshes every prototype and N random codes per cluster with the pipeline's
+narrow band (each cluster's ``ClusterSpec.band_dilate``, the last level tracked), with the
+untracked band at dilate=2 on every level, and densely (every sample of the grid), and counts
+the faces each band mesh lacks or adds.
 """
 
 from __future__ import annotations
@@ -96,7 +97,9 @@ def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
     gen = torch.Generator().manual_seed(7)
     codes = [model.prototype(name) for name in model.prototype_names()]
     codes += [model.sample(c, gen) for c in model.available() for _ in range(n)]
-    differ: dict[str, list[bool]] = {"spec": [], "two": []}
+    options = {"spec": {"dilate": None, "track": True},  # the pipeline's band
+               "untracked": {"dilate": (2,), "track": False}}
+    differ: dict[str, list[bool]] = {key: [] for key in options}
     for code in codes:
         with torch.no_grad():
             field = model.folded([code], shape,
@@ -105,20 +108,19 @@ def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
         iso = model.mesh_iso_mm(code.cluster, shape, resolution) / 1000 * UDF_UNITS_PER_METRE
         dense = mesh_udf_dense(field, lo, hi, resolution, iso)
         row = f"{code.cluster:6s} {str(code.name)[:14]:14s} dense {len(dense.faces):7,} faces"
-        spec_dilate = model.spec(code.cluster).band_dilate
-        for dilate in dict.fromkeys([spec_dilate, (2,)]):
+        for key, opts in options.items():
+            dilate = opts["dilate"] or model.spec(code.cluster).band_dilate
             band = mesh_udf(field, lo, hi, resolution, iso, lipschitz=UDF_UNITS_PER_METRE,
-                            truncation=0.95 * UDF_CUTOFF, dilate=dilate)
+                            truncation=0.95 * UDF_CUTOFF, dilate=dilate, track=opts["track"])
             same = band.faces.shape == dense.faces.shape and np.allclose(band.vertices,
                                                                         dense.vertices)
-            for key, of in (("spec", spec_dilate), ("two", (2,))):
-                if dilate == of:
-                    differ[key].append(not same)
-            row += (f" | dilate {dilate}: {band.num_evaluated:9,} points, faces "
+            differ[key].append(not same)
+            row += (f" | {key} (dilate {dilate}): {band.num_evaluated:9,} points, faces "
                     f"{len(band.faces) - len(dense.faces):+d}{'' if same else ' DIFFERENT'}")
         print(row, flush=True)
     print(f"{len(codes)} garments; meshes that differ from the dense one: "
-          f"{sum(differ['spec'])} with the specs' band_dilate, {sum(differ['two'])} with 2")
+          f"{sum(differ['spec'])} with the pipeline's band (specs' band_dilate, last level "
+          f"tracked), {sum(differ['untracked'])} untracked with 2 rings at every level")
 
 
 if __name__ == "__main__":

@@ -40,14 +40,17 @@ class ClusterSpec:
     """Level of the unsigned distance field that is meshed, millimetres (above the learned
     field's floor on the surface, ~2 mm for the shipped weights; raised to half the grid
     cell when the grid is coarser)."""
-    band_dilate: tuple[int, ...] = (2,)
+    band_dilate: tuple[int, ...] = (0,)
     """Rings of cells added around the surface cells at each refinement level of the
     meshing's narrow band (``meshing.mesh_udf(dilate=...)``; the last value repeats). The
-    band's truncation rule can miss surface in large or flat cells; (2,) gave the dense
-    128^3 mesh face for face on all 12 prototypes and 30 samples, and (2, 0) did too for
-    every cluster but upper, whose 11 x 8 x 4 mm cells lost up to 0.3 % of the surface
-    without the fine ring; (2, 0) evaluates 37-49 % fewer points. Check:
-    ``python benchmarks/bench_mesh_garments.py --compare-band 6``."""
+    band's truncation rule can miss surface in large or flat cells; the last level's surface
+    tracking recovers every piece connected to surface the band found, so no rings are
+    needed: (0,) gave the dense 128^3 mesh face for face on every prototype and sample
+    checked. Check: ``python benchmarks/bench_mesh_garments.py --compare-band 6``."""
+    grid_divisor: int = 1
+    """The cluster's meshing grid has ``resolution // grid_divisor`` cells per axis (never
+    under 32): shoes' box is a fifth of the others', and at the common 128 its cells would
+    be 1.2-2.5 mm, 4x the vertices for 0.04 mm of Chamfer (against 256^3)."""
     fixed_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     """A box that does not follow the body (official checkpoints): (min, max), metres; its
     level ``iso_mm`` is then used as it is."""
@@ -61,13 +64,13 @@ SPECS: dict[str, ClusterSpec] = {
     "upper": ClusterSpec("upper", "t", ("torso", "arms"), 500, ("torso", "arms"),
                          (0.06, 0.32, 0.12), (0.06, 0.06, 0.12)),
     "pants": ClusterSpec("pants", "a", ("torso", "legs"), 500, ("legs",),
-                         (0.10, 0.04, 0.12), (0.10, 0.32, 0.12), band_dilate=(2, 0)),
+                         (0.10, 0.04, 0.12), (0.10, 0.32, 0.12)),
     "skirt": ClusterSpec("skirt", "a", ("torso", "legs"), 500, ("legs",),
-                         (0.28, 0.04, 0.30), (0.28, 0.32, 0.30), band_dilate=(2, 0)),
+                         (0.28, 0.04, 0.30), (0.28, 0.32, 0.30)),
     "hair": ClusterSpec("hair", "t", ("head", "torso"), 500, ("head",),
-                        (0.10, 0.45, 0.14), (0.10, 0.06, 0.10), band_dilate=(2, 0)),
+                        (0.10, 0.45, 0.14), (0.10, 0.06, 0.10)),
     "shoes": ClusterSpec("shoes", "t", ("left_foot",), 100, ("left_foot",),
-                         (0.03, 0.03, 0.04), (0.03, 0.06, 0.04), band_dilate=(2, 0)),
+                         (0.03, 0.03, 0.04), (0.03, 0.06, 0.04), grid_divisor=2),
 }  # fmt: skip
 
 

@@ -123,6 +123,7 @@ def mesh_udf(
     min_component_ratio: float = 0.05,
     smooth_iterations: int = 0,
     smooth_lambda: float = 0.5,
+    track: bool = True,
 ) -> MeshResult:
     """Mesh the level set ``udf = iso`` of an unsigned distance field (see the module doc).
 
@@ -149,6 +150,9 @@ def mesh_udf(
     min_component_ratio: connected components with fewer faces than this fraction of the
         largest component's are dropped (0 keeps all).
     smooth_iterations, smooth_lambda: umbrella Laplacian smoothing steps (0 = none).
+    track: refine the last level by surface tracking (``_track_below``) instead of every
+        child of every candidate cell: 2-6x fewer evaluations on garments, and the mesh of
+        the dense grid on every shell component the coarser levels saw.
     Returns a MeshResult; empty (0 vertices) when the field never goes below iso.
     """
     lo, hi = _check_args(box_min, box_max, resolution, coarse)
@@ -172,6 +176,7 @@ def mesh_udf(
         truncation,
         dilate,
         chunk_size,
+        track,
     )
     return _mesh_from_grid(
         values, lo, hi, iso, num_evaluated, min_component_ratio, smooth_iterations, smooth_lambda
@@ -220,7 +225,7 @@ def _evaluate(udf_fn, idx: np.ndarray, lo: np.ndarray, spacing: np.ndarray, chun
 
 
 def _narrow_band_values(
-    udf_fn, lo, hi, resolution, iso, coarse, slope, truncation, dilate, chunk_size
+    udf_fn, lo, hi, resolution, iso, coarse, slope, truncation, dilate, chunk_size, track=True
 ):
     """Dense (R+1)^3 float32 grid: true values near the surface, 'far' elsewhere."""
     size = resolution + 1
@@ -245,9 +250,11 @@ def _narrow_band_values(
     origins = origins.reshape(-1, 3)  # (coarse^3, 3) cell origins, grid indices
     count = evaluate_new(np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3))
 
-    # 2. Halve the cells that may hold the iso level, down to single cells.
+    # 2. Halve the cells that may hold the iso level, down to cells of two (or, without
+    #    tracking, one) grid steps.
+    last = 2 if track else 1
     level = 0
-    while step > 1:
+    while step > last:
         corners = origins[:, None, :] + step * _CORNERS[None]  # (M, 8, 3)
         corner_min = values[corners[..., 0], corners[..., 1], corners[..., 2]].min(axis=1)
         half_diagonal = 0.5 * step * float(np.linalg.norm(spacing))
@@ -263,12 +270,50 @@ def _narrow_band_values(
             cells = ndimage.binary_dilation(cells, np.ones((3, 3, 3), bool), iterations=rings)
             origins = np.argwhere(cells) * step
         if len(origins) == 0:
-            break
+            return values, count
         half = step // 2
         count += evaluate_new((origins[:, None, :] + half * _CHILD_VERTS[None]).reshape(-1, 3))
         origins = (origins[:, None, :] + half * _CORNERS[None]).reshape(-1, 3)  # children
         step = half
+    if step == 1:
+        return values, count
+
+    # 3. The last level by surface tracking: evaluate the centre of every cell that may still
+    #    hold the level, then every single cell that touches a sample below it.
+    corners = origins[:, None, :] + step * _CORNERS[None]
+    corner_min = values[corners[..., 0], corners[..., 1], corners[..., 2]].min(axis=1)
+    may_hold = corner_min <= iso + slope * 0.5 * step * float(np.linalg.norm(spacing))
+    if truncation is not None:
+        may_hold &= corner_min < truncation
+    count += evaluate_new(origins[may_hold] + 1)
+    count += _track_below(values, known, evaluate_new, iso, resolution)
     return values, count
+
+
+def _track_below(values, known, evaluate_new, iso, resolution) -> int:
+    """Evaluate every unit cell that touches a known sample below ``iso``, until no such cell
+    is left unevaluated: afterwards every cell that marching cubes can see crossing the level
+    has all eight corners evaluated, so the mesh equals the dense grid's on every shell
+    component the known samples reach. Returns the number of new evaluations."""
+    count = 0
+    visited = np.zeros((resolution,) * 3, bool)  # cells by origin
+    frontier = np.argwhere(known & (values < iso))  # (n, 3) samples
+    while len(frontier):
+        cells = (frontier[:, None, :] - _CORNERS[None]).reshape(-1, 3)  # 8 cells per sample
+        inside = ((cells >= 0) & (cells < resolution)).all(axis=1)
+        cells = cells[inside]
+        fresh = np.zeros_like(visited)
+        fresh[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+        fresh &= ~visited
+        visited |= fresh
+        cells = np.argwhere(fresh)
+        if len(cells) == 0:
+            break
+        samples = (cells[:, None, :] + _CORNERS[None]).reshape(-1, 3)
+        before = known.copy()
+        count += evaluate_new(samples)
+        frontier = np.argwhere(known & ~before & (values < iso))
+    return count
 
 
 def _mesh_from_grid(

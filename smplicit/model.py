@@ -23,6 +23,7 @@ from smplicit.body import BodyModel, BodyOutput, build_body_model
 from smplicit.clusters import CLUSTERS, ClusterSpec, cluster_box, get_spec
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, GarmentDecoder
 from smplicit.precision import resolve_dtype
+from smplicit.layers import vertex_normals
 from smplicit.udf_eval import FoldedDecoder
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
@@ -142,37 +143,47 @@ def _file_sha256(path: Path) -> str:
 
 def project_to_surface(folded: FoldedDecoder, vertices: np.ndarray, steps: int = 2,
                        max_step: float = 0.006,
-                       grad_dtype: torch.dtype = torch.float32,
-                       first_field: FoldedDecoder | None = None) -> np.ndarray:
+                       grad_dtype: torch.dtype = torch.float32) -> np.ndarray:
     """Move points down an unsigned distance field onto its surface.
 
-    Marching cubes of a UDF at a level t > 0 gives a shell t off the surface on both sides;
-    each step moves a point by the field's value along its negated unit gradient (Newton on a
-    distance), clipped to ``max_step`` metres so that a poorly learned region cannot throw a
-    vertex far.
+    Each step moves a point by the field's value along its negated unit gradient (Newton on
+    a distance), clipped to ``max_step`` metres so that a poorly learned region cannot throw
+    a vertex far.
 
     Args:
         folded: a folded decoder of one garment (B = 1), float32.
         vertices: (V, 3) float32, canonical frame, metres.
         grad_dtype: of the gradient's backward pass (``FoldedDecoder.udf_grad``); the step
             length is the forward field's.
-        first_field: the same garment folded in a cheaper precision (bfloat16) for every
-            step but the last, whose length always comes from ``folded``. The last step
-            corrects the first's error: on held-out fits the delivered meshes' Chamfer moved
-            by <= 0.01 mm mean per cluster (pants 1.936 -> 1.938, upper 1.334 -> 1.329,
-            skirt 1.601 -> 1.602 mm; an ad-hoc script), the meshing 12-15 %
-            faster.
     Returns:
         (V, 3) float32.
     """
     points = torch.from_numpy(np.asarray(vertices, np.float32))[None]
-    for k in range(steps):
-        field = folded if first_field is None or k == steps - 1 else first_field
-        dist, grad = field.udf_grad(points, grad_dtype)
+    for _ in range(steps):
+        dist, grad = folded.udf_grad(points, grad_dtype)
         unit = grad / grad.norm(dim=2, keepdim=True).clamp_min(1e-9)
         step = (dist / UDF_UNITS_PER_METRE).clamp(0.0, max_step)
         points = points - step[..., None] * unit
     return points[0].numpy()
+
+
+def project_shell(folded: FoldedDecoder, vertices: np.ndarray, faces: np.ndarray,
+                  iso_mm: float, grad_dtype: torch.dtype = torch.float32) -> np.ndarray:
+    """Lay a marching-cubes shell at level ``iso_mm`` onto the learned surface.
+
+    The shell lies ``iso_mm`` off the surface along its own normals, which point to
+    increasing distance: the first step goes that far against them without evaluating the
+    field, the second is one ``project_to_surface`` step (clipped at 2 iso). On the shipped
+    prototypes this leaves the vertices as far from the surface, by the field, as two field
+    steps (mean within 0.03 mm), at half the cost.
+
+    vertices (V, 3) float32 and faces (F, 3) int64 of the shell, canonical frame, metres.
+    Returns (V, 3) float32.
+    """
+    normals = vertex_normals(vertices, faces).astype(np.float32)  # (V, 3) outward
+    start = np.asarray(vertices, np.float32) - iso_mm / 1000 * normals
+    return project_to_surface(folded, start, steps=1, max_step=2 * iso_mm / 1000,
+                              grad_dtype=grad_dtype)
 
 
 def _sheet_gap(lo: torch.Tensor, hi: torch.Tensor, iso_mm: float, resolution: int) -> float:
@@ -342,30 +353,31 @@ class SMPLicit:
                        min_component_ratio: float = 0.05,
                        drop_sheets: bool = True, band_dtype: str = "auto",
                        projection_grad_dtype: str = "auto") -> GarmentMesh:
-        """Mesh a garment in its canonical pose on the body of ``shape`` (1, S).
+        """Mesh a garment in its canonical pose on the body of ``shape`` (1, S), on the
+        cluster's grid at ``resolution`` (``grid_resolution``).
 
-        project: move the vertices of the marching-cubes shell (the level ``iso_mm``) down the
-        field's gradient onto the learned surface (``project_to_surface``); None = the
-        model's ``project_meshes``.
+        project: move the vertices of the marching-cubes shell (the level ``iso_mm``) onto
+        the learned surface (``project_shell``); None = the model's ``project_meshes``.
         min_component_ratio: components with fewer faces than this share of the largest one's
         are dropped (0 keeps every floater).
         drop_sheets: drop the second sheet of a closed shell (``meshing.drop_nested_sheets``
         within ``sheet_gap``; the projection would lay it onto the first).
-        band_dtype: precision of the narrow-band evaluation and of the projection's first step
-            (``auto``, ``float32``, ``bfloat16``; ``smplicit.precision``); the last step's
-            length is always the float32 field's, which corrects the first step's error.
+        band_dtype: precision of the narrow-band evaluation (``auto``, ``float32``,
+            ``bfloat16``; ``smplicit.precision``); the projection's step length is always the
+            float32 field's.
         projection_grad_dtype: precision of the projection's backward pass (same choices).
         """
         from smplicit.meshing import drop_nested_sheets, mesh_udf
 
         band_dt, grad_dt = resolve_dtype(band_dtype), resolve_dtype(projection_grad_dtype)
+        iso_mm = iso_mm if iso_mm is not None else self.mesh_iso_mm(code.cluster, shape,
+                                                                    resolution)
+        resolution = self.grid_resolution(code.cluster, resolution)
         with torch.no_grad():
             folded = self.folded([code], shape)
             band = (folded if band_dt == torch.float32
                     else self.folded([code], shape, compute_dtype=band_dt))
             lo, hi = self.box(code.cluster, shape)
-        iso_mm = iso_mm if iso_mm is not None else self.mesh_iso_mm(code.cluster, shape,
-                                                                    resolution)
         iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
         mesh = mesh_udf(band.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
                         iso=iso, lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF,
@@ -376,16 +388,21 @@ class SMPLicit:
             vertices, faces = drop_nested_sheets(vertices, faces,
                                                  _sheet_gap(lo, hi, iso_mm, resolution))
         if (self.project_meshes if project is None else project) and len(vertices):
-            vertices = project_to_surface(folded, vertices, max_step=2 * iso_mm / 1000,
-                                          grad_dtype=grad_dt,
-                                          first_field=None if band is folded else band)
+            vertices = project_shell(folded, vertices, faces, iso_mm, grad_dtype=grad_dt)
         return GarmentMesh(code.cluster, code.name, vertices, faces)
 
     def sheet_gap(self, cluster: str, shape: torch.Tensor, resolution: int) -> float:
         """Metres within which a component is a sheet of the largest (``drop_nested_sheets``)
         in ``mesh_canonical`` at its default level."""
         lo, hi = self.box(cluster, shape)
-        return _sheet_gap(lo, hi, self.mesh_iso_mm(cluster, shape, resolution), resolution)
+        return _sheet_gap(lo, hi, self.mesh_iso_mm(cluster, shape, resolution),
+                          self.grid_resolution(cluster, resolution))
+
+    def grid_resolution(self, cluster: str, resolution: int) -> int:
+        """Cells per axis of a cluster's meshing grid when garments are meshed at
+        ``resolution``: ``resolution // ClusterSpec.grid_divisor``, never under 32."""
+        own = resolution // self.spec(cluster).grid_divisor
+        return own if own >= 32 else resolution
 
     def box(self, cluster: str, shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Sampling/meshing box (3,), (3,) of a cluster on the body of ``shape`` (1, S)."""
@@ -409,7 +426,7 @@ class SMPLicit:
         if spec.fixed_box is not None:  # official checkpoints: their own level, as released
             return spec.iso_mm
         lo, hi = self.box(cluster, shape)
-        spacing_mm = float((hi - lo).median()) / resolution * 1000
+        spacing_mm = float((hi - lo).median()) / self.grid_resolution(cluster, resolution) * 1000
         iso_mm = max(spec.iso_mm, 0.55 * spacing_mm)
         return min(iso_mm, 0.7 * UDF_CUTOFF / UDF_UNITS_PER_METRE * 1000)
 

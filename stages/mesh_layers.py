@@ -113,7 +113,8 @@ class MeshLayersConfig:
     garments: GarmentModelConfig = field(default_factory=GarmentModelConfig)
     """Garment weights: ours (``open``, default: the shipped ones) or the official ones."""
     resolution: int = 128
-    """Cells per axis of each garment's meshing grid (32 * 2^k)."""
+    """Cells per axis of each garment's meshing grid (32 * 2^k; shoes, in their small box,
+    half of it: ``ClusterSpec.grid_divisor``)."""
     clearance_mm: float = 3.0
     """Gap kept between the body and every garment, and between stacked garments, mm."""
     smooth_iterations: int = 0
@@ -501,8 +502,8 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
 STAGE = Stage(
     # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
     # 5: tops over bottoms; 6: outlines onto the pixels; 7: then the body inside again;
-    # 8: precision per machine (recorded in parameters)
-    name="mesh_layers", version="8",
+    # 8: precision per machine (recorded in parameters); 9: tracked band, shell projection
+    name="mesh_layers", version="9",
     inputs=("bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     debug_outputs={"outline_steps": "png"},

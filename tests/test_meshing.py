@@ -285,7 +285,7 @@ def test_dilation_per_level():
 
     def band(dilate):
         return mesh_udf(clamped, *UPPER_BOX, resolution=128, iso=iso, coarse=32,
-                        truncation=cutoff, dilate=dilate)
+                        truncation=cutoff, dilate=dilate, track=False)
 
     two, twice, first, none = band(2), band((2, 2)), band((2, 0)), band(0)
     assert twice.num_evaluated == two.num_evaluated
@@ -294,3 +294,21 @@ def test_dilation_per_level():
     for bad in ((), (1, -1)):
         with pytest.raises(ValueError, match="dilate must be"):
             band(bad)
+
+
+def test_surface_tracking_needs_no_rings_and_fewer_points():
+    """The last level tracked from what the band found gives the dense mesh of a truncated
+    field without the rings the untracked band needs, from fewer evaluations."""
+    cutoff, iso = 0.01, 0.008
+
+    def clamped(p):
+        return torch.clamp(tshirt_udf(p), max=cutoff)
+
+    dense = mesh_udf_dense(clamped, *UPPER_BOX, resolution=128, iso=iso)
+    kwargs = dict(resolution=128, iso=iso, coarse=32, truncation=cutoff)
+    tracked = mesh_udf(clamped, *UPPER_BOX, dilate=0, **kwargs)
+    ringed = mesh_udf(clamped, *UPPER_BOX, dilate=2, track=False, **kwargs)
+    for band in (tracked, ringed):
+        assert band.faces.shape == dense.faces.shape
+        assert chamfer(band.vertices, dense.vertices) < 1e-6
+    assert tracked.num_evaluated < 0.6 * ringed.num_evaluated

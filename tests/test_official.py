@@ -242,13 +242,22 @@ def test_projection_lands_on_the_zero_level(official_files, smpl):
     assert np.allclose(moved[:, [0, 2]], points[:, [0, 2]], atol=1e-6)  # along the gradient
     assert moved[2, 1] == pytest.approx(points[2, 1])  # inside the slab: field < 0, no step
     assert moved[3, 1] - y0 == pytest.approx(0.2 - 2 * 0.02, abs=1e-5)  # two clipped steps
-    # A bfloat16 first step lands off by its rounding; the float32 last step corrects what
-    # it left outside (a point it threw into the slab, where the field is < 0, stays).
-    cheap = model.folded([code], shape, compute_dtype=torch.bfloat16)
-    rough = project_to_surface(cheap, points[:2], steps=1, max_step=0.02)
-    outside = np.abs(rough[:, 1] - y0) > 0.020
-    moved = project_to_surface(folded, points[:2], max_step=0.02, first_field=cheap)
-    assert outside.any() and np.abs(rough[:, 1] - y0 - [0.020, -0.020]).max() > 1e-5
-    assert moved[outside, 1] - y0 == pytest.approx(np.array([0.020, -0.020])[outside],
-                                                   abs=1e-5)
-    assert np.array_equal(moved[~outside], rough[~outside])
+    # project_shell: a sheet 16 mm outside each face of the slab, its normals pointing away
+    # (as marching cubes winds a shell), at iso 5 mm: the first step goes 5 mm against the
+    # normals, the field step is clipped at 10 mm, so it stops 1 mm short of the face (6 mm
+    # without the first step, 11 mm with it the wrong way).
+    from smplicit.model import project_shell
+
+    xs = np.linspace(-0.05, 0.05, 4, dtype=np.float32)
+    grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2)  # (16, 2) x, z
+    quads = [(i * 4 + j, i * 4 + j + 1, (i + 1) * 4 + j + 1, (i + 1) * 4 + j)
+             for i in range(3) for j in range(3)]
+    faces = np.array([f for a, b, c, d in quads for f in ((a, b, c), (a, c, d))], np.int64)
+    for side in (1, -1):
+        sheet = np.insert(grid, 1, y0 + side * 0.036, axis=1).astype(np.float32)
+        wound = faces if np.cross(sheet[faces[0, 1]] - sheet[faces[0, 0]],
+                                  sheet[faces[0, 2]] - sheet[faces[0, 0]])[1] * side > 0 \
+            else faces[:, ::-1].copy()  # normals away from the slab, as marching cubes winds
+        moved = project_shell(folded, sheet, wound, iso_mm=5.0)
+        assert moved[:, 1] - y0 == pytest.approx(np.full(16, side * 0.021), abs=1e-5)
+        assert np.allclose(moved[:, [0, 2]], sheet[:, [0, 2]], atol=1e-6)
