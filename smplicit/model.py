@@ -21,9 +21,9 @@ import torch
 
 from smplicit.body import BodyModel, BodyOutput, build_body_model
 from smplicit.clusters import CLUSTERS, ClusterSpec, cluster_box, get_spec
+from smplicit.layers import vertex_normals
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, GarmentDecoder
 from smplicit.precision import resolve_dtype
-from smplicit.layers import vertex_normals
 from smplicit.udf_eval import FoldedDecoder
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"

@@ -305,7 +305,7 @@ def test_surface_tracking_needs_no_rings_and_fewer_points():
         return torch.clamp(tshirt_udf(p), max=cutoff)
 
     dense = mesh_udf_dense(clamped, *UPPER_BOX, resolution=128, iso=iso)
-    kwargs = dict(resolution=128, iso=iso, coarse=32, truncation=cutoff)
+    kwargs = {"resolution": 128, "iso": iso, "coarse": 32, "truncation": cutoff}
     tracked = mesh_udf(clamped, *UPPER_BOX, dilate=0, **kwargs)
     ringed = mesh_udf(clamped, *UPPER_BOX, dilate=2, track=False, **kwargs)
     for band in (tracked, ringed):
