@@ -75,7 +75,9 @@ fit_garments:
     weights_dir: ""           # open: folder of <cluster>.pt ("" = shipped); official: folder of upperclothes.pth, ...
     clusters_dir: ""          # official: folder of the cluster .npy files ("" = weights_dir/../clusters)
   fit:                        # the paper's Eq. 2, all garments of a person in one batch
-    iterations: 50            # Adam iterations (the original used 200; ours plateaus by ~30)
+    iterations: 50            # Adam iterations at most (the original used 200)
+    stop_patience: 8          # stop a garment whose data term improved < stop_tolerance in this many iterations (0 = off)
+    stop_tolerance: 0.01
     lr: 0.05                  # initial learning rate of z (the original: 0.01)
     final_lr: 0.0003          # learning rate at the last iteration (exponential decay; original 3e-4)
     lambda_z: 0.001           # weight of |z|^2
@@ -100,7 +102,8 @@ fit_garments:
     screen_ray_fraction: 0.15 # all searched codes are first screened on this share of the rays ...
     screen_keep: 16           # ... and only this many best ranked on search_ray_fraction (screen_ray_fraction 0: no screening)
     nearest_window: 3         # between full passes, each ray's nearest point is looked for this many samples either side of the last one (0: always a full pass)
-    nearest_refresh: 10       # a full nearest-point pass every this many iterations (and during the race)
+    nearest_refresh: 10       # a full nearest-point pass every this many iterations after the race
+    race_refresh: 3           # ... and every this many in the race
     race_starts: 4            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted without and with it; see offset_keep_ratio)

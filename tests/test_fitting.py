@@ -276,7 +276,7 @@ def test_per_class_values_fit_each_class_with_its_own(anny_body):
         model, anny_body, model.prototype("t-shirt"))
     coat = GarmentTarget("coat", "upper", target.positive, target.negative)
     base = FitConfig(iterations=12, race_iterations=4, positive_rays=120, negative_rays=80,
-                     search_codes=8, per_class={})  # no default upper offset either
+                     search_codes=8, per_class={}, stop_patience=0)  # no upper offset either
 
     def fit(cfg, targets):
         return {f.garment_class: f for f in
@@ -423,3 +423,34 @@ def test_a_raced_garment_twins_with_the_offset_after_its_race(anny_body):
     assert always.offset is not None and always.init == plain.init
     assert never.paired_loss == always.loss and always.paired_loss == plain.loss
     assert 0 < np.abs(always.offset).max() <= 0.03
+
+
+def test_settled_needs_a_plateau_after_enough_values():
+    from smplicit.fitting import _settled
+
+    falling = [1.0 * 0.95**i for i in range(20)]  # 5 % an iteration: never settled
+    assert not any(_settled(falling[:n], 8, 0.01) for n in range(len(falling) + 1))
+    flat = [1.0] * 12 + [0.995] * 8
+    assert not _settled(flat[:12], 8, 0.01)  # too few values before the last 8
+    assert _settled(flat, 8, 0.01)  # 0.5 % in 8 iterations
+    assert not _settled(flat[:12] + [0.98] * 8, 8, 0.01)  # 2 %
+
+
+def test_a_garment_stops_once_its_loss_settles(anny_body):
+    """With ``stop_patience`` a fit ends when its data term stops improving, close to where
+    the full schedule ends; 0 runs every iteration."""
+    model = SMPLicit(anny_body)
+    shape, _, camera, _, visible, depth, posed, target = _upper_case(
+        model, anny_body, model.prototype("t-shirt"))
+    base = FitConfig(iterations=40, race_iterations=4, positive_rays=120, negative_rays=80,
+                     search_codes=8, per_class={})
+
+    def fit(cfg):
+        return fit_person(model, shape, posed, [target], camera, depth, visible, cfg)[0][0]
+
+    full, early = fit(replace(base, stop_patience=0)), fit(replace(base, stop_patience=4))
+    assert full.iterations == 40
+    assert 4 + 4 + 5 <= early.iterations < 40
+    assert early.loss < 1.1 * full.loss
+    with pytest.raises(ValueError, match="race_refresh"):
+        FitConfig(race_refresh=0)
