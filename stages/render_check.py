@@ -7,11 +7,12 @@ index pass, open3d). For person P and garment class c:
 - *fit mask*: pixels whose nearest surface is P's layer of class c;
 - *input mask*: the ``garment_masks`` mask of c restricted to P's pixels. The regions of c
   that mask dropped as too small (``garment_masks.dropped``) are left out of both masks:
-  they say neither that c is there nor that it is not. P's pixels are P's
-  instance in the instance map when there is one; without it, the pixels where P's
-  re-rendered body and garments are the nearest surface. (So without an instance map a
-  garment is only checked where the fit puts that person: input pixels of c that no fitted
-  person covers are counted in ``unassigned_input_pixels`` but enter no IoU.)
+  they say neither that c is there nor that it is not. P's pixels are the ones the
+  ``person_masks`` stage gave P (``owned``), the pixels P's garments were fitted to: the
+  instance matched to P's body, whatever its id, or the derived mask where none matched.
+  A person with layers but no ``person_masks`` entry is scored where its re-rendered
+  surfaces are nearest. Input pixels of c that nobody owns are counted in
+  ``unassigned_input_pixels`` but enter no IoU.
 
 IoU is computed for every (person, class) whose fit mask or input mask is non-empty. A class
 in the input but not in the fit (no layer, or a layer hidden by other surfaces), or in the fit
@@ -131,22 +132,36 @@ def _mean(values: list[float]) -> float | None:
     return round(float(np.mean(values)), 6) if values else None
 
 
-def check_fit(labels: FitLabels, masks: GarmentMasks, instance_map: np.ndarray | None,
-              people: list[int], layered: Layered, iou_threshold: float) -> dict[str, Any]:
+def check_fit(labels: FitLabels, masks: GarmentMasks, regions: dict[int, np.ndarray],
+              people: list[int], layered: Layered, iou_threshold: float,
+              matched: dict[int, int] | None = None,
+              instance_ids: list[int] | None = None) -> dict[str, Any]:
     """Per (person, garment class) IoU of the re-rendered fit against the input masks (see
     the module docstring); the ``render_check`` json without ``side_view``.
 
     labels: the index pass of the fit. masks: the input's garment masks, same (H, W).
-    instance_map: (H, W) person ids (0 background), or None. people: the ids to score.
+    regions: person id -> (H, W) bool, the pixels that person's input masks are read in
+    (``person_masks`` ``owned``); a person without one is read where ``labels`` puts it.
+    people: the ids to score. matched: person id -> the instance id its region is (0:
+    derived). instance_ids: the ids of the instance map, if there is one.
     """
     shape = labels.person.shape
     if masks.masks.shape[1:] != shape:
         raise ValueError(f"garment_masks are {masks.masks.shape[2]}x{masks.masks.shape[1]} "
                          f"pixels but the camera renders {shape[1]}x{shape[0]}")
-    regions = labels.person if instance_map is None else instance_map.astype(np.int64)
+    matched = matched or {}
     results, flags, all_ious = [], [], []
+    scored = np.zeros(shape, bool)
     for person in people:
-        region = regions == person
+        region = regions.get(person)
+        source = "person_masks" if region is not None else "rendered_fit"
+        if region is None:
+            region = labels.person == person
+        elif region.shape != shape:
+            raise ValueError(f"person_masks of person {person} are {region.shape[1]}x"
+                             f"{region.shape[0]} pixels but the camera renders "
+                             f"{shape[1]}x{shape[0]}")
+        scored |= region
         layers = layered.get(person, {})
         mine = labels.person == person
         garments: dict[str, Any] = {}
@@ -171,20 +186,19 @@ def check_fit(labels: FitLabels, masks: GarmentMasks, instance_map: np.ndarray |
             "id": person, "layers": [la for la in LAYERS if la in layers],
             "empty_layers": [la for la in LAYERS if la in layers and not len(layers[la][1])],
             "hidden_layers": hidden, "fit_pixels": int(mine.sum()),
-            "region_pixels": int(region.sum()), "garments": garments,
+            "region_pixels": int(region.sum()), "region_source": source,
+            "matched_instance": matched.get(person), "garments": garments,
             "mean_iou": _mean([g["iou"] for g in garments.values()])})
-    scored = np.isin(regions, people)
     unassigned = {g: int((masks.mask(g) & ~scored).sum()) for g in GARMENT_CLASSES}
-    instance_ids = [] if instance_map is None else [int(i) for i in np.unique(instance_map)
-                                                    if i > 0]
+    taken = {matched.get(p) for p in people}
     return {
         "format": RENDER_CHECK_FORMAT, "image_size": [shape[1], shape[0]],
         "iou_threshold": iou_threshold, "index_backend": labels.backend,
-        "person_source": "rendered_fit" if instance_map is None else "instance_map",
+        "person_source": "person_masks",
         "people": results, "mean_iou": _mean(all_ious), "num_garments": len(all_ious),
         "num_flagged": len(flags), "flags": flags,
         "unassigned_input_pixels": {g: n for g, n in unassigned.items() if n},
-        "unmatched_instance_ids": [i for i in instance_ids if i not in people],
+        "unmatched_instance_ids": [i for i in instance_ids or [] if i not in taken],
     }
 
 
@@ -262,22 +276,25 @@ def _camera(bodies: dict[str, Any], image: np.ndarray) -> Camera:
 
 def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     """inputs: ``image`` (H, W, 3) uint8, ``bodies`` (json), ``garment_masks`` and
-    ``instances`` (npz of ``cloth_segmentation``), ``layered_meshes`` (npz, see
-    ``stages.mesh_export``)."""
+    ``instances`` (npz of ``cloth_segmentation``), ``person_masks`` (npz of
+    ``stages.person_masks``), ``layered_meshes`` (npz, see ``stages.mesh_export``)."""
     _check_config(cfg)
     image = np.asarray(inputs["image"])
     camera = _camera(inputs["bodies"], image)
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     instances = inputs["instances"]
-    instance_map = instances["instance_map"] if bool(instances["present"]) else None
-    if instance_map is not None and instance_map.shape != image.shape[:2]:
-        raise ValueError(f"instance map {instance_map.shape} does not match the image "
-                         f"{image.shape[:2]}")
+    instance_ids = ([int(i) for i in np.asarray(instances["ids"]) if i > 0]
+                    if bool(instances["present"]) else [])
+    pm = inputs["person_masks"]
+    ids = [int(i) for i in np.asarray(pm["ids"])]
+    regions = {pid: np.asarray(pm["owned"][k], bool) for k, pid in enumerate(ids)}
+    matched = {pid: int(pm["matched_instance"][k]) for k, pid in enumerate(ids)}
     layered = layered_from_npz(inputs["layered_meshes"])
     people = sorted({int(p["id"]) for p in inputs["bodies"].get("people", [])} | set(layered))
     meshes, owners = scene_meshes(layered)
     labels = label_fit(meshes, owners, camera)
-    report = check_fit(labels, masks, instance_map, people, layered, cfg.iou_threshold)
+    report = check_fit(labels, masks, regions, people, layered, cfg.iou_threshold, matched,
+                       instance_ids)
     side, side_info = _side_view(meshes, camera, cfg)
     report["side_view"] = side_info
     return {"render_check": report, "overlay": overlay_image(image, labels, cfg.overlay_alpha),
@@ -285,8 +302,9 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="render_check", version="2",  # 2: small dropped regions left out of the IoU
-    inputs=("image", "bodies", "garment_masks", "instances", "layered_meshes"),
+    # 2: small dropped regions left out of the IoU; 3: people's pixels from person_masks
+    name="render_check", version="3",
+    inputs=("image", "bodies", "garment_masks", "instances", "person_masks", "layered_meshes"),
     outputs={"render_check": "json", "overlay": "png", "side_view": "png"},
     config_cls=RenderCheckConfig, run=run,
     description="re-render the fitted layers; IoU per person and garment vs the input masks",

@@ -81,13 +81,21 @@ def png_bytes(array: np.ndarray) -> bytes:
 
 def make_inputs(fit: dict[int, dict[str, RenderMesh]] | None = None, with_instances=True,
                 truth: dict[int, dict[str, RenderMesh]] | None = None,
-                min_region_area: int = 0) -> dict:
+                min_region_area: int = 0, instance_of: dict[int, int] | None = None) -> dict:
     """render_check inputs (decoded, as the runner would pass them): the input segmentation
-    is cast from ``truth`` (default: the scene), the fit is ``fit`` (default: the scene)."""
+    is cast from ``truth`` (default: the scene), the fit is ``fit`` (default: the scene).
+    ``instance_of``: person id -> the id its instance has in the instance map (default: the
+    same). ``person_masks`` gives each person its instance, as the stage matches them, or
+    without an instance map its own labelled pixels (a derived mask)."""
     camera = scene_camera()
     truth = scene_layers() if truth is None else truth
     fit = scene_layers() if fit is None else fit
-    labels, instances = label_maps(truth, camera)
+    instance_of = instance_of or {pid: pid for pid in truth}
+    labels, people = label_maps(truth, camera)
+    lut = np.zeros(256, np.uint8)
+    for pid, iid in instance_of.items():
+        lut[pid] = iid
+    instances = lut[people]
     image = np.full((H, W, 3), 90, np.uint8)
     seg = cloth_segmentation.run(
         {"cloth_segmentation": png_bytes(labels), "image": image,
@@ -96,9 +104,17 @@ def make_inputs(fit: dict[int, dict[str, RenderMesh]] | None = None, with_instan
     layered = layered_to_npz({pid: {layer: (m.vertices, m.faces.astype(np.int32))
                                     for layer, m in layers.items()}
                               for pid, layers in fit.items()})
-    bodies = {"camera": camera.to_dict(), "people": [{"id": pid} for pid in sorted(truth)]}
+    ids = sorted(truth)
+    person_masks = {
+        "ids": np.array(ids, np.int32),
+        "owned": np.stack([(instances == instance_of[p]) if with_instances
+                           else (people == p) & (labels > 0) for p in ids]),
+        "matched_instance": np.array([instance_of[p] if with_instances else 0 for p in ids],
+                                     np.int32)}
+    bodies = {"camera": camera.to_dict(), "people": [{"id": pid} for pid in ids]}
     return {"image": image, "bodies": bodies, "garment_masks": seg["garment_masks"],
-            "instances": seg["instances"], "layered_meshes": layered}
+            "instances": seg["instances"], "person_masks": person_masks,
+            "layered_meshes": layered}
 
 
 def garments(report: dict) -> dict[tuple[int, str], dict]:
@@ -124,7 +140,9 @@ def test_exact_fit_scores_one_everywhere(exact_run):
     assert report["num_flagged"] == 0 and report["flags"] == []
     assert report["mean_iou"] >= 0.99
     assert all(p["mean_iou"] >= 0.99 for p in report["people"])
-    assert report["person_source"] == "instance_map"
+    assert report["person_source"] == "person_masks"
+    assert [(p["region_source"], p["matched_instance"]) for p in report["people"]] == [
+        ("person_masks", 1), ("person_masks", 2)]
     assert report["index_backend"] == "open3d"
     json.dumps(report)  # plain JSON values only
 
@@ -187,13 +205,46 @@ def test_regions_dropped_as_too_small_enter_no_iou(exact_run):
         assert scores[key]["iou"] >= 0.99, (key, scores[key])
 
 
-def test_without_instance_map_people_are_the_rendered_fit():
+def test_without_instance_map_people_are_their_derived_masks():
     report = render_check.run(make_inputs(with_instances=False),
                               RenderCheckConfig())["render_check"]
-    assert report["person_source"] == "rendered_fit"
+    assert [p["matched_instance"] for p in report["people"]] == [0, 0]
+    assert report["unmatched_instance_ids"] == []
     scores = garments(report)
     assert set(scores) == EXPECTED
     assert all(e["iou"] >= 0.99 for e in scores.values())
+
+
+def test_people_are_scored_on_the_instance_matched_to_them_whatever_its_id():
+    """Person ids are the body estimates' order; instance ids are the parser's. A person is
+    read on the instance person_masks matched to it, never on the instance of its id."""
+    swapped = render_check.run(make_inputs(instance_of={1: 2, 2: 1}),
+                               RenderCheckConfig())["render_check"]
+    assert [p["matched_instance"] for p in swapped["people"]] == [2, 1]
+    scores = garments(swapped)
+    assert set(scores) == EXPECTED
+    assert all(e["iou"] >= 0.99 for e in scores.values())
+    # One person whose detection the parser gave instance 7, the other none at all: the
+    # second is scored on an empty region (its garments are not in the input).
+    inputs = make_inputs(instance_of={1: 7, 2: 0})
+    inputs["person_masks"]["owned"][1] = False
+    inputs["person_masks"]["matched_instance"][1] = 0
+    report = render_check.run(inputs, RenderCheckConfig())["render_check"]
+    first, second = report["people"]
+    assert first["matched_instance"] == 7 and first["mean_iou"] >= 0.99
+    assert second["region_pixels"] == 0
+    assert {e["reason"] for e in second["garments"].values()} == {"not in input"}
+
+
+def test_a_person_with_layers_but_no_person_mask_is_read_where_it_renders():
+    inputs = make_inputs()
+    pm = inputs["person_masks"]
+    inputs["person_masks"] = {"ids": pm["ids"][:1], "owned": pm["owned"][:1],
+                              "matched_instance": pm["matched_instance"][:1]}
+    report = render_check.run(inputs, RenderCheckConfig())["render_check"]
+    assert [p["region_source"] for p in report["people"]] == ["person_masks", "rendered_fit"]
+    assert report["unmatched_instance_ids"] == [2]
+    assert all(e["iou"] >= 0.99 for e in garments(report).values())
 
 
 def test_person_without_layers_and_image_without_people():
@@ -258,7 +309,7 @@ def test_bad_inputs_say_what_is_wrong():
 
 # -- the stage in the runner ------------------------------------------------------------------
 ITEM_INPUTS = {"image": "image_rgb", "bodies": "json", "garment_masks": "npz",
-               "instances": "npz", "layered_meshes": "npz"}
+               "instances": "npz", "person_masks": "npz", "layered_meshes": "npz"}
 
 
 def write_item_inputs(folder: Path, inputs: dict) -> Item:
