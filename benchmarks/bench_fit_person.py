@@ -9,7 +9,8 @@ pipeline run (its refined bodies, garment masks and person masks), once per conf
 ``auto`` (the defaults: the precision this machine's probe chose), ``float32`` and
 ``bfloat16`` (the defaults with that precision forced for the search and the nearest-point
 pass), and ``baseline``: float32 with the brute-force search (every code ranked on the
-search's rays, no first screening) and a full nearest-point pass every step. Per person it
+search's rays, no first screening), a full nearest-point pass every step and every
+iteration run (no early stop). Per person it
 prints the seconds of each, and at the end the median and slowest person of each. Runs
 alternate per image, so a drift in the machine's speed hits every config alike. Where
 bfloat16 is emulated (10-50x slower), time it on one image: ``--only demo_0100 --configs
@@ -82,7 +83,8 @@ def _fit_config(fit, name: str):
         return fit
     if name == "baseline":
         return dataclasses.replace(fit, search_dtype="float32", nearest_dtype="float32",
-                                   screen_ray_fraction=0.0, nearest_window=0)
+                                   screen_ray_fraction=0.0, nearest_window=0, race_refresh=1,
+                                   stop_patience=0)
     return dataclasses.replace(fit, search_dtype=name, nearest_dtype=name)
 
 
