@@ -2,6 +2,7 @@
 
     python benchmarks/bench_mesh_garments.py [--threads 2] [--resolution 128] [--repeats 3]
         [--precision auto|float32|bfloat16] [--compare-projection] [--compare-band N]
+        [--compare-shell] [--compare-grid CLUSTER]
 
 bench_meshing.py times the narrow-band marching cubes on an analytic surface; this times the
 whole delivered mesh of a learned garment on the average Anny body: the folded decoder,
@@ -16,12 +17,16 @@ backward and how far the bfloat16 one moves vertices.
 narrow band (each cluster's ``ClusterSpec.band_dilate``, the last level tracked), with the
 untracked band at dilate=2 on every level, and densely (every sample of the grid), and counts
 the faces each band mesh lacks or adds.
+--compare-shell: the shell's projection (``project_shell``) against two field steps.
+--compare-grid CLUSTER: that cluster's meshes on its own grid and on the common one, each
+against twice the common one (shoes: 64^3 and 128^3 against 256^3).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
 from smplicit.model import SMPLicit, project_to_surface
+from smplicit.network import UDF_UNITS_PER_METRE
 from smplicit.precision import probe_precision, resolve_dtype
 
 
@@ -43,6 +49,8 @@ def main() -> None:
     parser.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto")
     parser.add_argument("--compare-projection", action="store_true")
     parser.add_argument("--compare-band", type=int, default=None, metavar="N")
+    parser.add_argument("--compare-shell", action="store_true")
+    parser.add_argument("--compare-grid", default=None, metavar="CLUSTER")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     model = SMPLicit()
@@ -52,6 +60,12 @@ def main() -> None:
           f"{args.precision}, clusters {', '.join(model.available())}")
     if args.compare_band is not None:
         compare_band(model, shape, args.resolution, args.compare_band, args.precision)
+        return
+    if args.compare_shell:
+        compare_shell(model, shape, args.resolution)
+        return
+    if args.compare_grid:
+        compare_grid(model, shape, args.resolution, args.compare_grid)
         return
     times = []
     dtypes = {"band_dtype": args.precision, "projection_grad_dtype": args.precision}
@@ -86,6 +100,53 @@ def compare_projection(model: SMPLicit, code, shape: torch.Tensor, resolution: i
     print(f"       projection of {len(shell.vertices):,} vertices: float32 "
           f"{dt[torch.float32]:.2f} s, bfloat16 {dt[torch.bfloat16]:.2f} s; bfloat16 vertices "
           f"{gap_mm.mean():.4f} mm mean, {gap_mm.max():.3f} mm max from float32")
+
+
+def compare_shell(model: SMPLicit, shape: torch.Tensor, resolution: int) -> None:
+    """``project_shell`` (a step along the shell's normals, then one field step) against two
+    field steps: the field's mean value at the projected vertices (lower is nearer the
+    learned surface), and the seconds each takes."""
+    from smplicit.model import project_shell
+
+    for name in model.prototype_names():
+        code = model.prototype(name)
+        shell = model.mesh_canonical(code, shape, resolution, project=False)
+        iso_mm = model.mesh_iso_mm(code.cluster, shape, resolution)
+        with torch.no_grad():
+            folded = model.folded([code], shape)
+        normal, t_normal = best_time(partial(project_shell, folded, shell.vertices,
+                                             shell.faces, iso_mm), 1)
+        two, t_two = best_time(partial(project_to_surface, folded, shell.vertices,
+                                       max_step=2 * iso_mm / 1000), 1)
+        field_mm = [float(folded.udf(torch.from_numpy(v)[None]).abs().mean())
+                    / UDF_UNITS_PER_METRE * 1000 for v in (normal, two)]
+        print(f"{code.cluster:6s} {name:14s} {len(shell.vertices):7,} vertices: field at the "
+              f"vertices {field_mm[0]:.3f} mm ({t_normal:.2f} s) normal step + 1 field step, "
+              f"{field_mm[1]:.3f} mm ({t_two:.2f} s) 2 field steps")
+
+
+def compare_grid(model: SMPLicit, shape: torch.Tensor, resolution: int, cluster: str) -> None:
+    """The delivered meshes of a cluster's prototypes and 6 random codes on its own grid
+    (``grid_resolution``) and on the common one, against twice the common one: Chamfer
+    (mm), vertices and seconds."""
+    from smplicit.metrics import chamfer_mm
+
+    gen = torch.Generator().manual_seed(5)
+    codes = [model.prototype(n) for n in model.prototype_names()
+             if model.prototype(n).cluster == cluster]
+    codes += [model.sample(cluster, gen) for _ in range(6)]
+    own = model.grid_resolution(cluster, resolution)
+    divisor = resolution // own  # mesh_canonical(code, shape, r) meshes on r // divisor
+    for code in codes:
+        meshes = {grid: best_time(partial(model.mesh_canonical, code, shape, grid * divisor), 1)
+                  for grid in (own, resolution, 2 * resolution)}
+        fine = meshes[2 * resolution][0]
+        row = f"{cluster:6s} {str(code.name)[:12]:12s}"
+        for grid in (own, resolution):
+            mesh, dt = meshes[grid]
+            row += (f" | {grid}^3: {len(mesh.vertices):7,} vertices, {dt:5.2f} s, Chamfer to "
+                    f"{2 * resolution}^3 {chamfer_mm(mesh, fine).bidirectional_mean:.3f} mm")
+        print(row, flush=True)
 
 
 def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
