@@ -151,8 +151,9 @@ def mesh_udf(
         largest component's are dropped (0 keeps all).
     smooth_iterations, smooth_lambda: umbrella Laplacian smoothing steps (0 = none).
     track: refine the last level by surface tracking (``_track_below``) instead of every
-        child of every candidate cell: 2-6x fewer evaluations on garments, and the mesh of
-        the dense grid on every shell component the coarser levels saw.
+        child of every candidate cell: the mesh of the dense grid on every shell component
+        the coarser levels saw, without rings (on the shipped garments 36-67 % fewer
+        evaluations than the untracked band with the rings it needed).
     Returns a MeshResult; empty (0 vertices) when the field never goes below iso.
     """
     lo, hi = _check_args(box_min, box_max, resolution, coarse)
