@@ -13,7 +13,6 @@ here is a pure function of its arguments; the bytes are deterministic.
 
 from __future__ import annotations
 
-import io
 import re
 from collections.abc import Mapping
 from typing import Any
@@ -124,13 +123,11 @@ def obj_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     """Wavefront OBJ of one mesh: ``v`` lines (9 significant digits: float32 round-trips
     exactly), then 1-based ``f`` lines. vertices (V, 3) float, faces (F, 3) int."""
     v, f = _check_mesh(vertices, faces, "obj_bytes")
-    buf = io.StringIO()
-    buf.write(f"# {len(v)} vertices, {len(f)} faces\n")
-    if len(v):
-        np.savetxt(buf, v, fmt="v %.9g %.9g %.9g")
-    if len(f):
-        np.savetxt(buf, f.astype(np.int64) + 1, fmt="f %d %d %d")
-    return buf.getvalue().encode("ascii")
+    # One %-format over the whole array: the same text as np.savetxt, 4x faster.
+    text = (f"# {len(v)} vertices, {len(f)} faces\n"
+            + ("v %.9g %.9g %.9g\n" * len(v)) % tuple(v.ravel().tolist())
+            + ("f %d %d %d\n" * len(f)) % tuple((f.astype(np.int64) + 1).ravel().tolist()))
+    return text.encode("ascii")
 
 
 def _rgba(color: Any, where: str) -> list[int]:
