@@ -66,8 +66,8 @@ class FitConfig:
     """A garment stops once its data term has improved on its best by less than
     ``stop_tolerance`` over this many iterations after its race (``_settled``; 0: always
     ``iterations``). Its learning rate follows the schedule of ``iterations`` all the same.
-    On the development sets' loss curves, 8 ran 32 iterations of 50 on average and ended
-    1.3 % above the full run's final data term (5: 29 iterations, 2.4 %)."""
+    Measured on the development sets: 32 iterations of 50 on average, ending 1.3 % above
+    the full schedule's data term (``docs/experiments.md``)."""
     stop_tolerance: float = 0.01
     """Relative improvement that counts, for ``stop_patience``."""
     lr: float = 0.05
@@ -150,8 +150,8 @@ class FitConfig:
     nearest_refresh: int = 10
     """A full nearest-point pass every this many iterations after the race."""
     race_refresh: int = 3
-    """The same in the race (``race_iterations``), whose codes still move far (1: every
-    iteration)."""
+    """The same in the first ``race_iterations`` iterations (the race, where there is one),
+    while the codes still move far (1: every iteration)."""
     race_starts: int = 4
     """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
     on); a start's initial score predicts its final loss badly, so a short race decides."""
