@@ -713,6 +713,7 @@ class _GarmentState:
     cfg: FitConfig  # the fitting parameters of its class (``FitConfig.for_class``)
     theta: torch.Tensor | None = None  # (B, 3) offsets, delta = offset_max * tanh(theta)
     nearest: torch.Tensor | None = None  # (B, R) each ray's nearest point, the last step's
+    stopped: bool = False  # its loss settled (``FitConfig.stop_patience``): no more steps
 
     def optimizer(self) -> torch.optim.Adam:
         """Adam over the codes (``lr``) and the offsets (``offset_lr``); each group's
@@ -740,7 +741,7 @@ class _GarmentState:
                           self.z_style.detach().clone().requires_grad_(True))
         return dataclasses.replace(
             self, z_cut=z_cut, z_style=z_style, names=list(self.names),
-            theta=torch.zeros(z_style.shape[0], 3, requires_grad=True))
+            theta=torch.zeros(z_style.shape[0], 3, requires_grad=True), stopped=False)
 
     def keep(self, b: int) -> None:
         """End the race: go on from start ``b`` alone."""
@@ -820,16 +821,15 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
     # race restarts only the optimiser of the garment that raced.
     opts = [s.optimizer() for s in state]
     last: list[np.ndarray] = [np.zeros(1) for _ in state]  # data term per start, latest
-    stopped = [False for _ in state]
     for it in range(max((s.cfg.iterations for s in state), default=0)):
         total, active = 0.0, []
         for k, s in enumerate(state):
             c = s.cfg
-            if it >= c.iterations or stopped[k]:  # this garment is done; the others go on
+            if it >= c.iterations or s.stopped:  # this garment is done; the others go on
                 continue
             if c.stop_patience and _settled(curves[k][c.race_iterations:], c.stop_patience,
                                             c.stop_tolerance):
-                stopped[k] = True
+                s.stopped = True
                 continue
             if it == c.race_iterations and s.z_style.shape[0] > 1:  # its race is over
                 b = int(np.argmin(last[k])) if it else 0
@@ -840,7 +840,6 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
                     opts.append(state[-1].optimizer())
                     curves.append(list(curves[k]))
                     last.append(last[k][b:b + 1])
-                    stopped.append(False)
             decay = (c.final_lr / c.lr) ** (1.0 / max(c.iterations - 1, 1))
             for group in opts[k].param_groups:
                 group["lr"] = group["initial_lr"] * decay**it
