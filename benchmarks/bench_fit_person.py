@@ -1,16 +1,19 @@
 """Seconds to fit all garments of one person, per precision, side by side.
 
     python benchmarks/bench_fit_person.py --run out/demo [--only IMAGE ...] [--threads 2]
-        [--configs auto float32 bfloat16 baseline]
+        [--configs auto float32 bfloat16 baseline search regress]
     python benchmarks/bench_fit_person.py              # the tests' T-shirt case alone
 
 With ``--run``: the ``fit_garments`` stage is rerun in memory on every image of a finished
 pipeline run (its refined bodies, garment masks and person masks), once per config:
 ``auto`` (the defaults: the precision this machine's probe chose), ``float32`` and
 ``bfloat16`` (the defaults with that precision forced for the search and the nearest-point
-pass), and ``baseline``: float32 with the brute-force search (every code ranked on the
-search's rays, no first screening), a full nearest-point pass every step and every
-iteration run (no early stop). Per person it
+pass); ``search``: the defaults with the brute-force search instead of the start regressor
+(``fit.start: search``, with ``screen_keep: 16, race_starts: 4, nearest_window: 3`` as it
+was tuned); ``regress``: the defaults with ``fit.start: regress``; and ``baseline``: float32
+with the brute-force search (every code ranked on the search's rays, no first screening,
+4 starts raced), a full nearest-point pass every step and every iteration run (no early
+stop). A name may carry ``:key=value,...``, ``FitConfig`` fields set on top. Per person it
 prints the seconds of each, and at the end the median and slowest person of each. Runs
 alternate per image, so a drift in the machine's speed hits every config alike. Where
 bfloat16 is emulated (10-50x slower), time it on one image: ``--only demo_0100 --configs
@@ -43,7 +46,7 @@ from timing import best_time  # benchmarks/timing.py (the script's folder is on 
 
 from smplicit.precision import probe_precision
 
-CONFIGS = ("auto", "float32", "bfloat16", "baseline")
+CONFIGS = ("auto", "float32", "bfloat16", "baseline", "search", "regress")
 _PERSON_LINE = re.compile(r"person (\d+): (\d+) garments fitted in ([\d.]+) s")
 
 
@@ -78,13 +81,25 @@ def _config(name: str):
 
 
 def _fit_config(fit, name: str):
-    """The default ``FitConfig`` ``fit`` as the bench's config ``name`` changes it."""
+    """The default ``FitConfig`` ``fit`` as the bench's config ``name`` changes it; a name may
+    end in ``:key=value,...``, fields of ``FitConfig`` set on top (``regress:race_starts=2``)."""
+    if ":" in name:
+        import yaml
+
+        name, extra = name.split(":", 1)
+        fields = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in extra.split(","))}
+        return dataclasses.replace(_fit_config(fit, name), **fields)
     if name == "auto":
         return fit
+    if name == "regress":
+        return dataclasses.replace(fit, start="regress")
+    if name == "search":  # the brute-force search as it was tuned
+        return dataclasses.replace(fit, start="search", screen_keep=16, race_starts=4,
+                                   nearest_window=3)
     if name == "baseline":
-        return dataclasses.replace(fit, search_dtype="float32", nearest_dtype="float32",
-                                   screen_ray_fraction=0.0, nearest_window=0, race_refresh=1,
-                                   stop_patience=0)
+        return dataclasses.replace(fit, start="search", race_starts=4, search_dtype="float32",
+                                   nearest_dtype="float32", screen_ray_fraction=0.0,
+                                   nearest_window=0, race_refresh=1, stop_patience=0)
     return dataclasses.replace(fit, search_dtype=name, nearest_dtype=name)
 
 
@@ -142,11 +157,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=Path, help="a finished pipeline run (its OUT folder)")
     parser.add_argument("--only", nargs="*", help="images of the run to time")
-    parser.add_argument("--configs", nargs="+", choices=CONFIGS,
-                        default=["auto", "float32", "baseline"])
+    parser.add_argument("--configs", nargs="+", default=["auto", "float32", "baseline"],
+                        help=f"of {', '.join(CONFIGS)}, each optionally NAME:key=value,...")
     parser.add_argument("--repeats", type=int, default=3, help="without --run: best of")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
+    unknown = [n for n in args.configs if n.split(":")[0] not in CONFIGS]
+    if unknown:
+        parser.error(f"--configs: unknown {', '.join(unknown)}; expected {', '.join(CONFIGS)}")
     torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     probe = probe_precision()

@@ -94,17 +94,20 @@ fit_garments:
     min_pixels: 30            # garments with fewer pixels on the person are not fitted
     init_from_prototypes: true  # score the cluster's prototypes as starts too (a coat always starts from the open jacket)
     coat_sleeve_starts: [-3.0, -1.5, 1.5, 3.0]  # a coat also starts from the open jacket moved this many std along z_cut's first direction (sleeves)
+    start: regress            # starts of search_clusters: regress (the start regressor's code, codes around it, the mean and the prototypes) or search (rank search_codes drawn codes)
+    regress_draws: 16         # with start: regress, codes drawn around the regressed one and ranked with it
+    regress_spread: 0.5       # their spread, latent standard deviations
     search_codes: 128         # codes drawn from the latent statistics, scored with the mean and the prototypes as starts
     search_clusters: [upper, pants, skirt]  # clusters searched (hair: its hidden length behind the back is not seen; shoes: no z_cut)
     search_ray_fraction: 0.6  # share of the rays the search ranks those codes on (forward only) and races on
     search_dtype: auto        # precision of that ranking: auto (bfloat16 only where a probe finds this CPU faster in it), float32 or bfloat16; race and fit are float32
     nearest_dtype: auto       # precision of the pass over all points that picks each ray's nearest (auto, float32, bfloat16); loss and gradient there stay float32
     screen_ray_fraction: 0.15 # all searched codes are first screened on this share of the rays ...
-    screen_keep: 16           # ... and only this many best ranked on search_ray_fraction (screen_ray_fraction 0: no screening)
-    nearest_window: 3         # between full passes, each ray's nearest point is looked for this many samples either side of the last one (0: always a full pass)
+    screen_keep: 6            # ... and only this many best ranked on search_ray_fraction (screen_ray_fraction 0: no screening)
+    nearest_window: 2         # between full passes, each ray's nearest point is looked for this many samples either side of the last one (0: always a full pass)
     nearest_refresh: 10       # a full nearest-point pass every this many iterations after the race
     race_refresh: 3           # ... and every this many in the race
-    race_starts: 4            # the best-ranked starts run Adam side by side ...
+    race_starts: 2            # the best-ranked starts run Adam side by side ...
     race_iterations: 10       # ... for this many iterations; then each garment goes on from its best start alone
     offset_max: 0.0           # metres a garment may move in its canonical frame, across the camera's axis, for the body's error (fitted without and with it; see offset_keep_ratio)
     offset_keep_ratio: 1.0    # the offset is kept only where its final data term is below this share of the one without

@@ -14,7 +14,10 @@ Starts: Adam from a single start only refines the cut it starts from (from a T-s
 never reaches a crop top: the hinges give no gradient towards a cut far away), so each
 garment first ranks the mean, the prototypes and ``search_codes`` draws from the latent
 statistics on a share of its rays, the best ``race_starts`` run Adam side by side for
-``race_iterations``, and the best of those goes on alone.
+``race_iterations``, and the best of those goes on alone. With ``start: regress`` the hundred
+draws give way to one code read off the garment's mask by the cluster's start regressor
+(``smplicit.start_regressor``) and a few drawn around it, ranked and raced with the mean and
+the prototypes.
 
 The canonical points never move while z changes, so everything of the decoder that does not
 depend on z (fc0_query, fc1_query and fc0's point columns) is computed once per garment; each
@@ -112,6 +115,20 @@ class FitConfig:
     (the sleeve length) by these many standard deviations; the starts race as the searched
     ones do. () keeps the open jacket alone. From the long-sleeved jacket alone, Adam kept
     the sleeves on a sleeveless open shirt (demo_0101: coat IoU 0.63 -> 0.84 with them)."""
+    start: str = "regress"
+    """How the starts of ``search_clusters`` are found: ``regress`` reads one code off the
+    garment's mask with the cluster's start regressor (``smplicit.start_regressor``, trained
+    by ``smplicit.train_start``) and ranks it, ``regress_draws`` codes around it, the mean
+    and the prototypes; ``search`` ranks ``search_codes`` codes drawn from the latent
+    statistics instead (the brute force: about as accurate, a third slower; with
+    ``screen_keep: 16`` and ``race_starts: 4`` as it was tuned). A cluster without a
+    regressor for its weights (official checkpoints) is searched."""
+    regress_draws: int = 16
+    """With ``start: regress``: codes drawn around the regressed one (``regress_spread``
+    latent standard deviations), ranked with it: one prediction misses where several cuts
+    fit the mask alike (skirts on noisy bodies)."""
+    regress_spread: float = 0.5
+    """Spread of those draws, in latent standard deviations."""
     search_codes: int = 128
     """Codes drawn from the cluster's latent statistics, ranked with the mean and the
     prototypes as starting codes (clusters in ``search_clusters``; not for coats, nor for
@@ -141,9 +158,9 @@ class FitConfig:
     """Share of each garment's rays on which all the searched codes are screened first; only
     the ``screen_keep`` best are then ranked on ``search_ray_fraction`` of the rays. 0 (or not
     below ``search_ray_fraction``) ranks every code on that share directly."""
-    screen_keep: int = 16
+    screen_keep: int = 6
     """Codes the first screening keeps for the ranking."""
-    nearest_window: int = 3
+    nearest_window: int = 2
     """Between full passes, each ray's nearest point is looked for only among the samples
     this many places either side of the one found last (0: every step is a full pass). The
     gradient is the same wherever the nearest point stays inside the window."""
@@ -152,7 +169,7 @@ class FitConfig:
     race_refresh: int = 3
     """The same in the first ``race_iterations`` iterations (the race, where there is one),
     while the codes still move far (1: every iteration)."""
-    race_starts: int = 4
+    race_starts: int = 2
     """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
     on); a start's initial score predicts its final loss badly, so a short race decides."""
     race_iterations: int = 10
@@ -203,6 +220,8 @@ class FitConfig:
     def __post_init__(self) -> None:
         for name in ("search_dtype", "nearest_dtype"):
             check_dtype_name(getattr(self, name), name)
+        if self.start not in ("search", "regress"):
+            raise ValueError(f"start must be 'search' or 'regress', got {self.start!r}")
         if self.nearest_window < 0 or self.nearest_refresh < 1 or self.race_refresh < 1:
             raise ValueError(f"nearest_window must be >= 0, nearest_refresh and race_refresh "
                              f">= 1; got {self.nearest_window}, {self.nearest_refresh}, "
@@ -616,12 +635,13 @@ def _canonical_depth_axis(canon: torch.Tensor, world: torch.Tensor, camera: Came
     return (axis / axis.norm().clamp_min(1e-12)).float()
 
 
-def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
-                seed: int) -> tuple[list[GarmentCode], bool]:
+def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: int,
+                regressed: GarmentCode | None = None) -> tuple[list[GarmentCode], bool]:
     """Starting codes of one garment: the open jacket (and its ``coat_sleeve_starts``) for a
-    coat; otherwise the mean, the prototypes and, for ``cfg.search_clusters``,
-    ``cfg.search_codes`` draws from the latent statistics (seeded). Also whether there is
-    more than one start worth racing (sleeve variants or draws)."""
+    coat; otherwise the mean, the prototypes and, for ``cfg.search_clusters``, the
+    ``regressed`` code where there is one (``cfg.start: regress``), else ``cfg.search_codes``
+    draws from the latent statistics (seeded). Also whether there is more than one start
+    worth racing (sleeve variants, draws or the regressed code)."""
     weights = model.cluster(target.cluster)
     if target.garment_class == "coat" and "open-jacket" in weights.prototypes:
         jacket = model.prototype("open-jacket")
@@ -633,6 +653,16 @@ def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
     cands = [model.mean_code(target.cluster)]
     if cfg.init_from_prototypes:
         cands += [model.prototype(n) for n in weights.prototypes]
+    if regressed is not None:
+        gen = torch.Generator().manual_seed(seed)
+        lat = weights.latents
+        for i in range(cfg.regress_draws):
+            zs = regressed.z_style + cfg.regress_spread * lat["z_style_std"] * torch.randn(
+                regressed.z_style.shape, generator=gen)
+            zc = (None if regressed.z_cut is None else regressed.z_cut + cfg.regress_spread
+                  * lat["z_cut_std"] * torch.randn(regressed.z_cut.shape, generator=gen))
+            cands.append(GarmentCode(target.cluster, zc, zs, f"regressed~{i}"))
+        return [regressed] + cands, True
     if (cfg.search_codes > 0 and target.cluster in cfg.search_clusters
             and "z_style_std" in weights.latents):
         gen = torch.Generator().manual_seed(seed)
@@ -641,6 +671,19 @@ def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig,
             cands.append(GarmentCode(code.cluster, code.z_cut, code.z_style, f"search{i}"))
         return cands, True
     return cands, False
+
+
+def _regressed(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
+               target: GarmentTarget, cfg: FitConfig) -> GarmentCode | None:
+    """The start regressor's code for a garment, where ``cfg.start`` asks for one and the
+    cluster has a regressor (not for coats: they start from the open jacket)."""
+    if (cfg.start != "regress" or target.cluster not in cfg.search_clusters
+            or target.garment_class == "coat"):
+        return None
+    start = getattr(model.cluster(target.cluster), "start", None)
+    if start is None:
+        return None
+    return start.predict(model, shape, posed, camera, target.positive, target.negative)
 
 
 def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
@@ -804,7 +847,9 @@ def fit_person(model: SMPLicit, shape: torch.Tensor, posed: BodyOutput,
         net = model.cluster(problem.target.cluster).decoder
         for p in net.parameters():
             p.requires_grad_(False)
-        cands, searched = _candidates(model, problem.target, c, seed=cfg.seed * 2**32 + key)
+        cands, searched = _candidates(model, problem.target, c, seed=cfg.seed * 2**32 + key,
+                                      regressed=_regressed(model, shape, posed, camera,
+                                                           problem.target, c))
         # A search ranks its codes, and the best race, on one share of the rays: the race
         # only has to tell starts apart.
         ranking = (_subset(problem, c.search_ray_fraction, seed=cfg.seed * 2**32 + key)

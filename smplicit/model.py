@@ -88,6 +88,17 @@ class ClusterWeights:
         self.train_config: dict = json.loads(payload.get("train_config", "{}"))
         self.vertex_indices: torch.Tensor | None = None
         """P_beta's body vertices when fixed by a file (official); None: chosen on the body."""
+        self._start = False  # not looked for yet
+
+    @property
+    def start(self):
+        """The cluster's start regressor (``start_regressor.ClusterStart``), or None: none
+        beside the weights, or one trained for other weights."""
+        if self._start is False:
+            from smplicit.start_regressor import load_start_regressor
+
+            self._start = load_start_regressor(self)
+        return self._start
 
 
 @dataclass(frozen=True)

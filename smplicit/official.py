@@ -139,6 +139,7 @@ class OfficialClusterWeights:
     official fitting did)."""
 
     official = True
+    start = None  # no start regressor: it needs the latent statistics
 
     def __init__(self, cluster: str, checkpoints_dir: Path, clusters_dir: Path,
                  num_vertices: int):

@@ -22,12 +22,13 @@ def assert_close(actual, expected, atol: float, rtol: float = 0.0, msg: str = ""
     )
 
 
-# Pipeline overrides for tests: few rays and iterations, no start search (tested on its own
-# in test_fitting.py), coarse meshes, cheap side views.
+# Pipeline overrides for tests: few rays and iterations, no start search or regressor (tested
+# on their own in test_fitting.py and test_start_regressor.py), coarse meshes, cheap side views.
 FAST = [
     "fit_garments.fit.iterations=6", "fit_garments.fit.positive_rays=60",
     "fit_garments.fit.negative_rays=40", "fit_garments.fit.samples_per_ray=6",
-    "fit_garments.fit.init_from_prototypes=false", "fit_garments.fit.search_codes=0",
+    "fit_garments.fit.init_from_prototypes=false", "fit_garments.fit.start=search",
+    "fit_garments.fit.search_codes=0",
     "fit_garments.fit.race_starts=1", "mesh_layers.resolution=64", "render_check.rgb_spp=1",
 ]  # fmt: skip
 

@@ -51,8 +51,8 @@ def test_fit_recovers_a_known_upper_garment(anny_body):
     assert garment.sum() > 500, "the known garment must be visible"
     target = GarmentTarget("upper", "upper", positive=garment, negative=~garment)
     start = model.mean_code("upper")
-    cfg = FitConfig(iterations=50, init_from_prototypes=False, search_codes=0, race_starts=1,
-                    positive_rays=300, negative_rays=300)
+    cfg = FitConfig(iterations=50, init_from_prototypes=False, start="search", search_codes=0,
+                    race_starts=1, positive_rays=300, negative_rays=300)
     before, _, _, _ = silhouettes(model, shape, pose, [start], camera)
     fits, _ = fit_person(model, shape, posed, [target], camera, depth, body_visible, cfg)
     assert len(fits) == 1 and fits[0].loss < fits[0].initial_loss
@@ -127,9 +127,10 @@ def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
     shape, pose, camera, garment, visible, depth, posed, target = _upper_case(
         model, anny_body, model.prototype("top"))
     ious = {}
-    for name, cfg in (("mean only", FitConfig(search_codes=0, init_from_prototypes=False,
-                                              race_starts=1)),
-                      ("search", FitConfig(init_from_prototypes=False))):
+    for name, cfg in (("mean only", FitConfig(start="search", search_codes=0,
+                                              init_from_prototypes=False, race_starts=1)),
+                      ("search", FitConfig(init_from_prototypes=False, start="search",
+                                           race_starts=4, screen_keep=16))):
         fit = fit_person(model, shape, posed, [target], camera, depth, visible, cfg)[0][0]
         code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
         ious[name] = iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
@@ -217,7 +218,8 @@ def test_the_two_stage_search_keeps_the_best_starts(anny_body):
     from smplicit.fitting import _best_starts, _subset
 
     model = SMPLicit(anny_body)
-    cfg = FitConfig(nearest_dtype="float32", search_dtype="float32")
+    cfg = FitConfig(nearest_dtype="float32", search_dtype="float32", race_starts=4,
+                    screen_keep=16)
     problem = _upper_problem(model, anny_body, model.prototype("top"), cfg)
     ranking = _subset(problem, cfg.search_ray_fraction, seed=1)
     net = model.cluster("upper").decoder
@@ -443,7 +445,7 @@ def test_a_garment_stops_once_its_loss_settles(anny_body):
     shape, _, camera, _, visible, depth, posed, target = _upper_case(
         model, anny_body, model.prototype("t-shirt"))
     base = FitConfig(iterations=40, race_iterations=4, positive_rays=120, negative_rays=80,
-                     search_codes=8, per_class={})
+                     start="search", search_codes=8, per_class={})
 
     def fit(cfg):
         return fit_person(model, shape, posed, [target], camera, depth, visible, cfg)[0][0]
