@@ -120,7 +120,7 @@ class FitConfig:
     garment's mask with the cluster's start regressor (``smplicit.start_regressor``, trained
     by ``smplicit.train_start``) and ranks it, ``regress_draws`` codes around it, the mean
     and the prototypes; ``search`` ranks ``search_codes`` codes drawn from the latent
-    statistics instead (the brute force: about as accurate, a third slower; with
+    statistics instead (the brute force: about as accurate, 1.7x slower on the demo; with
     ``screen_keep: 16`` and ``race_starts: 4`` as it was tuned). A cluster without a
     regressor for its weights (official checkpoints) is searched."""
     regress_draws: int = 16

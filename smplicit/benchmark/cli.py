@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
@@ -117,6 +118,9 @@ def _parse(argv):
     ap.add_argument("--threads", type=int, default=0,
                     help="torch threads per pipeline process (0: the libraries' default, every "
                          "core; 1 keeps times comparable when other jobs share the cores)")
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE",
+                    help="a pipeline override on top of the suite's (repeatable), e.g. "
+                         "fit_garments.fit.start=search to score the brute-force search")
     ap.add_argument("--conditions", help="comma-separated subset (a partial run, for timing)")
     ap.add_argument("--max-images", type=int,
                     help="at most this many images per condition (a partial run, for timing)")
@@ -130,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     suite = SUITES[args.suite]
+    if args.set:
+        suite = dataclasses.replace(suite, overrides=(*suite.overrides, *args.set))
     specs = list(suite.conditions)
     if args.conditions:
         specs = [suite.condition(c.strip()) for c in args.conditions.split(",")]
