@@ -117,6 +117,7 @@ fit_garments:
     per_class:                # per garment class, values replacing the ones above (giving per_class replaces all of it)
       hair: {negative_weight: 2.0, offset_max: 0.05, offset_keep_ratio: 0.62}  # few positive pixels a head: the fitted hair spread past them; a head a few pixels off: the hair may move
       upper: {offset_max: 0.03}  # a torso a few pixels off: the garment may move (coats too: better on the demo, but slower)
+      skirt: {start: search, screen_keep: 16, race_starts: 4}  # the skirt start regressor is the weakest: skirts are searched
 
 mesh_layers:
   body:

@@ -121,8 +121,9 @@ class FitConfig:
     by ``smplicit.train_start``) and ranks it, ``regress_draws`` codes around it, the mean
     and the prototypes; ``search`` ranks ``search_codes`` codes drawn from the latent
     statistics instead (the brute force: about as accurate, 1.7x slower on the demo; with
-    ``screen_keep: 16`` and ``race_starts: 4`` as it was tuned). A cluster without a
-    regressor for its weights (official checkpoints) is searched."""
+    ``screen_keep: 16`` and ``race_starts: 4`` as it was tuned; skirts by default,
+    ``per_class``). A cluster without a regressor for its weights (official checkpoints) is
+    searched."""
     regress_draws: int = 16
     """With ``start: regress``: codes drawn around the regressed one (``regress_spread``
     latent standard deviations), ranked with it: one prediction misses where several cuts
@@ -195,7 +196,8 @@ class FitConfig:
     per_class: dict[str, dict[str, Any]] = dataclasses.field(
         default_factory=lambda: {
             "hair": {"negative_weight": 2.0, "offset_max": 0.05, "offset_keep_ratio": 0.62},
-            "upper": {"offset_max": 0.03}})
+            "upper": {"offset_max": 0.03},
+            "skirt": {"start": "search", "screen_keep": 16, "race_starts": 4}})
     """Per garment class (upper, coat, pants, skirt, hair, shoes), values that replace the
     fields above for the garments of that class, e.g. ``{"hair": {"positive_rays": 500}}``
     (``for_class``). Every garment of a person still runs in the same Adam loop: a class
@@ -205,6 +207,10 @@ class FitConfig:
     the face. 1 -> 2: demo hair IoU 0.43 -> 0.56 and 3D 14.6 -> 12.3 mm; fresh
     noisy set 0.55 -> 0.59 but 40.7 -> 45.1 mm (its unseen length); exact set (seed 0) 0.83
     -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D.
+
+    Skirts are searched (the brute force as it was tuned): their start regressor is the
+    weakest (``bench_start_regressor.py --cluster skirt``: a start of IoU 0.665 on fresh
+    views against 0.843 for the best of 128 draws; upper 0.899 / 0.926, pants 0.946 / 0.980).
 
     Offsets: hair may move up to 5 cm (a head a few pixels off leaves the hair no
     code that fits), kept where they take the final data term below 0.62 of the fit without:

@@ -8,7 +8,7 @@ meshed, which is when the re-rendering shows the garment there. Occlusion is sim
 training: random discs and single probes of unknown (0).
 
 CLI:
-    python -m smplicit.train_start --cluster upper [--bodies 160 --codes 32]
+    python -m smplicit.train_start --cluster upper [--bodies 150 --codes 16]
         [--out smplicit/weights/start_upper.pt] [--seed 0]
 """
 
@@ -44,9 +44,9 @@ class StartTrainConfig:
 
     cluster: str = "upper"
     """Garment cluster."""
-    bodies: int = 160
+    bodies: int = 150
     """Random bodies (shape, pose, camera) the examples are made on."""
-    codes: int = 32
+    codes: int = 16
     """Codes drawn per body: examples = bodies x codes."""
     code_scale: tuple[float, float] = (0.6, 1.3)
     """Codes are drawn at this range of multiples of the latent standard deviation."""
@@ -281,8 +281,9 @@ def main(argv: list[str] | None = None) -> None:
     if cached is not None and cached.is_file():
         with np.load(cached) as f:
             data = dict(f)
-        cfg = StartTrainConfig(**{**asdict(cfg), "bodies": int(data["body"].max()) + 1,
-                                  "regressor": cfg.regressor})
+        bodies = int(data["body"].max()) + 1
+        cfg = StartTrainConfig(**{**asdict(cfg), "bodies": bodies,
+                                  "codes": len(data["z"]) // bodies, "regressor": cfg.regressor})
     else:
         data = make_examples(model, cfg)
         if cached is not None:
