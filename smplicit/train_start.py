@@ -221,8 +221,9 @@ def _occlude(probes: torch.Tensor, lattice: tuple[int, int, int], cfg: StartTrai
 def train_regressor(data: dict[str, np.ndarray], cfg: StartTrainConfig,
                     ) -> tuple[StartRegressor, dict]:
     """Fit the regressor to examples; validation on held-out bodies. Returns the network and
-    its figures (mean squared error in latent standard deviations, train and validation,
-    against predicting the mean: 1.0 per dimension)."""
+    its figures: mean squared error in latent standard deviations, train and validation,
+    and that of predicting the mean (``val_mse_of_mean``, about 0.9 for codes drawn at
+    ``code_scale``)."""
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     probes = torch.from_numpy(data["probes"])
