@@ -10,7 +10,10 @@ Per person and garment class c (upper, coat, pants, skirt, hair, shoes) with at 
 - negative: everything else of the person, and the background
 (``GarmentMasks.target_pixels``; ``mesh_layers`` moves the outlines onto the same pixels).
 Then ``smplicit.fitting.fit_person`` runs the paper's Eq. 2 for all of the person's garments
-at once. A coat uses the upper-body model and starts from the open-jacket prototype.
+at once. A coat uses the upper-body model and starts from the open-jacket prototype. Upper
+garments and pants start from their start regressor's code (``fit.start: regress``; the
+regressors ship beside the weights as ``start_<cluster>.pt``, and their content is in the
+cache key with the weights'); skirts are searched.
 
 Inputs: ``bodies`` (json, refined by ``stages.body_refinement``), ``garment_masks`` (npz),
 ``person_masks`` (npz: which pixels each person owns; the bodies' depth and visibility are
