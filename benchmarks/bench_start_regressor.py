@@ -34,7 +34,12 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def main() -> None:
     from smplicit.body import build_body_model
     from smplicit.model import SMPLicit
-    from smplicit.start_regressor import LATTICE, ClusterStart, load_start_regressor
+    from smplicit.start_regressor import (
+        LATTICE,
+        ClusterStart,
+        load_start_regressor,
+        read_network,
+    )
     from smplicit.train_start import StartTrainConfig, _occlude, coverage, probe_values, random_view
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -49,13 +54,7 @@ def main() -> None:
     model = SMPLicit(build_body_model())
     weights = model.cluster(args.cluster)
     if args.regressor:
-        payload = torch.load(args.regressor, map_location="cpu", weights_only=True)
-        from smplicit.start_regressor import RegressorConfig, StartRegressor
-
-        net = StartRegressor(payload["n_probes"], payload["n_out"],
-                             RegressorConfig(hidden=payload["hidden"]))
-        net.load_state_dict(payload["state"])
-        start = ClusterStart(args.cluster, net, weights.latents)
+        start = ClusterStart(args.cluster, read_network(args.regressor), weights.latents)
     else:
         start = load_start_regressor(weights)
     if start is None:

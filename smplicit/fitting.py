@@ -661,13 +661,9 @@ def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: in
         cands += [model.prototype(n) for n in weights.prototypes]
     if regressed is not None:
         gen = torch.Generator().manual_seed(seed)
-        lat = weights.latents
         for i in range(cfg.regress_draws):
-            zs = regressed.z_style + cfg.regress_spread * lat["z_style_std"] * torch.randn(
-                regressed.z_style.shape, generator=gen)
-            zc = (None if regressed.z_cut is None else regressed.z_cut + cfg.regress_spread
-                  * lat["z_cut_std"] * torch.randn(regressed.z_cut.shape, generator=gen))
-            cands.append(GarmentCode(target.cluster, zc, zs, f"regressed~{i}"))
+            code = model.sample(target.cluster, gen, cfg.regress_spread, around=regressed)
+            cands.append(GarmentCode(code.cluster, code.z_cut, code.z_style, f"regressed~{i}"))
         return [regressed] + cands, True
     if (cfg.search_codes > 0 and target.cluster in cfg.search_clusters
             and "z_style_std" in weights.latents):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -88,17 +89,14 @@ class ClusterWeights:
         self.train_config: dict = json.loads(payload.get("train_config", "{}"))
         self.vertex_indices: torch.Tensor | None = None
         """P_beta's body vertices when fixed by a file (official); None: chosen on the body."""
-        self._start = False  # not looked for yet
 
-    @property
+    @cached_property
     def start(self):
         """The cluster's start regressor (``start_regressor.ClusterStart``), or None: none
         beside the weights, or one trained for other weights."""
-        if self._start is False:
-            from smplicit.start_regressor import load_start_regressor
+        from smplicit.start_regressor import load_start_regressor
 
-            self._start = load_start_regressor(self)
-        return self._start
+        return load_start_regressor(self)
 
 
 @dataclass(frozen=True)
@@ -296,18 +294,19 @@ class SMPLicit:
         return GarmentCode(cluster, lat.get("z_cut_mean"), lat["z_style_mean"].clone(), "mean")
 
     def sample(self, cluster: str, generator: torch.Generator | None = None,
-               scale: float = 1.0) -> GarmentCode:
-        """A random garment: z drawn from the per-dimension latent Gaussian."""
+               scale: float = 1.0, around: GarmentCode | None = None) -> GarmentCode:
+        """A random garment: z drawn from the per-dimension latent Gaussian, ``scale`` times
+        its standard deviation, centred on the latent mean or on the code ``around``."""
         lat = self.cluster(cluster).latents
         if "z_style_mean" not in lat:
             raise ValueError(f"{cluster}: these weights carry no latent statistics to sample "
                              "from (official checkpoints); give z explicitly")
-        zs = lat["z_style_mean"] + scale * lat["z_style_std"] * torch.randn(
-            lat["z_style_mean"].shape, generator=generator)
+        zs = (lat["z_style_mean"] if around is None else around.z_style) + scale * lat[
+            "z_style_std"] * torch.randn(lat["z_style_mean"].shape, generator=generator)
         zc = None
         if "z_cut_mean" in lat:
-            zc = lat["z_cut_mean"] + scale * lat["z_cut_std"] * torch.randn(
-                lat["z_cut_mean"].shape, generator=generator)
+            zc = (lat["z_cut_mean"] if around is None else around.z_cut) + scale * lat[
+                "z_cut_std"] * torch.randn(lat["z_cut_mean"].shape, generator=generator)
         return GarmentCode(cluster, zc, zs, "sample")
 
     @staticmethod

@@ -19,7 +19,6 @@ decoder's sha256, and ``load_start_regressor`` refuses one trained for other wei
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,7 +48,16 @@ def start_file(weights_dir: Path, cluster: str) -> Path:
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    from smplicit.model import _file_sha256  # remembered per file within the process
+
+    return _file_sha256(Path(path))
+
+
+def latent_scale(latents: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The latent mean and standard deviation (D,) each, of (z_cut, z_style) concatenated."""
+    none = torch.zeros(0)
+    return (torch.cat([latents.get("z_cut_mean", none), latents["z_style_mean"]]),
+            torch.cat([latents.get("z_cut_std", none), latents["z_style_std"]]))
 
 
 def probe_points(model, cluster: str, shape: torch.Tensor) -> torch.Tensor:
@@ -133,10 +141,7 @@ class ClusterStart:
                  path: Path | None = None):
         self.cluster, self.net, self.path = cluster, net.eval(), path
         self.n_z_cut = len(latents["z_cut_mean"]) if "z_cut_mean" in latents else 0
-        self.mean = torch.cat([latents.get("z_cut_mean", torch.zeros(0)),
-                               latents["z_style_mean"]])
-        self.std = torch.cat([latents.get("z_cut_std", torch.zeros(0)),
-                              latents["z_style_std"]])
+        self.mean, self.std = latent_scale(latents)
 
     def predict(self, model, shape: torch.Tensor, posed: BodyOutput, camera: Camera,
                 positive: np.ndarray, negative: np.ndarray):
@@ -194,7 +199,18 @@ def load_start_regressor(weights) -> ClusterStart | None:
         log.warning("%s: probe lattice %s, expected %s; searching instead", path,
                     payload["lattice"], LATTICE[weights.cluster])
         return None
+    return ClusterStart(weights.cluster, _network(payload), weights.latents, path)
+
+
+def _network(payload: dict) -> StartRegressor:
+    """The network a regressor file holds."""
     net = StartRegressor(payload["n_probes"], payload["n_out"],
                          RegressorConfig(hidden=payload["hidden"]))
     net.load_state_dict(payload["state"])
-    return ClusterStart(weights.cluster, net, weights.latents, path)
+    return net
+
+
+def read_network(path: Path) -> StartRegressor:
+    """The network of a regressor file, without the checks of ``load_start_regressor``
+    (for benchmarks of a file not yet beside its weights)."""
+    return _network(torch.load(path, map_location="cpu", weights_only=True))

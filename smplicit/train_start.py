@@ -29,6 +29,7 @@ from smplicit.start_regressor import (
     RegressorConfig,
     StartRegressor,
     camera_axis,
+    latent_scale,
     probe_pixels,
     read_probes,
     save_start_regressor,
@@ -171,11 +172,9 @@ def _standardise(model, cluster: str, codes: list) -> np.ndarray:
     """(C, D) codes in latent standard deviations from the mean."""
     from smplicit.fitting import _code_tensors
 
-    lat = model.cluster(cluster).latents
+    mean, std = latent_scale(model.cluster(cluster).latents)
     zc, zs = _code_tensors(codes)
     z = torch.cat([zc, zs], 1) if zc is not None else zs
-    mean = torch.cat([lat.get("z_cut_mean", torch.zeros(0)), lat["z_style_mean"]])
-    std = torch.cat([lat.get("z_cut_std", torch.zeros(0)), lat["z_style_std"]])
     return ((z - mean) / std).numpy()
 
 
