@@ -14,9 +14,9 @@ this machine's probe, printed first).
 --compare-projection adds, per prototype, the projection alone with a float32 and a bfloat16
 backward and how far the bfloat16 one moves vertices.
 --compare-band N meshes every prototype and N random codes per cluster with the pipeline's
-narrow band (each cluster's ``ClusterSpec.band_dilate``, the last level tracked), with the
-untracked band at dilate=2 on every level, and densely (every sample of the grid), and counts
-the faces each band mesh lacks or adds.
+narrow band (``BAND_COARSE``, each cluster's ``ClusterSpec.band_dilate``, the last level
+tracked), with the untracked band from 32^3 at dilate=2 on every level, and densely (every
+sample of the grid), and counts the faces each band mesh lacks or adds.
 --compare-shell: the shell's projection (``project_shell``) against two field steps.
 --compare-grid CLUSTER: that cluster's meshes on its own grid and on the common one, each
 against twice the common one (shoes: 64^3 and 128^3 against 256^3).
@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
-from smplicit.model import SMPLicit, project_to_surface
+from smplicit.model import BAND_COARSE, SMPLicit, project_to_surface
 from smplicit.network import UDF_UNITS_PER_METRE
 from smplicit.precision import probe_precision, resolve_dtype
 
@@ -158,8 +158,8 @@ def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
     gen = torch.Generator().manual_seed(7)
     codes = [model.prototype(name) for name in model.prototype_names()]
     codes += [model.sample(c, gen) for c in model.available() for _ in range(n)]
-    options = {"spec": {"dilate": None, "track": True},  # the pipeline's band
-               "untracked": {"dilate": (2,), "track": False}}
+    options = {"spec": {"dilate": None, "track": True, "coarse": BAND_COARSE},  # the pipeline's
+               "untracked": {"dilate": (2,), "track": False, "coarse": 32}}
     differ: dict[str, list[bool]] = {key: [] for key in options}
     for code in codes:
         with torch.no_grad():
@@ -171,13 +171,18 @@ def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
         row = f"{code.cluster:6s} {str(code.name)[:14]:14s} dense {len(dense.faces):7,} faces"
         for key, opts in options.items():
             dilate = opts["dilate"] or model.spec(code.cluster).band_dilate
-            band = mesh_udf(field, lo, hi, resolution, iso, lipschitz=UDF_UNITS_PER_METRE,
+            band = mesh_udf(field, lo, hi, resolution, iso, coarse=opts["coarse"],
+                            lipschitz=UDF_UNITS_PER_METRE,
                             truncation=0.95 * UDF_CUTOFF, dilate=dilate, track=opts["track"])
-            same = band.faces.shape == dense.faces.shape and np.allclose(band.vertices,
-                                                                        dense.vertices)
+            same = (band.faces.shape == dense.faces.shape
+                    and np.array_equal(band.faces, dense.faces))
+            gap_mm = (float(np.abs(band.vertices - dense.vertices).max()) * 1000 if same
+                      else float("inf"))
+            same = same and gap_mm < 0.01  # float32 summation order moves a vertex by less
             differ[key].append(not same)
             row += (f" | {key} (dilate {dilate}): {band.num_evaluated:9,} points, faces "
-                    f"{len(band.faces) - len(dense.faces):+d}{'' if same else ' DIFFERENT'}")
+                    f"{len(band.faces) - len(dense.faces):+d}"
+                    f"{f', vertices within {gap_mm:.1e} mm' if same else ' DIFFERENT'}")
         print(row, flush=True)
     print(f"{len(codes)} garments; meshes that differ from the dense one: "
           f"{sum(differ['spec'])} with the pipeline's band (specs' band_dilate, last level "

@@ -44,7 +44,7 @@ import torch
 
 from smplicit.body import BodyModel
 from smplicit.clusters import CLUSTERS, ClusterSpec, get_spec
-from smplicit.meshing import drop_nested_sheets, drop_small_components, sheets_along_largest
+from smplicit.meshing import drop_nested_sheets, sheets_along_largest
 from smplicit.metrics import chamfer_mm, point_to_surface_mm
 from smplicit.model import ClusterWeights, GarmentCode, SMPLicit
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
@@ -276,8 +276,8 @@ def delivered_mesh(model: SMPLicit, cluster: str, shape: torch.Tensor, resolutio
                    vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The filters of ``mesh_canonical`` on a ``mesh_raw`` mesh: components under 5 % of the
     largest dropped, then the sheets nested along it."""
-    v, f = drop_small_components(vertices, faces, 0.05)
-    return drop_nested_sheets(v, f, model.sheet_gap(cluster, shape, resolution))
+    return drop_nested_sheets(vertices, faces, model.sheet_gap(cluster, shape, resolution),
+                              min_ratio=0.05)
 
 
 # -- (a) reconstruction --------------------------------------------------------------------

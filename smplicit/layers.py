@@ -106,9 +106,9 @@ def vertex_normals(vertices, faces) -> np.ndarray:
         raise ValueError(f"faces must be an int array (F, 3); got {f.dtype} {f.shape}")
     tri = verts[f]  # (F, 3, 3)
     face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3), |.| = 2 area
-    out = np.zeros_like(verts)
-    for k in range(3):
-        np.add.at(out, f[:, k], face_n)
+    corner = f.ravel()  # each face's normal goes to its three corners (bincount: no add.at)
+    out = np.stack([np.bincount(corner, np.repeat(face_n[:, c], 3), minlength=len(verts))
+                    for c in range(3)], 1)
     norm = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
 

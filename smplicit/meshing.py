@@ -234,22 +234,26 @@ def _narrow_band_values(
     far = np.float32(iso + 1e3 * (1.0 + abs(iso)))
     values = np.full((size, size, size), far, np.float32)
     known = np.zeros((size, size, size), bool)
+    stamp = np.empty(size**3, np.int64)  # scratch for de-duplicating flat indices
 
-    def evaluate_new(idx: np.ndarray) -> int:
-        """Evaluate the not yet known grid samples among idx (n, 3)."""
-        need = np.zeros_like(known)
-        need[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        new = np.argwhere(need & ~known)  # (m, 3)
+    def evaluate_new(idx: np.ndarray) -> np.ndarray:
+        """Evaluate the not yet known grid samples among idx (n, 3); returns them (m, 3)."""
+        flat = np.ravel_multi_index(idx.T, known.shape)
+        flat = flat[~known.ravel()[flat]]
+        stamp[flat] = np.arange(len(flat))
+        new = np.stack(np.unravel_index(flat[stamp[flat] == np.arange(len(flat))],
+                                        known.shape), 1)  # (m, 3), each sample once
         values[new[:, 0], new[:, 1], new[:, 2]] = _evaluate(udf_fn, new, lo, spacing, chunk_size)
         known[new[:, 0], new[:, 1], new[:, 2]] = True
-        return len(new)
+        return new
 
     # 1. The coarse grid, everywhere.
     step = resolution // coarse
     axis = np.arange(0, resolution + 1, step)
     origins = np.stack(np.meshgrid(axis[:-1], axis[:-1], axis[:-1], indexing="ij"), -1)
     origins = origins.reshape(-1, 3)  # (coarse^3, 3) cell origins, grid indices
-    count = evaluate_new(np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3))
+    count = len(evaluate_new(np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1)
+                             .reshape(-1, 3)))
 
     # 2. Halve the cells that may hold the iso level, down to cells of two (or, without
     #    tracking, one) grid steps.
@@ -273,7 +277,8 @@ def _narrow_band_values(
         if len(origins) == 0:
             return values, count
         half = step // 2
-        count += evaluate_new((origins[:, None, :] + half * _CHILD_VERTS[None]).reshape(-1, 3))
+        count += len(evaluate_new((origins[:, None, :] + half * _CHILD_VERTS[None])
+                                  .reshape(-1, 3)))
         origins = (origins[:, None, :] + half * _CORNERS[None]).reshape(-1, 3)  # children
         step = half
     if step == 1:
@@ -286,7 +291,7 @@ def _narrow_band_values(
     may_hold = corner_min <= iso + slope * 0.5 * step * float(np.linalg.norm(spacing))
     if truncation is not None:
         may_hold &= corner_min < truncation
-    count += evaluate_new(origins[may_hold] + 1)
+    count += len(evaluate_new(origins[may_hold] + 1))
     count += _track_below(values, known, evaluate_new, iso, resolution)
     return values, count
 
@@ -297,23 +302,21 @@ def _track_below(values, known, evaluate_new, iso, resolution) -> int:
     has all eight corners evaluated, so the mesh equals the dense grid's on every shell
     component the known samples reach. Returns the number of new evaluations."""
     count = 0
-    visited = np.zeros((resolution,) * 3, bool)  # cells by origin
+    cells_shape = (resolution,) * 3
+    visited = np.zeros(resolution**3, bool)  # cells by flat origin
     frontier = np.argwhere(known & (values < iso))  # (n, 3) samples
     while len(frontier):
         cells = (frontier[:, None, :] - _CORNERS[None]).reshape(-1, 3)  # 8 cells per sample
-        inside = ((cells >= 0) & (cells < resolution)).all(axis=1)
-        cells = cells[inside]
-        fresh = np.zeros_like(visited)
-        fresh[cells[:, 0], cells[:, 1], cells[:, 2]] = True
-        fresh &= ~visited
-        visited |= fresh
-        cells = np.argwhere(fresh)
-        if len(cells) == 0:
+        cells = cells[((cells >= 0) & (cells < resolution)).all(axis=1)]
+        flat = np.unique(np.ravel_multi_index(cells.T, cells_shape))
+        flat = flat[~visited[flat]]
+        if len(flat) == 0:
             break
-        samples = (cells[:, None, :] + _CORNERS[None]).reshape(-1, 3)
-        before = known.copy()
-        count += evaluate_new(samples)
-        frontier = np.argwhere(known & ~before & (values < iso))
+        visited[flat] = True
+        cells = np.stack(np.unravel_index(flat, cells_shape), 1)
+        new = evaluate_new((cells[:, None, :] + _CORNERS[None]).reshape(-1, 3))
+        count += len(new)
+        frontier = new[values[new[:, 0], new[:, 1], new[:, 2]] < iso]
     return count
 
 
@@ -366,7 +369,8 @@ def drop_small_components(
 
 
 def sheets_along_largest(
-    verts: np.ndarray, faces: np.ndarray, gap: float
+    verts: np.ndarray, faces: np.ndarray, gap: float, face_labels: np.ndarray | None = None,
+    skip: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Which connected components lie along the largest one: the nested sheets of a shell.
 
@@ -374,14 +378,17 @@ def sheets_along_largest(
     ~2 iso apart, that share no vertex: one surface, two components. A component whose median
     vertex lies within ``gap`` (the field's length units) of the largest component's surface
     is a sheet of it. verts (V, 3), faces (F, 3) -> (F,) component label of every face and a
-    bool per component: True for the largest and the sheets along it.
+    bool per component: True for the largest and the sheets along it. ``face_labels`` (F,)
+    may pass the labels already computed; components where ``skip`` (per component) is True
+    are not measured (False for them).
     """
-    face_labels = _face_labels(verts, faces)
+    if face_labels is None:
+        face_labels = _face_labels(verts, faces)
     counts = np.bincount(face_labels)
     main = int(counts.argmax())
     along = np.zeros(len(counts), bool)
     along[main] = True
-    others = np.flatnonzero((counts > 0) & ~along)
+    others = np.flatnonzero((counts > 0) & ~along & (True if skip is None else ~skip))
     if len(others):
         vert_label = np.full(len(verts), -1)
         vert_label[faces.ravel()] = np.repeat(face_labels, 3)
@@ -400,9 +407,10 @@ def sheets_along_largest(
 
 
 def drop_nested_sheets(
-    verts: np.ndarray, faces: np.ndarray, gap: float
+    verts: np.ndarray, faces: np.ndarray, gap: float, min_ratio: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Drop the components lying along the largest one (``sheets_along_largest``).
+    """Drop the components lying along the largest one (``sheets_along_largest``), and with
+    ``min_ratio`` > 0 those ``drop_small_components`` drops, from one labelling.
 
     Once the shell is projected onto the surface its two sheets coincide: the second one is a
     duplicate of surface the mesh already has (it z-fights in renders and makes one garment
@@ -411,15 +419,20 @@ def drop_nested_sheets(
     """
     if len(faces) == 0:
         return verts, faces
-    face_labels, along = sheets_along_largest(verts, faces, gap)
-    main = int(np.bincount(face_labels).argmax())
-    keep = ~along[face_labels] | (face_labels == main)
+    face_labels = _face_labels(verts, faces)
+    counts = np.bincount(face_labels)
+    small = counts < min_ratio * counts.max()
+    _, along = sheets_along_largest(verts, faces, gap, face_labels, skip=small)
+    main = int(counts.argmax())
+    keep = ~(along | small)[face_labels] | (face_labels == main)
     return _keep_faces(verts, faces, keep)
 
 
 def _keep_faces(verts: np.ndarray, faces: np.ndarray, keep: np.ndarray):
     faces = faces[keep]
-    used = np.unique(faces)
+    mark = np.zeros(len(verts), bool)
+    mark[faces.ravel()] = True
+    used = np.flatnonzero(mark)  # sorted, as np.unique would give, without sorting
     remap = np.full(len(verts), -1, np.int64)
     remap[used] = np.arange(len(used))
     return verts[used], remap[faces]

@@ -29,6 +29,10 @@ from smplicit.udf_eval import FoldedDecoder
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 WEIGHTS_FORMAT = "smplicit-cluster-weights/1"
+BAND_COARSE = 16
+"""Cells per axis of the narrow band's first, dense level (``meshing.mesh_udf(coarse=)``).
+The last level's surface tracking recovers all surface connected to what the coarser levels
+find, so a sparse start suffices: ``bench_mesh_garments.py --compare-band`` checks it."""
 
 
 @dataclass
@@ -390,13 +394,14 @@ class SMPLicit:
             lo, hi = self.box(code.cluster, shape)
         iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
         mesh = mesh_udf(band.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
-                        iso=iso, lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF,
-                        dilate=self.spec(code.cluster).band_dilate,
-                        min_component_ratio=min_component_ratio)
+                        iso=iso, coarse=BAND_COARSE, lipschitz=UDF_UNITS_PER_METRE,
+                        truncation=0.95 * UDF_CUTOFF, dilate=self.spec(code.cluster).band_dilate,
+                        min_component_ratio=0.0 if drop_sheets else min_component_ratio)
         vertices, faces = mesh.vertices, mesh.faces
         if drop_sheets:  # before the projection, which then moves half the vertices
             vertices, faces = drop_nested_sheets(vertices, faces,
-                                                 _sheet_gap(lo, hi, iso_mm, resolution))
+                                                 _sheet_gap(lo, hi, iso_mm, resolution),
+                                                 min_ratio=min_component_ratio)
         if (self.project_meshes if project is None else project) and len(vertices):
             vertices = project_shell(folded, vertices, faces, iso_mm, grad_dtype=grad_dt)
         return GarmentMesh(code.cluster, code.name, vertices, faces)

@@ -271,16 +271,23 @@ class FoldedDecoder:
             for b in range(self.batch_size):
                 for s in range(0, n, chunk_size):
                     h = points[b, s : s + chunk_size]
-                    acts = []
+                    acts, lives = [], []  # each layer's live units and their activations
                     for i, w_t in enumerate(f.weights_t):
+                        rows = lives[-1] if lives else None
+                        w_t = w_t if rows is None else w_t.index_select(0, rows)
                         h = torch.addmm(f._bias(i, b), h.to(w_t.dtype), w_t).relu_()
+                        live = _live_units(h)
+                        h = h.index_select(1, live)
                         acts.append(h)
-                    dist[b, s : s + h.shape[0]] = (h @ f.out_weight).float()
-                    # d udf / d h_last = w_out where the last ReLU is open, then down the layers.
-                    g = torch.where(acts[-1] > 0, out_w, 0)
+                        lives.append(live)
+                    dist[b, s : s + h.shape[0]] = (h @ f.out_weight[lives[-1]]).float()
+                    # d udf / d h_last = w_out where the last ReLU is open, then down the
+                    # layers, each matmul over the units live in this chunk only.
+                    g = torch.where(acts[-1] > 0, out_w[lives[-1]], 0)
                     for i in range(len(back) - 1, 0, -1):
-                        g = torch.ops.aten.threshold_backward(g @ back[i], acts[i - 1].to(grad_dtype), 0)
-                    grad[b, s : s + h.shape[0]] = (g @ back[0]).float()
+                        w = back[i].index_select(0, lives[i]).index_select(1, lives[i - 1])
+                        g = torch.ops.aten.threshold_backward(g @ w, acts[i - 1].to(grad_dtype), 0)
+                    grad[b, s : s + h.shape[0]] = (g @ back[0].index_select(0, lives[0])).float()
             dist.add_(f.out_bias.float())
         return dist, grad
 
@@ -312,36 +319,32 @@ class FoldedDecoder:
 
     def _udf_inference(self, points: Tensor, chunk_size: int, out: Tensor) -> None:
         n = points.shape[1]
-        c_max = min(chunk_size, n)
-        if c_max == 0:
+        if min(chunk_size, n) == 0:
             return
         low = self.compute_dtype != torch.float32
-        bufs = [
-            torch.empty(c_max, w.shape[1], dtype=w.dtype, device=points.device)
-            for w in self.weights_t
-        ]
-        first_low = (
-            torch.empty_like(bufs[0], dtype=self.compute_dtype) if low else None
-        )  # bf16 copy of the float32 first-layer output
-        out_low = torch.empty(c_max, dtype=self.compute_dtype, device=points.device)
         for b in range(self.batch_size):
             for s in range(0, n, chunk_size):
-                x = points[b, s : s + chunk_size]
-                c = x.shape[0]
-                h = x
+                h = points[b, s : s + chunk_size]
+                c = h.shape[0]
+                rows = None  # the previous layer's live units
                 for i, w_t in enumerate(self.weights_t):
-                    buf = bufs[i][:c]
-                    torch.addmm(self._bias(i, b), h, w_t, out=buf)
-                    buf.relu_()
-                    h = buf
-                    if i == 0 and first_low is not None:
-                        h = first_low[:c]
-                        h.copy_(buf)
+                    w_t = w_t if rows is None else w_t.index_select(0, rows)
+                    h = torch.addmm(self._bias(i, b), h, w_t).relu_()
+                    if i == 0 and low:
+                        h = h.to(self.compute_dtype)
+                    rows = _live_units(h)
+                    h = h.index_select(1, rows)
                 dst = out[b, s : s + c]
-                if low:
-                    torch.mv(h, self.out_weight, out=out_low[:c])
-                    dst.copy_(out_low[:c])
-                    dst.add_(self.out_bias.float())
-                else:
-                    torch.mv(h, self.out_weight, out=dst)
-                    dst.add_(self.out_bias)
+                dst.copy_(h @ self.out_weight[rows])
+                dst.add_(self.out_bias.float())
+
+
+def _live_units(h: Tensor) -> Tensor:
+    """Indices of the columns of a ReLU output h (C, n) that are nonzero for some row.
+
+    About a third of a trained decoder's units are zero over a whole chunk of points (dead
+    units, and units silent in that region); the next matmul skips them. Dropping exact
+    zeros from a sum changes no value (the order of the remaining terms may change the
+    last bit): on a long skirt's band and vertices about 30 % fewer multiply-adds.
+    """
+    return (h.sum(dim=0) > 0).nonzero().squeeze(1)  # h >= 0: a sum is 0 only if all are

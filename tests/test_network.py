@@ -332,7 +332,7 @@ def test_udf_grad_matches_autograd(cfg, batch, chunk, seed):
         (expected_grad,) = torch.autograd.grad(expected.sum(), points)
     dist, grad = folded.udf_grad(case.points, chunk_size=chunk)
     assert dist.shape == (batch, 1000) and grad.shape == (batch, 1000, 3)
-    assert_close(dist, expected.detach(), atol=1e-6, rtol=0)
+    assert_close(dist, expected.detach(), atol=3e-6, rtol=0)  # float32 summation order
     scale = expected_grad.abs().max().item()
     assert scale > 0
     assert_close(grad, expected_grad, atol=1e-5 * scale, rtol=1e-5)
@@ -343,6 +343,30 @@ def test_udf_grad_matches_autograd(cfg, batch, chunk, seed):
     assert cos.median() > 0.9999 and cos.min() > 0.98
     with pytest.raises(ValueError, match="grad_dtype"):
         folded.udf_grad(case.points, torch.float16)
+
+
+def test_units_silent_over_a_chunk_are_skipped_exactly():
+    """Inference and ``udf_grad`` skip the units a chunk never activates (``_live_units``):
+    with a third of every hidden layer dead, and more silent where the points are near each
+    other, the field and its gradient stay those of the literal network and of autograd."""
+    case = make_case(DecoderConfig(6, 12, 500), batch=2, n_points=3000, seed=17)
+    with torch.no_grad():
+        for layer in (case.net.fc1_query, case.net.fc0, case.net.fc1, case.net.fc2, case.net.fc3):
+            layer.bias[: layer.bias.shape[0] // 3] = -1e3  # dead for every input
+    args = (case.cluster_verts, case.z_cut, case.z_style)
+    points = case.points[:, case.points[0, :, 0].argsort()]  # chunks of nearby points
+    with torch.no_grad():
+        expected = udf_literal(case.net, points, *args)
+        folded = FoldedDecoder.from_network(case.net, *args)
+        got = folded.udf(points, chunk_size=500)
+    assert expected.std() > 0.02
+    assert_close(got, expected, atol=1e-5)
+    with torch.enable_grad():
+        p = points.clone().requires_grad_(True)
+        (expected_grad,) = torch.autograd.grad(folded.udf(p).sum(), p)
+    dist, grad = folded.udf_grad(points, chunk_size=500)
+    assert_close(dist, got, atol=3e-6)
+    assert_close(grad, expected_grad, atol=1e-5 * expected_grad.abs().max().item(), rtol=1e-5)
 
 
 def test_subnormal_weights_are_zeroed_in_the_fold_only_when_frozen():
