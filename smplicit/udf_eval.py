@@ -342,9 +342,9 @@ class FoldedDecoder:
 def _live_units(h: Tensor) -> Tensor:
     """Indices of the columns of a ReLU output h (C, n) that are nonzero for some row.
 
-    About a third of a trained decoder's units are zero over a whole chunk of points (dead
-    units, and units silent in that region); the next matmul skips them. Dropping exact
-    zeros from a sum changes no value (the order of the remaining terms may change the
-    last bit): on a long skirt's band and vertices about 30 % fewer multiply-adds.
+    A third of a trained decoder's units are dead, and more are silent over a chunk of nearby
+    points; the next matmul skips them (on a garment's shell, about half the multiply-adds).
+    Dropping exact zeros from a sum changes no value, only, at times, the last bit through
+    the order of the remaining terms.
     """
     return (h.sum(dim=0) > 0).nonzero().squeeze(1)  # h >= 0: a sum is 0 only if all are
