@@ -11,8 +11,8 @@ give; what it changes is recorded (``OutlineStats``).
 One round (``OutlineConfig.rounds`` of them):
 
 1. The whole scene (every mesh passed: bodies and garments of all people) is ray cast with the
-   camera (``smplicit.render.render_index``): M, the pixels where a garment is the nearest
-   surface.
+   camera (``smplicit.render.render_index``), through the pixels around the moved garments:
+   M, the pixels where a garment is the nearest surface.
 2. Outline vertices of a garment: vertices projecting within ``near_px`` of M's outline where,
    a pixel inside, M is the garment and, 1.5 pixels outside, the ray sees the background or a
    surface at least ``depth_margin`` behind the vertex. That is the garment's own edge (over
@@ -149,26 +149,65 @@ def _steps(cam_points: np.ndarray, camera: Camera, mesh_id: int, index: np.ndarr
            depth: np.ndarray, target: OutlineTarget,
            cfg: OutlineConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(V,) bool outline vertices, (V, 2) outward normals, (V,) steps along them and (V, 2)
-    the vertices' pixel positions, pixels (steps 2 and 3)."""
+    the vertices' pixel positions, pixels (steps 2 and 3). The distance maps are computed in
+    the crop that holds the garment's pixels, its target's and its vertices (``_crop``):
+    the same values as over the whole image, at a fraction of the cost on a large one."""
     z = cam_points[:, 2]
     front = z > 1e-6
     uv = np.stack([camera.fx * cam_points[:, 0] / np.where(front, z, 1.0) + camera.cx,
                    camera.fy * cam_points[:, 1] / np.where(front, z, 1.0) + camera.cy], 1)
-    psi = gaussian_filter(signed_distance(index == mesh_id), 0.7)  # smooth: stable normals
+    own = index == mesh_id
+    crop = _crop([own, target.positive], uv[front], index.shape, cfg)
+    at = uv - np.array([crop[1].start, crop[0].start])  # positions in the crop
+    psi = gaussian_filter(signed_distance(own[crop]), 0.7)  # smooth: stable normals
     grad_i, grad_j = np.gradient(psi)
-    normal = np.stack([_sample(grad_j, uv), _sample(grad_i, uv)], 1)
+    normal = np.stack([_sample(grad_j, at), _sample(grad_i, at)], 1)
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-9)
     inside = index[_pixel(uv - normal, index.shape)] == mesh_id
     out_i, out_j = _pixel(uv + 1.5 * normal, index.shape)
     beyond = index[out_i, out_j]
     own_edge = (beyond == -1) | ((beyond != mesh_id) & (depth[out_i, out_j] > z + cfg.depth_margin))
-    outline = front & (np.abs(_sample(psi, uv)) <= cfg.near_px) & inside & own_edge
-    step = -_sample(signed_distance(target.positive), uv)
+    outline = front & (np.abs(_sample(psi, at)) <= cfg.near_px) & inside & own_edge
+    step = -_sample(signed_distance(target.positive[crop]), at)
     pi, pj = _pixel(uv, index.shape)
     unknown = ~target.positive[pi, pj] & ~target.negative[pi, pj]
     step = np.where(unknown & (step < 0), 0.0, step)
     step = np.clip(np.nan_to_num(step, posinf=0.0, neginf=0.0), -cfg.max_step_px, cfg.max_step_px)
     return outline, normal, np.where(outline, step, 0.0), uv
+
+
+def _crop(masks: list[np.ndarray], uv: np.ndarray, shape: tuple[int, int],
+          cfg: OutlineConfig) -> tuple[slice, slice]:
+    """Rows and columns of the image (H, W) = ``shape`` around every pixel of ``masks`` and
+    every position ``uv`` (N, 2), with room for the smoothing and the gradient: every value
+    a caller samples there is the one the whole image would give."""
+    rows, cols = [], []
+    for mask in masks:
+        r, c = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
+        rows += [r.min(), r.max()] if len(r) else []
+        cols += [c.min(), c.max()] if len(c) else []
+    if len(uv):
+        rows += [np.floor(uv[:, 1].min()), np.ceil(uv[:, 1].max())]
+        cols += [np.floor(uv[:, 0].min()), np.ceil(uv[:, 0].max())]
+    pad = int(np.ceil(cfg.max_step_px + cfg.near_px)) + 8
+    top, bottom = (int(np.clip(v, 0, shape[0])) for v in (min(rows) - pad, max(rows) + pad + 1))
+    left, right = (int(np.clip(v, 0, shape[1])) for v in (min(cols) - pad, max(cols) + pad + 1))
+    return slice(top, bottom), slice(left, right)
+
+
+def _window(vertices: list[np.ndarray], camera: Camera,
+            cfg: OutlineConfig) -> tuple[int, int, int, int] | None:
+    """(top, bottom, left, right) pixels around the moved garments' projected vertices, with
+    room for the looks just outside an outline (``_steps``); None (the whole image) when a
+    vertex is behind the camera. Only there does a round need the scene's rays."""
+    points = np.concatenate(vertices).astype(np.float64) @ camera.R_array.T + camera.t_array
+    if not len(points) or (points[:, 2] <= 1e-6).any():
+        return None
+    u = camera.fx * points[:, 0] / points[:, 2] + camera.cx
+    v = camera.fy * points[:, 1] / points[:, 2] + camera.cy
+    pad = int(np.ceil(cfg.near_px + cfg.max_step_px)) + 4
+    return (int(np.floor(v.min())) - pad, int(np.ceil(v.max())) + pad + 1,
+            int(np.floor(u.min())) - pad, int(np.ceil(u.max())) + pad + 1)
 
 
 def _displacement(laplacian: sparse.csr_matrix, outline: np.ndarray, normals: np.ndarray,
@@ -221,7 +260,8 @@ def refine_outlines(meshes: Sequence[tuple[np.ndarray, np.ndarray]],
     laplacians = {k: _laplacian(len(vertices[k]), faces[k]) for k in moved} if cfg.rounds else {}
     for _ in range(cfg.rounds if moved else 0):
         drawn = [k for k in range(len(meshes)) if len(vertices[k]) >= 3 and len(faces[k])]
-        passed = render_index([RenderMesh(str(k), vertices[k], faces[k]) for k in drawn], camera)
+        passed = render_index([RenderMesh(str(k), vertices[k], faces[k]) for k in drawn], camera,
+                              window=_window([vertices[k] for k in moved], camera, cfg))
         index = np.where(passed.mesh_index >= 0, np.asarray(drawn)[passed.mesh_index], -1)
         new = {}
         for k in moved:

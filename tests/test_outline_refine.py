@@ -69,6 +69,25 @@ def test_a_plate_posed_off_by_two_pixels_moves_onto_its_pixels_across_the_view_o
     assert 1.5 < stats.max_shift_px < 3.5
 
 
+def test_the_move_does_not_depend_on_the_image_around_the_garment():
+    """The step works in a crop around each garment and casts rays only around the moved
+    ones: on a canvas with 300 more columns and 200 more rows of background (the same view
+    of the plate) every vertex moves exactly as on the small one."""
+    small = camera()
+    large = Camera(fx=small.fx, fy=small.fy, cx=small.cx, cy=small.cy, width=W + 300,
+                   height=H + 200, R=small.R_array, t=small.t_array)
+    shift = 2.0 * metres_per_px(small)
+    garment, backdrop = plate(0.25), plate(0.6, z=-0.5)
+    moved = []
+    for cam in (small, large):
+        truth = silhouette(plate(0.25, x0=shift), cam)
+        vertices, _ = refine_outlines([garment, backdrop], [OutlineTarget(truth, ~truth), None],
+                                      cam, OutlineConfig(rounds=2))
+        moved.append(vertices[0])
+    assert np.abs(moved[0] - garment[0]).max() > 0.5 * shift  # it did move
+    np.testing.assert_array_equal(moved[0], moved[1])
+
+
 def test_an_outline_on_unknown_pixels_does_not_retreat():
     """The plate covers 2 px more than its pixels on the right, where the pixels are unknown
     (another person's, a coat over it): the left side reaches out, the right stays."""

@@ -160,6 +160,22 @@ def test_nearer_mesh_wins_and_depth_is_exact(index_backend):
     assert np.abs(idx.depth[far_px] - 2.9).max() < 1e-3
 
 
+def test_a_window_casts_only_its_pixels(index_backend):
+    """``window=`` gives the full pass's labels and depths inside it, background outside."""
+    cam = Camera(fx=120.0, fy=120.0, cx=W / 2, cy=H / 2, width=W, height=H, R=np.eye(3),
+                 t=(0.0, 0.0, 0.0))
+    meshes = [_quad("far", (0.0, 0.0, 2.9), (2.0, 1.5)), _quad("near", (0.3, 0.1, 1.5), (0.4, 0.3))]
+    full = render_index(meshes, cam, **index_backend)
+    top, bottom, left, right = 10, H - 7, -5, W // 2  # a side past the image is clipped
+    part = render_index(meshes, cam, window=(top, bottom, left, right), **index_backend)
+    inside = np.zeros((H, W), bool)
+    inside[top:bottom, :right] = True
+    assert (full.mesh_index[inside] >= 0).any() and (full.mesh_index[~inside] >= 0).any()
+    np.testing.assert_array_equal(part.mesh_index[inside], full.mesh_index[inside])
+    np.testing.assert_array_equal(part.depth[inside], full.depth[inside])
+    assert (part.mesh_index[~inside] == -1).all() and np.isinf(part.depth[~inside]).all()
+
+
 def _quad(name: str, center, size) -> RenderMesh:
     """Rectangle facing the camera (normal along world z), two triangles."""
     x, y = size[0] / 2, size[1] / 2

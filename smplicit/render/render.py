@@ -66,28 +66,50 @@ def pixel_rays(camera: Camera, dtype: type = np.float64) -> tuple[np.ndarray, np
     return camera.center.astype(dtype), dirs.reshape(-1, 3)
 
 
-def _index_open3d(meshes: list[RenderMesh], camera: Camera) -> IndexPass:
+def _window_rays(camera: Camera, window, dtype: type) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pixel rays inside ``window`` (top, bottom, left, right; None = every pixel):
+    origin (3,), directions (N, 3) and their flat pixel indices (N,)."""
+    origin, dirs = pixel_rays(camera, dtype)
+    if window is None:
+        return origin, dirs, np.arange(len(dirs))
+    top, bottom, left, right = window
+    rows = np.arange(max(top, 0), min(bottom, camera.height))
+    cols = np.arange(max(left, 0), min(right, camera.width))
+    flat = (rows[:, None] * camera.width + cols[None, :]).ravel()
+    return origin, dirs[flat], flat
+
+
+def _index_pass(camera: Camera, flat: np.ndarray, index: np.ndarray, depth: np.ndarray,
+                backend: str) -> IndexPass:
+    """The full-image IndexPass from the hits of the rays at flat pixel indices ``flat``."""
+    full_index = np.full(camera.height * camera.width, -1, np.int32)
+    full_depth = np.full(camera.height * camera.width, np.inf, np.float32)
+    full_index[flat], full_depth[flat] = index, depth
+    shape = (camera.height, camera.width)
+    return IndexPass(full_index.reshape(shape), full_depth.reshape(shape), backend)
+
+
+def _index_open3d(meshes: list[RenderMesh], camera: Camera, window=None) -> IndexPass:
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
     for m in meshes:  # geometry ids are 0, 1, ... in this order
         scene.add_triangles(o3d.core.Tensor(m.vertices), o3d.core.Tensor(m.faces))
-    origin, dirs = pixel_rays(camera, np.float32)
+    origin, dirs, flat = _window_rays(camera, window, np.float32)
     rays = np.empty((len(dirs), 6), np.float32)
     rays[:, :3], rays[:, 3:] = origin, dirs
     hit = scene.cast_rays(o3d.core.Tensor(rays))
     gid = hit["geometry_ids"].numpy().astype(np.int64)
     index = np.where(gid == o3d.t.geometry.RaycastingScene.INVALID_ID, -1, gid)
     depth = np.where(index >= 0, hit["t_hit"].numpy(), np.inf)
-    shape = (camera.height, camera.width)
-    return IndexPass(index.astype(np.int32).reshape(shape),
-                     depth.astype(np.float32).reshape(shape), "open3d")
+    return _index_pass(camera, flat, index, depth, "open3d")
 
 
-def _index_mitsuba(meshes: list[RenderMesh], camera: Camera, variant: str | None) -> IndexPass:
+def _index_mitsuba(meshes: list[RenderMesh], camera: Camera, variant: str | None,
+                   window=None) -> IndexPass:
     mi = get_mitsuba(variant)
     scene, shapes = build_mitsuba_scene(mi, meshes)
-    origin, dirs = pixel_rays(camera)
+    origin, dirs, flat = _window_rays(camera, window, np.float64)
     norm = np.linalg.norm(dirs, axis=1)
     unit = (dirs / norm[:, None]).astype(np.float32)
     index = np.full(len(dirs), -1, np.int64)
@@ -115,19 +137,20 @@ def _index_mitsuba(meshes: list[RenderMesh], camera: Camera, variant: str | None
         index[valid] = lut[np.clip(hit_id[valid], 0, len(lut) - 1)]
         dist[valid] = np.asarray(si.t)[valid]
     depth = np.where(index >= 0, dist / norm, np.inf)  # unit ray: camera z = t * (1 / |d|)
-    shape = (camera.height, camera.width)
-    return IndexPass(index.astype(np.int32).reshape(shape),
-                     depth.astype(np.float32).reshape(shape), f"mitsuba:{mi.variant()}")
+    return _index_pass(camera, flat, index, depth, f"mitsuba:{mi.variant()}")
 
 
 def render_index(meshes: list[RenderMesh], camera: Camera, backend: str = "auto",
-                 variant: str | None = None) -> IndexPass:
+                 variant: str | None = None,
+                 window: tuple[int, int, int, int] | None = None) -> IndexPass:
     """Exact index and depth pass of `meshes` (world frame) seen by `camera`, no
     anti-aliasing: the label of pixel (i, j) is the nearest mesh along the ray through
     (u, v) = (j + 0.5, i + 0.5), consistent with `project_points`. Not differentiable.
 
     backend: "auto" (open3d, else Mitsuba), "open3d", or "mitsuba" (`variant` picks the
     Mitsuba variant, default `select_variant()`; slow on scalar variants).
+    window: (top, bottom, left, right): rays only through pixel rows [top, bottom) and
+    columns [left, right); every pixel outside reads background (-1, inf).
     """
     meshes = check_meshes(meshes)
     if not isinstance(camera, Camera):
@@ -136,13 +159,13 @@ def render_index(meshes: list[RenderMesh], camera: Camera, backend: str = "auto"
         raise ValueError(f"backend: expected one of {INDEX_BACKENDS}, got {backend!r}")
     if backend == "auto":
         try:
-            return _index_open3d(meshes, camera)
+            return _index_open3d(meshes, camera, window)
         except ImportError as exc:
             log.warning("open3d unavailable (%s): index pass via Mitsuba", exc)
             backend = "mitsuba"
     if backend == "open3d":
-        return _index_open3d(meshes, camera)
-    return _index_mitsuba(meshes, camera, variant)
+        return _index_open3d(meshes, camera, window)
+    return _index_mitsuba(meshes, camera, variant, window)
 
 
 def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
