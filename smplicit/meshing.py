@@ -234,15 +234,16 @@ def _narrow_band_values(
     far = np.float32(iso + 1e3 * (1.0 + abs(iso)))
     values = np.full((size, size, size), far, np.float32)
     known = np.zeros((size, size, size), bool)
-    stamp = np.empty(size**3, np.int64)  # scratch for de-duplicating flat indices
+    stamp = np.empty(size**3, np.int32)  # scratch for de-duplicating flat indices
 
     def evaluate_new(idx: np.ndarray) -> np.ndarray:
         """Evaluate the not yet known grid samples among idx (n, 3); returns them (m, 3)."""
         flat = np.ravel_multi_index(idx.T, known.shape)
         flat = flat[~known.ravel()[flat]]
-        stamp[flat] = np.arange(len(flat))
-        new = np.stack(np.unravel_index(flat[stamp[flat] == np.arange(len(flat))],
-                                        known.shape), 1)  # (m, 3), each sample once
+        order = np.arange(len(flat), dtype=np.int32)
+        stamp[flat] = order  # of repeated indices one write wins, whichever it is
+        new = np.stack(np.unravel_index(flat[stamp[flat] == order], known.shape),
+                       1)  # (m, 3), each sample once
         values[new[:, 0], new[:, 1], new[:, 2]] = _evaluate(udf_fn, new, lo, spacing, chunk_size)
         known[new[:, 0], new[:, 1], new[:, 2]] = True
         return new
