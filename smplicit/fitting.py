@@ -682,7 +682,7 @@ def _regressed(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
     if (cfg.start != "regress" or target.cluster not in cfg.search_clusters
             or target.garment_class == "coat"):
         return None
-    start = getattr(model.cluster(target.cluster), "start", None)
+    start = model.cluster(target.cluster).start
     if start is None:
         return None
     return start.predict(model, shape, posed, camera, target.positive, target.negative)

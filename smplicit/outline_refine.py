@@ -195,12 +195,12 @@ def _crop(masks: list[np.ndarray], uv: np.ndarray, shape: tuple[int, int],
     return slice(top, bottom), slice(left, right)
 
 
-def _window(vertices: list[np.ndarray], camera: Camera,
+def _window(cam_points: list[np.ndarray], camera: Camera,
             cfg: OutlineConfig) -> tuple[int, int, int, int] | None:
-    """(top, bottom, left, right) pixels around the moved garments' projected vertices, with
-    room for the looks just outside an outline (``_steps``); None (the whole image) when a
-    vertex is behind the camera. Only there does a round need the scene's rays."""
-    points = np.concatenate(vertices).astype(np.float64) @ camera.R_array.T + camera.t_array
+    """(top, bottom, left, right) pixels around the moved garments' vertices (camera frame,
+    (V, 3) each), with room for the looks just outside an outline (``_steps``); None (the
+    whole image) when a vertex is behind the camera. Only there does a round need rays."""
+    points = np.concatenate(cam_points)
     if not len(points) or (points[:, 2] <= 1e-6).any():
         return None
     u = camera.fx * points[:, 0] / points[:, 2] + camera.cx
@@ -260,8 +260,9 @@ def refine_outlines(meshes: Sequence[tuple[np.ndarray, np.ndarray]],
     laplacians = {k: _laplacian(len(vertices[k]), faces[k]) for k in moved} if cfg.rounds else {}
     for _ in range(cfg.rounds if moved else 0):
         drawn = [k for k in range(len(meshes)) if len(vertices[k]) >= 3 and len(faces[k])]
+        cams = {k: vertices[k].astype(np.float64) @ rot.T + trans for k in moved}
         passed = render_index([RenderMesh(str(k), vertices[k], faces[k]) for k in drawn], camera,
-                              window=_window([vertices[k] for k in moved], camera, cfg))
+                              window=_window(list(cams.values()), camera, cfg))
         index = np.where(passed.mesh_index >= 0, np.asarray(drawn)[passed.mesh_index], -1)
         new = {}
         for k in moved:
@@ -269,7 +270,7 @@ def refine_outlines(meshes: Sequence[tuple[np.ndarray, np.ndarray]],
                 stats[k].outline_vertices.append(0)
                 stats[k].mean_step_px.append(0.0)
                 continue
-            cam_points = vertices[k].astype(np.float64) @ rot.T + trans
+            cam_points = cams[k]
             outline, normals, steps, uv = _steps(cam_points, camera, k, index, passed.depth,
                                                  targets[k], cfg)
             stats[k].outline_vertices.append(int(outline.sum()))
