@@ -17,7 +17,9 @@ Output ``bodies`` (json, format ``smplicit-bodies/1``): ``estimated_bodies`` wit
 person's ``pose`` and ``transl`` refined, the estimate kept as ``estimate: {pose, transl}``
 and ``refinement: {outside_px, cover_px, parts_px: [before, after], parts_refined}`` (mean
 pixel distances of the image terms, the parts' summed; how many parts were out of place and
-refined). ``iterations: 0`` passes the estimates through.
+refined). ``iterations: 0`` passes the estimates through. Only the people ``person_masks``
+kept are in ``people``; the others are listed in ``left_out`` (``id``, ``detection_index``,
+``reason``) and every later stage ignores them.
 """
 
 from __future__ import annotations
@@ -72,17 +74,31 @@ class BodyRefinementConfig:
         return out
 
 
+def _kept_people(estimated: dict[str, Any], pm: dict[str, np.ndarray]) -> dict[str, Any]:
+    """A copy of ``estimated`` with only the people ``person_masks`` kept; the others move to
+    ``left_out`` with their reasons."""
+    bodies = copy.deepcopy(estimated)
+    kept = {int(i) for i in pm["ids"]}
+    reasons = dict(zip((int(i) for i in pm.get("left_out_ids", ())),
+                       (str(r) for r in pm.get("left_out_reasons", ())), strict=True))
+    bodies["left_out"] = [
+        {"id": p["id"], "detection_index": p.get("detection_index"),
+         "reason": reasons.get(int(p["id"]), "no pixels of its own")}
+        for p in bodies["people"] if int(p["id"]) not in kept]
+    bodies["people"] = [p for p in bodies["people"] if int(p["id"]) in kept]
+    return bodies
+
+
 def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
     """inputs: ``estimated_bodies``, ``garment_masks``, ``person_masks``; see the module doc."""
     part_regions = cfg.parts()
-    estimated = inputs["estimated_bodies"]
-    bodies = copy.deepcopy(estimated)
-    if cfg.fit.iterations <= 0 or not estimated.get("people"):
+    pm = inputs["person_masks"]
+    bodies = _kept_people(inputs["estimated_bodies"], pm)
+    if cfg.fit.iterations <= 0 or not bodies["people"]:
         return {"bodies": bodies}
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
-    pm = inputs["person_masks"]
-    camera = image_camera(estimated)
-    body, people = person_bodies(estimated, cfg.body)
+    camera = image_camera(bodies)
+    body, people = person_bodies(bodies, cfg.body)
     cover_any = masks.skin.copy()
     for cls in cfg.cover_classes:
         if cls in masks.classes:
@@ -111,7 +127,7 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_refinement", version="2",  # 2: body parts
+    name="body_refinement", version="3",  # 2: body parts; 3: only the people kept
     inputs=("estimated_bodies", "garment_masks", "person_masks"),
     outputs={"bodies": "json"},
     config_cls=BodyRefinementConfig, run=run,

@@ -1,30 +1,52 @@
-"""Stage ``person_masks``: which pixels belong to which person.
+"""Stage ``person_masks``: which pixels belong to which person, and who is fitted at all.
 
-Each body estimate is projected with the image's camera (exact index pass of all posed bodies,
-so nearer bodies hide farther ones). With an instance map, every body is matched to the
-instance it overlaps most (Hungarian assignment on IoU between the body's visible silhouette
-and each instance); the person then owns that instance's pixels. Without an instance map (or
-for a body no instance matches) the instance is derived: every labelled (non-background)
-pixel goes to the body that is nearest to the camera there, and a labelled pixel that no body
-covers (loose clothes, hair) to the closest body silhouette within ``assign_radius_px``.
+One person per body, one body per person:
+
+1. **Repeats.** Two estimates whose posed vertices lie within ``repeat_mm`` of each other on
+   average are one detection listed twice: the later is left out ("repeat of person k").
+2. **Projection.** The remaining bodies are projected with the image's camera (exact index
+   pass of all posed bodies, so nearer bodies hide farther ones).
+3. **Instances.** With an instance map, every body is matched to the instance it overlaps
+   most (Hungarian assignment on IoU between the body's visible silhouette and each
+   instance); the person then owns that instance's pixels. An unmatched body that lies mostly
+   inside an instance another body won (``share_coverage``), and covers a sizeable part of
+   it that the winner's whole silhouette does not (``share_ratio``), is a neighbour the
+   parser merged into that instance: the instance's pixels are split between them by which
+   body is nearer (binary maps are the extreme case).
+   Without an instance map, each connected region of labelled pixels stands for an
+   instance (people who touch in the image form one, and are split as a merged one).
+4. **Derived masks.** For a body no instance matches, the mask is derived: every labelled
+   (non-background) pixel outside the instances already taken goes to the body that is
+   nearest to the camera there, and a labelled pixel that no body covers (loose clothes,
+   hair) to the closest body silhouette within ``assign_radius_px``. (Without an instance
+   map such pixels go to the nearest body that matched a region: a body over no labelled
+   region is a spectator.)
+5. **Left out.** A body that owns fewer than ``min_person_pixels`` labelled pixels (a
+   spectator the parse did not label, a detection whose instance another body won) is left
+   out with its reason; it is not refined, fitted, meshed or drawn.
 
 Pixels of other people are *unknown* for a person's fitting, never negative: the fitting
 stage reads ``owned`` and the other people's masks from this artifact.
 
 Inputs: ``estimated_bodies`` (json, ``stages.body_registration``), ``garment_masks`` (npz),
 ``instances`` (npz).
-Outputs: ``person_masks`` (npz): ``ids`` (P,) int32, ``owned`` (P, H, W) bool,
-``body_visible`` (P, H, W) bool, ``matched_instance`` (P,) int32 (0: derived),
-``match_iou`` (P,) float32; debug ``person_masks_preview`` (png).
+Outputs: ``person_masks`` (npz) of the P people kept: ``ids`` (P,) int32, ``owned``
+(P, H, W) bool, ``body_visible`` (P, H, W) bool, ``matched_instance`` (P,) int32 (0:
+derived), ``match_iou`` (P,) float32, ``region`` (P,) str ("instance", "shared instance",
+"derived"); and of the L people left out: ``left_out_ids`` (L,) int32, ``left_out_reasons``
+(L,) str. Debug ``person_masks_preview`` (png).
 """
 
 from __future__ import annotations
 
+import functools
+import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
+from scipy.ndimage import distance_transform_edt, label
 from scipy.optimize import linear_sum_assignment
 
 from pipeline import Stage
@@ -32,7 +54,10 @@ from smplicit.body import BodyConfig
 from smplicit.formats.label_maps import GarmentMasks
 from stages.common import image_camera, person_bodies
 
-__all__ = ["STAGE", "PersonMasksConfig", "match_instances", "run"]
+__all__ = ["STAGE", "Ownership", "PersonMasksConfig", "assign_pixels", "find_repeats",
+           "match_instances", "run"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -45,6 +70,17 @@ class PersonMasksConfig:
     """A body whose best instance overlaps it less than this (IoU) gets a derived mask."""
     assign_radius_px: float = 30.0
     """Derived masks: labelled pixels farther than this from every body stay unowned."""
+    min_person_pixels: int = 30
+    """A body owning fewer labelled pixels than this is left out (not fitted, not drawn); as
+    ``fit_garments.fit.min_pixels``, the smallest garment fitted."""
+    repeat_mm: float = 60.0
+    """Two bodies whose posed vertices are closer than this on average are one detection."""
+    share_coverage: float = 0.5
+    """Merged instances: an unmatched body with at least this fraction of its visible
+    silhouette inside an instance another body won ..."""
+    share_ratio: float = 0.3
+    """... and with at least this many pixels there outside the winner's whole silhouette
+    per pixel inside it, shares it."""
 
 
 def match_instances(
@@ -93,6 +129,139 @@ def derive_owners(
     return np.where(labelled & (dist <= radius), nearest, 0)
 
 
+def find_repeats(vertices: list[np.ndarray], repeat_m: float) -> dict[int, tuple[int, float]]:
+    """Bodies that repeat an earlier one.
+
+    Args:
+        vertices: P arrays (V, 3) of posed vertices, one topology.
+        repeat_m: mean vertex distance, metres, under which two bodies are one.
+    Returns:
+        {index of the repeat: (index of the body it repeats, mean distance in metres)}.
+    """
+    repeats: dict[int, tuple[int, float]] = {}
+    for j in range(len(vertices)):
+        for i in range(j):
+            if i in repeats:
+                continue
+            d = float(np.linalg.norm(vertices[j] - vertices[i], axis=1).mean())
+            if d < repeat_m:
+                repeats[j] = (i, d)
+                break
+    return repeats
+
+
+@dataclass
+class Ownership:
+    """Who owns which pixels, for the bodies of one image (indices into those bodies)."""
+
+    owned: np.ndarray
+    """(P, H, W) bool."""
+    matched: np.ndarray
+    """(P,) int32 instance id per body, 0 for derived masks."""
+    iou: np.ndarray
+    """(P,) float32 IoU of the body's visible silhouette with its instance."""
+    region: list[str]
+    """Per body: "instance", "shared instance" or "derived"."""
+    lost_to: dict[int, tuple[int, int]]
+    """Body -> (instance id, index of the body that won it), for bodies whose best instance
+    went to another."""
+
+
+def assign_pixels(body_owner: np.ndarray, num_bodies: int, labelled: np.ndarray,
+                  instance_map: np.ndarray | None, instance_ids: np.ndarray,
+                  silhouette: Callable[[int], np.ndarray], cfg: PersonMasksConfig,
+                  derive_unmatched: bool = True) -> Ownership:
+    """Steps 3 and 4 of the module doc.
+
+    Args:
+        body_owner: (H, W) int, index + 1 of the body nearest the camera there, 0 none.
+        num_bodies: P, the bodies of ``body_owner`` (some may not show).
+        labelled: (H, W) bool pixels with any non-background label.
+        instance_map: (H, W) int instance ids (0 background), or None without one.
+        instance_ids: (K,) ids present in the map (ignored without one).
+        silhouette: body index -> (H, W) bool silhouette of that body alone (unoccluded);
+            asked only for instance winners that another body may share with.
+        derive_unmatched: give unmatched bodies derived masks (step 4); False when the
+            instances are themselves derived (the labels' connected components): labelled
+            pixels outside them then go to the nearest body that matched or shares.
+    """
+    H, W = body_owner.shape
+    P = num_bodies
+    visible = np.stack([body_owner == i + 1 for i in range(P)]) if P else np.zeros(
+        (0, H, W), bool)
+    owned = np.zeros((P, H, W), bool)
+    matched = np.zeros(P, np.int32)
+    iou = np.zeros(P, np.float32)
+    region = ["derived"] * P
+    lost_to: dict[int, tuple[int, int]] = {}
+    taken = np.zeros((H, W), bool)
+    if instance_map is not None and len(instance_ids) and P:
+        found, found_iou = match_instances(visible, instance_map, instance_ids)
+        winner = {}
+        for i in range(P):
+            if found[i] and found_iou[i] >= cfg.min_match_iou:
+                matched[i], iou[i], region[i] = found[i], found_iou[i], "instance"
+                winner[int(found[i])] = i
+        inst = {int(k): instance_map == k for k in instance_ids}
+        sharers: dict[int, list[int]] = {k: [i] for k, i in winner.items()}
+        for i in range(P):
+            if matched[i] or not visible[i].any():
+                continue
+            inside = {k: int((visible[i] & m).sum()) for k, m in inst.items() if k in winner}
+            if not inside:
+                continue
+            k = max(inside, key=inside.get)
+            j = winner[k]
+            if inside[k] == 0:
+                continue
+            if inside[k] >= cfg.share_coverage * visible[i].sum():
+                # A neighbour the parser merged explains instance pixels the winner's body
+                # cannot; a misplaced repeat of the winner explains almost none.
+                whole = silhouette(j)
+                explained = int((visible[i] & inst[k] & ~whole).sum())
+                shares = explained >= cfg.share_ratio * int((whole & inst[k]).sum())
+            else:
+                shares = False
+            if shares:
+                sharers[k].append(i)
+                matched[i], region[i] = k, "shared instance"
+                region[j] = "shared instance"
+            elif _iou(visible[i], inst[k]) >= cfg.min_match_iou:  # it would have matched
+                lost_to[i] = (k, j)
+        for k, members in sharers.items():
+            taken |= inst[k]
+            if len(members) == 1:
+                owned[members[0]] = inst[k]
+                continue
+            # Split the merged instance: each pixel to the member nearest the camera there,
+            # else to the nearest member's silhouette.
+            own = np.where(np.isin(body_owner, [m + 1 for m in members]), body_owner, 0)
+            split = derive_owners(inst[k], own, radius=float(H + W))
+            for m in members:
+                owned[m] = split == m + 1
+        for i in range(P):
+            if region[i] == "shared instance":
+                iou[i] = _iou(visible[i], owned[i])
+    free = labelled & ~taken
+    if derive_unmatched:
+        derived = derive_owners(free, body_owner, cfg.assign_radius_px)
+        for i in range(P):
+            if region[i] == "derived":
+                owned[i] = derived == i + 1
+    else:  # what no body matched goes to the nearest body that matched
+        holders = [i for i in range(P) if region[i] != "derived"]
+        derived = derive_owners(free, np.where(np.isin(body_owner, [i + 1 for i in holders]),
+                                               body_owner, 0), cfg.assign_radius_px)
+        for i in holders:
+            owned[i] |= derived == i + 1
+    return Ownership(owned, matched, iou, region, lost_to)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = int((a | b).sum())
+    return float((a & b).sum()) / union if union else 0.0
+
+
 def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     from smplicit.render.render import render_index
     from smplicit.render.scene import RenderMesh
@@ -107,50 +276,76 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
             f"camera is {camera.width}x{camera.height} but the segmentation is {W}x{H}"
         )
     body, people = person_bodies(bodies, cfg.body)
-    P = len(people)
-    if P:
+    vertices = [p.posed.vertices[0].numpy() for p in people]
+    left_out: dict[int, str] = {}  # person id -> reason
+    for j, (i, d) in find_repeats(vertices, cfg.repeat_mm / 1000.0).items():
+        left_out[people[j].id] = (f"repeat of person {people[i].id} (bodies {d * 1000:.0f} mm "
+                                  "apart on average)")
+    candidates = [k for k, p in enumerate(people) if p.id not in left_out]
+    if candidates:
         faces = body.faces.numpy()
-        meshes = [RenderMesh(f"person{p.id}", p.posed.vertices[0].numpy(), faces)
-                  for p in people]
+        meshes = [RenderMesh(f"person{people[k].id}", vertices[k], faces) for k in candidates]
         body_owner = render_index(meshes, camera).mesh_index + 1  # (H, W), 0 = none
     else:
         body_owner = np.zeros((H, W), np.int32)
-    body_visible = np.stack([body_owner == i + 1 for i in range(P)]) if P else np.zeros(
-        (0, H, W), bool)
-
     labelled = ~masks.background
-    derived = derive_owners(labelled, body_owner, cfg.assign_radius_px)
-    owned = np.stack([derived == i + 1 for i in range(P)]) if P else np.zeros((0, H, W), bool)
-    matched = np.zeros(P, np.int32)
-    iou = np.zeros(P, np.float32)
-    if bool(instances["present"]) and P:
-        inst_map = np.asarray(instances["instance_map"])
-        matched, iou = match_instances(body_visible, inst_map, np.asarray(instances["ids"]))
-        for i in range(P):
-            if matched[i] and iou[i] >= cfg.min_match_iou:
-                owned[i] = inst_map == matched[i]
-            else:
-                matched[i] = 0
+
+    @functools.cache
+    def silhouette(c: int) -> np.ndarray:
+        return render_index([meshes[c]], camera).mesh_index >= 0
+
+    if bool(instances["present"]):
+        instance_map = np.asarray(instances["instance_map"])
+        instance_ids = np.asarray(instances["ids"])
+    else:  # each connected labelled region stands for an instance (merged where people touch)
+        instance_map, count = label(labelled, structure=np.ones((3, 3), bool))
+        instance_ids = np.arange(1, count + 1, dtype=np.int32)
+    own = assign_pixels(body_owner, len(candidates), labelled, instance_map, instance_ids,
+                        silhouette, cfg, derive_unmatched=bool(instances["present"]))
+    kept = []
+    for c, k in enumerate(candidates):
+        count = int((own.owned[c] & labelled).sum())
+        if count >= cfg.min_person_pixels:
+            kept.append(c)
+            continue
+        if c in own.lost_to:
+            inst, winner = own.lost_to[c]
+            reason = f"its instance {inst} went to person {people[candidates[winner]].id}"
+        else:
+            reason = "no labelled pixels under it"
+        if count:
+            reason += f" (only {count}; at least {cfg.min_person_pixels} are needed)"
+        left_out[people[k].id] = reason
+    for pid, reason in left_out.items():
+        log.info("person %d left out: %s", pid, reason)
+    owned = own.owned[kept]
+    body_visible = np.stack([body_owner == c + 1 for c in kept]) if kept else np.zeros(
+        (0, H, W), bool)
     preview = np.zeros((H, W, 3), np.uint8)
     palette = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48],
                         [145, 30, 180], [70, 240, 240], [240, 50, 230], [210, 245, 60]])
-    for i in range(P):
+    for i in range(len(kept)):
         preview[owned[i]] = palette[i % len(palette)]
         preview[body_visible[i] & ~owned[i]] = palette[i % len(palette)] // 3
+    preview[np.isin(body_owner, [c + 1 for c in range(len(candidates)) if c not in kept])] = 90
+    order = [pid for pid in (p.id for p in people) if pid in left_out]
     return {
         "person_masks": {
-            "ids": np.array([p.id for p in people], np.int32),
+            "ids": np.array([people[candidates[c]].id for c in kept], np.int32),
             "owned": owned,
             "body_visible": body_visible,
-            "matched_instance": matched,
-            "match_iou": iou.astype(np.float32),
+            "matched_instance": own.matched[kept].astype(np.int32),
+            "match_iou": own.iou[kept].astype(np.float32),
+            "region": np.array([own.region[c] for c in kept], dtype=np.str_),
+            "left_out_ids": np.array(order, np.int32),
+            "left_out_reasons": np.array([left_out[pid] for pid in order], dtype=np.str_),
         },
         "person_masks_preview": preview,
     }
 
 
 STAGE = Stage(
-    name="person_masks", version="1",
+    name="person_masks", version="2",  # 2: people left out
     inputs=("estimated_bodies", "garment_masks", "instances"),
     outputs={"person_masks": "npz"},
     debug_outputs={"person_masks_preview": "png"},

@@ -7,6 +7,8 @@ Not a per-item stage: it runs after the ``Runner`` over the whole ``OUT`` folder
 - ``OUT/<item>/body_registration/estimated_bodies.json``: the people left out (FrankMocap entries with
   no prediction, scores under the threshold, failed registrations) with their reasons, and
   the registration residuals of the people kept,
+- ``OUT/<item>/body_refinement/bodies.json``: the people ``person_masks`` left out (repeated
+  detections, spectators without labelled pixels, instances another body won),
 - ``OUT/<item>/manifest.json`` (``pipeline.cache.Manifest``): failed and skipped stages with
   their errors, and the seconds each stage took when it last ran,
 - the ``RunSummary`` of the run, when given: this run's statuses and messages (they take
@@ -36,6 +38,7 @@ from pipeline.artifacts import atomic_write_bytes, read_artifact
 from pipeline.cache import MANIFEST_NAME, Manifest, ManifestError
 from pipeline.item_job import artifact_path
 from smplicit.formats.label_maps import GARMENT_CLASSES
+from stages.body_refinement import STAGE as REFINED_STAGE
 from stages.body_registration import STAGE as BODIES_STAGE
 from stages.render_check import STAGE as CHECK_STAGE
 
@@ -94,7 +97,7 @@ def _collect_people(out_dir: Path, report: ItemReport) -> None:
         bodies = read_artifact(path, "json")
     except Exception:  # noqa: BLE001 -- the stage's own failure is reported from the manifest
         return
-    for entry in bodies.get("unusable_detections", []):
+    for entry in (*bodies.get("unusable_detections", []), *bodies.get("merged_detections", [])):
         report.people_left_out.append({"person": None,
                                        "detection_index": entry.get("detection_index"),
                                        "reason": entry.get("reason")})
@@ -105,6 +108,17 @@ def _collect_people(out_dir: Path, report: ItemReport) -> None:
     for person in bodies.get("people", []):
         if person.get("registration"):
             report.registration[str(person["id"])] = person["registration"]
+    path = artifact_path(out_dir / report.item, REFINED_STAGE.name, "bodies", "json")
+    if not path.is_file():
+        return
+    try:
+        refined = read_artifact(path, "json")
+    except Exception:  # noqa: BLE001 -- as above
+        return
+    for entry in refined.get("left_out", []):  # person_masks' verdicts: spectators, repeats
+        report.people_left_out.append({"person": entry.get("id"),
+                                       "detection_index": entry.get("detection_index"),
+                                       "reason": entry.get("reason")})
 
 
 def _collect_item(out_dir: Path, item: str, results: dict[str, Any]) -> ItemReport:

@@ -71,6 +71,10 @@ class SceneConfig:
     """Samples per pixel of the RGB render."""
     fov_deg: tuple[float, float] = (38.0, 50.0)
     """Range of the camera's vertical field of view."""
+    spectators: int = 0
+    """People behind the row that the parse does not label (as in a crowd photo): rendered,
+    given body estimates (ids after the labelled people's), never in the label or instance
+    maps, and not part of the truth to reconstruct."""
 
 
 @dataclass
@@ -95,6 +99,7 @@ class Scene:
     body_estimates: BodyEstimates
     camera: Camera
     people: list[PersonTruth]
+    spectators: list[PersonTruth] = field(default_factory=list)
 
 
 def sample_outfit(rng: np.random.Generator, cfg: SceneConfig) -> list[str]:
@@ -210,6 +215,7 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
     camera = Camera.look_at(eye, (float(xs.mean()), 0.85, 0.0), fov_y_deg=fov,
                             width=cfg.width, height=cfg.height)
 
+    spectators = _spectators(body, cfg, seed, n_people, camera)
     meshes, labels, owners = [], [], []
     skin = SKIN_COLORS[rng.integers(len(SKIN_COLORS), size=n_people)]
     with torch.no_grad():
@@ -227,6 +233,17 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
                     labels.append(label)
                     owners.append(person.id)
 
+        for person in spectators:  # label 0: the parse leaves them background
+            tone = tuple(SKIN_COLORS[person.id % len(SKIN_COLORS)])
+            verts = body(person.shape, person.pose, person.transl).vertices[0].numpy()
+            meshes.append(RenderMesh(f"s{person.id}", verts, body.faces.numpy(), tone))
+            for slot, g, posed in person.garments:
+                color = GARMENT_COLORS[(person.id * 7 + len(slot)) % len(GARMENT_COLORS)]
+                meshes.append(RenderMesh(f"s{person.id}_{slot}", posed, np.asarray(g.faces),
+                                         tuple(color)))
+            labels += [0] * (1 + len(person.garments))
+            owners += [0] * (1 + len(person.garments))
+
     index = render_index(meshes, camera)
     hit = index.mesh_index >= 0
     lut_label = np.asarray(labels, dtype=np.uint8)
@@ -237,8 +254,33 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
     image = render_rgb(meshes, camera, spp=cfg.spp, seed=seed,
                        lights=random_light_rig(seed, bounds, camera),
                        ground=GroundPlane(height=0.0))
-    estimates = _noisy_estimates(name, people, camera, inst, cfg, rng, body)
-    return Scene(name, image, cloth, inst, estimates, camera, people)
+    estimates = _noisy_estimates(name, people + spectators, camera, inst, cfg, rng, body)
+    return Scene(name, image, cloth, inst, estimates, camera, people, spectators)
+
+
+def _spectators(body: BodyModel, cfg: SceneConfig, seed: int, first_id: int,
+                camera: Camera) -> list[PersonTruth]:
+    """``cfg.spectators`` people 2-4 m behind the row, within the camera's view (their own
+    random stream, so the rest of the scene does not depend on how many there are)."""
+    from smplicit.synth.garments import garment_to_posed
+
+    rng = np.random.default_rng([seed, 7919])
+    out = []
+    for i in range(cfg.spectators):
+        z = float(rng.uniform(-4.0, -2.0))
+        eye = camera.center
+        half = 0.8 * (float(eye[2]) - z) * camera.width / 2 / camera.fx  # of the view there
+        shape = _random_shape(body, rng)
+        pose = sample_pose(rng)
+        transl = _person_transl(body, shape, pose, float(eye[0] + rng.uniform(-half, half)), z)
+        person = PersonTruth(first_id + 1 + i, shape, pose, transl)
+        with torch.no_grad():
+            for slot in ("upper", "pants"):
+                g = _garment(body, shape, slot, rng)
+                posed = garment_to_posed(body, g, shape, pose, transl)
+                person.garments.append((slot, g, np.asarray(posed, dtype=np.float32)))
+        out.append(person)
+    return out
 
 
 def _garment_label_faces(slot: str, garment):
@@ -311,6 +353,8 @@ def write_scene(scene: Scene, root: Path, gt_meshes: bool = True) -> None:
                 "mesh": fname,
             })
         index["people"].append(entry)
+    if scene.spectators:  # estimated but unlabelled: nothing of theirs is to be reconstructed
+        index["spectators"] = [person.id for person in scene.spectators]
     atomic_write_bytes(gt / "index.json", json.dumps(index, indent=1).encode())
 
 
@@ -357,12 +401,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pose-noise-deg", type=float, default=3.0)
     ap.add_argument("--shape-noise", type=float, default=0.03)
     ap.add_argument("--transl-noise", type=float, default=0.02, help="metres")
+    ap.add_argument("--spectators", type=int, default=0,
+                    help="unlabelled people behind the row, with body estimates")
     ap.add_argument("--no-gt-meshes", action="store_true",
                     help="write the ground truth as JSON only (meshes rebuilt on demand)")
     args = ap.parse_args(argv)
     cfg = SceneConfig(width=args.width, height=args.height, max_people=args.max_people,
                       pose_noise_deg=args.pose_noise_deg, shape_noise=args.shape_noise,
-                      transl_noise=args.transl_noise)
+                      transl_noise=args.transl_noise, spectators=args.spectators)
     body = build_body_model()
     t0 = time.perf_counter()
     for i in range(args.num):
