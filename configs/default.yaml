@@ -31,6 +31,7 @@ cloth_segmentation:
   scheme: cihp                # label scheme: cihp (also LIP, RP-R-CNN), atr (SCHP-ATR), or a YAML path
   palette: null               # palette file for colour-coded label maps (null: maps hold indices)
   min_region_area: 50         # connected regions of a class smaller than this (pixels) are dropped: unknown for that class
+  max_side: 1280              # larger images are fitted at this longer side (maps resampled, camera scaled); 0: full size
 
 person_masks:
   body:

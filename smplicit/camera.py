@@ -165,6 +165,18 @@ class Camera:
         f = 0.5 * height / math.tan(math.radians(fov) / 2)
         return cls(f, f, width / 2, height / 2, width, height, rot, -rot @ eye_w)
 
+    def resized(self, width: int, height: int) -> Camera:
+        """The same camera for the image resampled to `width` x `height` pixels (pixel edges
+        scale: a point lands on the same place of the picture). The aspect ratio must agree
+        within a pixel of rounding."""
+        width, height = _positive_int("width", width), _positive_int("height", height)
+        sx, sy = width / self.width, height / self.height
+        if abs(sx * self.height - height) > 1.0 or abs(sy * self.width - width) > 1.0:
+            raise ValueError(f"Camera.resized: {self.width}x{self.height} cannot become "
+                             f"{width}x{height} (another aspect ratio)")
+        return Camera(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, width, height,
+                      self.R_array, self.t_array)
+
     def rotated_about_vertical(self, center: Any, angle_deg: float) -> Camera:
         """This camera carried by a rotation of `angle_deg` about the world Y axis through
         `center` (3,) world metres; intrinsics unchanged. A point rotated with the camera

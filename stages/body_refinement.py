@@ -97,7 +97,7 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
     if cfg.fit.iterations <= 0 or not bodies["people"]:
         return {"bodies": bodies}
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
-    camera = image_camera(bodies)
+    camera = image_camera(bodies, masks.frame)
     body, people = person_bodies(bodies, cfg.body)
     cover_any = masks.skin.copy()
     for cls in cfg.cover_classes:

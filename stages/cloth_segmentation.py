@@ -15,6 +15,9 @@ Outputs:
   ``present`` false, ``instance_map`` (0, 0), ``ids`` and ``areas`` empty.
 - debug ``labels_preview`` (png): the label map in colour.
 
+All of them are in the working frame (``max_side``): the image's size, or smaller for large
+images. A map may come at another resolution than its image, not another aspect ratio.
+
 The cache key holds the scheme's and the palette's content (``cache_content``), not only
 their names: editing a scheme file in place reruns this stage and what follows.
 """
@@ -37,8 +40,9 @@ from smplicit.formats.label_maps import (
     load_scheme,
     read_label_map,
 )
+from stages.common import working_size
 
-__all__ = ["STAGE", "ClothSegmentationConfig", "instances_npz", "run"]
+__all__ = ["STAGE", "ClothSegmentationConfig", "instances_npz", "run", "to_frame"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,10 @@ class ClothSegmentationConfig:
     min_region_area: int = DEFAULT_MIN_AREA
     """Regions of one garment class under this many pixels are dropped as noise (then unknown
     for fitting that class and left out of its render-check IoU); 0 keeps all."""
+    max_side: int = 1280
+    """Working resolution: larger images are fitted with their maps resampled so that the
+    longer side has this many pixels (the camera follows; every later stage works in this
+    frame, and ``mesh_layers`` writes the image's own camera too); 0: the image's size."""
 
     def cache_content(self) -> dict[str, Any]:
         """What the scheme and palette files say, for the cache key (see
@@ -66,10 +74,21 @@ class ClothSegmentationConfig:
                 "palette": scheme.palette if palette is None else palette}
 
 
-def _check_size(array: np.ndarray, what: str, height: int, width: int) -> None:
-    if array.shape[:2] != (height, width):
-        raise LabelMapError(f"{what} is {array.shape[1]}x{array.shape[0]} pixels but the image "
-                            f"is {width}x{height}; it must be the image's own map, unresized")
+def to_frame(array: np.ndarray, what: str, image_size: tuple[int, int],
+             frame: tuple[int, int]) -> np.ndarray:
+    """An (h, w) label or instance map resampled (nearest pixel centre) to ``frame`` (W, H).
+    The map may come at another resolution than the ``image_size`` (W, H) image, as some
+    parsers write them, but not with another aspect ratio."""
+    (w_img, h_img), (w, h) = image_size, frame
+    h_in, w_in = array.shape[:2]
+    if abs(w_in * h_img / w_img - h_in) > 1.0:
+        raise LabelMapError(f"{what} is {w_in}x{h_in} pixels but the image is {w_img}x{h_img}: "
+                            "another aspect ratio, so it is not this image's map")
+    if (w_in, h_in) == (w, h):
+        return array
+    rows = np.minimum(((np.arange(h) + 0.5) * h_in / h).astype(np.int64), h_in - 1)
+    cols = np.minimum(((np.arange(w) + 0.5) * w_in / w).astype(np.int64), w_in - 1)
+    return array[rows[:, None], cols[None, :]]
 
 
 def instances_npz(instance_map: np.ndarray | None) -> dict[str, np.ndarray]:
@@ -90,21 +109,22 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
     scheme = load_scheme(cfg.scheme)
     palette = load_palette(cfg.palette) if cfg.palette is not None else scheme.palette
     height, width = inputs["image"].shape[:2]
+    frame = working_size(width, height, cfg.max_side)
     labels = read_label_map(inputs["cloth_segmentation"], palette, where="cloth_segmentation")
-    _check_size(labels, "cloth_segmentation", height, width)
+    labels = to_frame(labels, "cloth_segmentation", (width, height), frame)
     masks = garment_masks(labels, scheme, cfg.min_region_area, where="cloth_segmentation")
     instance_map = None
     if inputs.get("instance_segmentation") is not None:
         # Instance maps hold person ids, never colours: no palette.
         instance_map = read_label_map(inputs["instance_segmentation"], None,
                                       where="instance_segmentation")
-        _check_size(instance_map, "instance_segmentation", height, width)
+        instance_map = to_frame(instance_map, "instance_segmentation", (width, height), frame)
     return {"garment_masks": masks.to_npz(), "instances": instances_npz(instance_map),
             "labels_preview": colorize_labels(labels, scheme)}
 
 
 STAGE = Stage(
-    name="cloth_segmentation", version="2",  # 2: skin_parts
+    name="cloth_segmentation", version="3",  # 2: skin_parts; 3: working resolution
     inputs=("cloth_segmentation", "image", "instance_segmentation"),
     outputs={"garment_masks": "npz", "instances": "npz"},
     debug_outputs={"labels_preview": "png"},

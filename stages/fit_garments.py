@@ -115,7 +115,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
     bodies = inputs["bodies"]
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     pm = inputs["person_masks"]
-    camera = image_camera(bodies)
+    camera = image_camera(bodies, masks.frame)
     model = get_model(cfg.body, cfg.garments)
     body, people = person_bodies(bodies, cfg.body)
     H, W = masks.background.shape

@@ -40,7 +40,8 @@ before step 2, ``FitConfig.offset_max``).
 Outputs: ``layered_meshes`` (npz, ``stages.mesh_export``: ``p{P}__{L}__v`` float32 world
 vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshed),
 ``meshes`` (bundle: ``person{P}.glb`` with one named node per layer, ``person{P}_{L}.obj``),
-``parameters`` (json, ``smplicit-mesh-parameters/1``: camera, body model, per person shape,
+``parameters`` (json, ``smplicit-mesh-parameters/1``: ``camera``, the image's own, and
+``working_camera``, the masks' (``cloth_segmentation.max_side``), body model, per person shape,
 pose, transl and every garment's z (and offset), meshing settings and weight hashes: what
 rebuilds the meshes up to step 5, which needs the masks too; per garment ``outline``:
 ``smplicit.outline_refine.OutlineStats``; ``empty_layers``); debug ``outline_steps`` (png:
@@ -462,7 +463,9 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     module doc."""
     _check_config(cfg)
     bodies = inputs["bodies"]
-    camera = image_camera(bodies)  # meshes are posed in this camera's world frame
+    # Meshes are posed in this camera's world frame; the outline step works in the masks'.
+    image_cam = image_camera(bodies)
+    camera = image_camera(bodies, GarmentMasks.from_npz(inputs["garment_masks"]).frame)
     body, people = person_bodies(bodies, cfg.body)
     fits = _fits_by_person(inputs["garment_fits"], [p.id for p in people])
     model, hashes = garment_model(cfg)
@@ -485,7 +488,8 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     used = sorted({g["cluster"] for p in people_out for g in p["garments"]})
     parameters = {
         "format": PARAMETERS_FORMAT, "image": bodies.get("image"),
-        "camera": camera.to_dict(), "body_model": body.name, "body": asdict(cfg.body),
+        "camera": image_cam.to_dict(), "working_camera": camera.to_dict(),
+        "body_model": body.name, "body": asdict(cfg.body),
         "meshing": {"resolution": cfg.resolution, "clearance_mm": cfg.clearance_mm,
                     "smooth_iterations": cfg.smooth_iterations, "outline": asdict(cfg.outline),
                     "precision": cfg.cache_content(),

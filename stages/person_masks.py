@@ -270,11 +270,7 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     instances = inputs["instances"]
     H, W = masks.background.shape
-    camera = image_camera(bodies)
-    if (camera.width, camera.height) != (W, H):
-        raise ValueError(
-            f"camera is {camera.width}x{camera.height} but the segmentation is {W}x{H}"
-        )
+    camera = image_camera(bodies, (W, H))
     body, people = person_bodies(bodies, cfg.body)
     vertices = [p.posed.vertices[0].numpy() for p in people]
     left_out: dict[int, str] = {}  # person id -> reason

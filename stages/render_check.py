@@ -263,7 +263,8 @@ def _check_config(cfg: RenderCheckConfig) -> None:
         raise ValueError(f"render_check.rgb_spp: expected >= 1, got {cfg.rgb_spp}")
 
 
-def _camera(bodies: dict[str, Any], image: np.ndarray) -> Camera:
+def _camera(bodies: dict[str, Any], image: np.ndarray, frame: tuple[int, int]) -> Camera:
+    """The camera the fit was posed in, in the masks' working ``frame`` (W, H)."""
     if bodies.get("camera") is None or bodies.get("registration_required"):
         raise ValueError("bodies has no camera (FrankMocap estimates need registration to the "
                          "image first); render_check needs the camera the fit was posed in")
@@ -271,7 +272,16 @@ def _camera(bodies: dict[str, Any], image: np.ndarray) -> Camera:
     if (camera.height, camera.width) != image.shape[:2]:
         raise ValueError(f"the camera of bodies is {camera.width}x{camera.height} pixels but "
                          f"the image is {image.shape[1]}x{image.shape[0]}")
-    return camera
+    return camera if frame == (camera.width, camera.height) else camera.resized(*frame)
+
+
+def _to_frame(image: np.ndarray, frame: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) uint8 image resampled (area average) to ``frame`` (W, H)."""
+    if image.shape[1::-1] == tuple(frame):
+        return image
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(image).resize(frame, Image.Resampling.BOX))
 
 
 def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
@@ -279,9 +289,10 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     ``instances`` (npz of ``cloth_segmentation``), ``person_masks`` (npz of
     ``stages.person_masks``), ``layered_meshes`` (npz, see ``stages.mesh_export``)."""
     _check_config(cfg)
-    image = np.asarray(inputs["image"])
-    camera = _camera(inputs["bodies"], image)
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
+    image = np.asarray(inputs["image"])
+    camera = _camera(inputs["bodies"], image, masks.frame)
+    image = _to_frame(image, masks.frame)  # the working frame (cloth_segmentation.max_side)
     instances = inputs["instances"]
     instance_ids = ([int(i) for i in np.asarray(instances["ids"]) if i > 0]
                     if bool(instances["present"]) else [])

@@ -7,6 +7,7 @@ Every file is written by the tests themselves, small (tens of pixels).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import io
 import json
 import pickle
@@ -15,11 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from conftest import assert_close
 from PIL import Image
 
 from pipeline import Graph, Item, Runner, RunOptions, Stage, StageStatus, read_artifact
 from pipeline.cache import ABSENT_INPUT, Manifest
-from smplicit.camera import Camera
+from smplicit.camera import Camera, project_points
 from smplicit.formats.body_estimates import BodyEstimateError, BodyEstimates
 from smplicit.formats.frankmocap import (
     FrankMocapError,
@@ -326,6 +329,37 @@ def test_schemes_aliases_custom_and_malformed(tmp_path):
 
 
 # -- cloth_segmentation stage ----------------------------------------------------------------
+
+
+def test_maps_come_at_any_resolution_of_the_image_and_large_images_are_fitted_smaller():
+    labels = cihp_person()  # (H, W) = (12, 16)
+    twice = np.repeat(np.repeat(labels, 2, 0), 2, 1)
+    cfg = cloth_segmentation.ClothSegmentationConfig()
+    # A parse written at half the image's resolution is resampled to the image's frame.
+    out = cloth_segmentation.run({"cloth_segmentation": grey_png(labels),
+                                  "image": image_array(2 * W, 2 * H),
+                                  "instance_segmentation": grey_png((labels > 0).astype(
+                                      np.uint8))}, cfg)
+    np.testing.assert_array_equal(GarmentMasks.from_npz(out["garment_masks"]).label_map, twice)
+    assert out["instances"]["instance_map"].shape == (2 * H, 2 * W)
+    # An image larger than max_side is fitted in a frame of max_side pixels.
+    small = dataclasses.replace(cfg, max_side=W)
+    out = cloth_segmentation.run({"cloth_segmentation": grey_png(twice),
+                                  "image": image_array(2 * W, 2 * H),
+                                  "instance_segmentation": None}, small)
+    masks = GarmentMasks.from_npz(out["garment_masks"])
+    assert masks.frame == (W, H)
+    np.testing.assert_array_equal(masks.label_map, labels)
+    # The camera follows the frame: a point lands on the same place of the picture.
+    camera = Camera.look_at((0.3, 0.2, 3), (0, 0, 0), width=2 * W, height=2 * H)
+    point = torch.tensor([[[0.1, -0.2, 0.4]]])
+    uv_big, _ = project_points(point, camera)
+    uv_small, _ = project_points(point, camera.resized(W, H))
+    assert_close(uv_small, uv_big / 2, atol=1e-5)
+    with pytest.raises(ValueError, match="another aspect ratio"):
+        camera.resized(W, W)
+
+
 
 
 def test_cloth_segmentation_stage_sizes_instances_and_palette():

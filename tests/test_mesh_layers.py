@@ -463,10 +463,13 @@ def test_bad_fits_are_refused_with_a_message(stage_run):
     with pytest.raises(ValueError, match="mesh_layers.outline.max_step_px"):
         mesh_layers.run({"bodies": bodies, "garment_fits": {}, **blank_pixels()},
                         mesh_layers.MeshLayersConfig(outline=OutlineConfig(max_step_px=-1.0)))
-    with pytest.raises(ValueError, match="garment_masks are 64x48 pixels but the camera"):
+    with pytest.raises(ValueError, match="frame is 64x64, another aspect ratio"):
         mesh_layers.run({"bodies": bodies, "garment_fits": {"format": "smplicit-garment-fits/1",
                                                             "people": []},
-                         **blank_pixels(64, 48)}, cfg)
+                         **blank_pixels(64, 64)}, cfg)
+    half = mesh_layers.run({"bodies": bodies, "garment_fits": {
+        "format": "smplicit-garment-fits/1", "people": []}, **blank_pixels(64, 48)}, cfg)
+    assert half["outline_steps"].shape == (48, 64, 3)  # masks at half size: a working frame
     only_body = run_with([])  # no garments: the body layer alone
     assert set(only_body["layered_meshes"]) == {"p3__body__v", "p3__body__f"}
     assert only_body["outline_steps"].shape == (96, 128, 3)  # debug picture, image-sized

@@ -161,6 +161,41 @@ def test_killed_run_resumes_identically(tiny_dataset, tmp_path):
     assert not list(out.rglob("*.tmp-*"))
 
 
+@pytest.mark.slow
+def test_a_large_image_is_fitted_at_the_working_resolution(tiny_dataset, tmp_path):
+    """The image and its maps at twice the size, with max_side at the original size: the
+    same fits, bit for bit, as the original; the image's own camera is kept for the user."""
+    from PIL import Image
+
+    from smplicit.camera import Camera
+
+    big = tmp_path / "big"
+    for sub in ("images", "cloth_segmentation", "instance_segmentation"):
+        (big / sub).mkdir(parents=True)
+        source = np.asarray(Image.open(tiny_dataset / sub / "tiny_0.png"))
+        Image.fromarray(np.repeat(np.repeat(source, 2, 0), 2, 1)).save(big / sub / "tiny_0.png")
+    (big / "body_estimates").mkdir()
+    estimates = json.loads((tiny_dataset / "body_estimates" / "tiny_0.json").read_text())
+    camera = Camera.from_dict(estimates["camera"])
+    estimates["camera"] = camera.resized(2 * camera.width, 2 * camera.height).to_dict()
+    estimates["image_size"] = [2 * camera.width, 2 * camera.height]
+    for person in estimates["people"]:
+        person["bbox"] = [2 * v for v in person["bbox"]]
+    (big / "body_estimates" / "tiny_0.json").write_text(json.dumps(estimates))
+    code, _ = run(tiny_dataset, tmp_path / "small", "--only", "tiny_0")
+    assert code == 0
+    code, _ = run(big, tmp_path / "large", f"cloth_segmentation.max_side={camera.width}")
+    assert code == 0
+    small, large = tmp_path / "small" / "tiny_0", tmp_path / "large" / "tiny_0"
+    for rel in ("fit_garments/garment_fits.json", "mesh_layers/layered_meshes.npz"):
+        assert (small / rel).read_bytes() == (large / rel).read_bytes(), rel
+    parameters = json.loads((large / "mesh_layers" / "parameters.json").read_text())
+    assert parameters["camera"] == estimates["camera"]
+    assert parameters["working_camera"] == camera.to_dict()
+    overlay = np.asarray(Image.open(large / "render_check" / "overlay.png"))
+    assert overlay.shape[:2] == (camera.height, camera.width)
+
+
 def test_every_stage_config_has_docstring_defaults():
     from stages.graph import build_graph
 

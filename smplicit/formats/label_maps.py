@@ -503,6 +503,12 @@ class GarmentMasks:
         return self.skin_parts[SKIN_PARTS.index(part)]
 
     @property
+    def frame(self) -> tuple[int, int]:
+        """(width, height) of the masks: the working frame every fitting stage uses."""
+        height, width = self.background.shape
+        return width, height
+
+    @property
     def present(self) -> tuple[str, ...]:
         """Classes with at least one pixel left after cleanup."""
         return tuple(c for c, m in zip(self.classes, self.masks, strict=True) if m.any())
