@@ -41,6 +41,7 @@ person_masks:
   min_match_iou: 0.1          # a body overlapping its best instance less than this gets a derived mask
   assign_radius_px: 30.0      # derived masks: labelled pixels farther than this from every body stay unowned
   min_person_pixels: 30       # a body owning fewer labelled pixels is left out (not fitted, not drawn)
+  min_derived_share: 0.3      # with an instance map: a body no instance matches needs labels over this share of its silhouette
   repeat_mm: 60.0             # bodies closer than this on average (mean vertex distance) are one detection
   share_coverage: 0.5         # merged instance: an unmatched body this much inside an instance another won...
   share_ratio: 0.3            # ...with this many pixels there per pixel of the winner's, shares it

@@ -22,8 +22,10 @@ One person per body, one body per person:
    map such pixels go to the nearest body that matched a region: a body over no labelled
    region is a spectator.)
 5. **Left out.** A body that owns fewer than ``min_person_pixels`` labelled pixels (a
-   spectator the parse did not label, a detection whose instance another body won) is left
-   out with its reason; it is not refined, fitted, meshed or drawn.
+   spectator the parse did not label, a detection whose instance another body won), or, with
+   an instance map, a derived one whose silhouette is mostly unlabelled
+   (``min_derived_share``: a spectator under parse noise), is left out with its reason; it
+   is not refined, fitted, meshed or drawn.
 
 Pixels of other people are *unknown* for a person's fitting, never negative: the fitting
 stage reads ``owned`` and the other people's masks from this artifact.
@@ -73,6 +75,10 @@ class PersonMasksConfig:
     min_person_pixels: int = 30
     """A body owning fewer labelled pixels than this is left out (not fitted, not drawn); as
     ``fit_garments.fit.min_pixels``, the smallest garment fitted."""
+    min_derived_share: float = 0.3
+    """With an instance map, a body no instance matches keeps its derived mask only if
+    labelled pixels cover this share of its visible silhouette: a person the map missed is
+    labelled all over, a spectator under parse noise (speckle, bleeding) is not."""
     repeat_mm: float = 60.0
     """Two bodies whose posed vertices are closer than this on average are one detection."""
     share_coverage: float = 0.5
@@ -301,16 +307,22 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     kept = []
     for c, k in enumerate(candidates):
         count = int((own.owned[c] & labelled).sum())
-        if count >= cfg.min_person_pixels:
+        share = count / max(int((body_owner == c + 1).sum()), 1)
+        noise = (own.region[c] == "derived" and bool(instances["present"])
+                 and share < cfg.min_derived_share)
+        if count >= cfg.min_person_pixels and not noise:
             kept.append(c)
             continue
         if c in own.lost_to:
             inst, winner = own.lost_to[c]
             reason = f"its instance {inst} went to person {people[candidates[winner]].id}"
+        elif count >= cfg.min_person_pixels:
+            reason = (f"no instance under it, and labels cover only {share:.0%} of its "
+                      f"silhouette (at least {cfg.min_derived_share:.0%} are needed)")
         else:
             reason = "no labelled pixels under it"
-        if count:
-            reason += f" (only {count}; at least {cfg.min_person_pixels} are needed)"
+            if count:
+                reason += f" (only {count}; at least {cfg.min_person_pixels} are needed)"
         left_out[people[k].id] = reason
     for pid, reason in left_out.items():
         log.info("person %d left out: %s", pid, reason)

@@ -286,6 +286,47 @@ def test_generate_condition_takes_the_next_reserved_seed_when_one_fails(tmp_path
     assert json.loads((tmp_path / "seeds.json").read_text())["seeds"] == [block[1]]
 
 
+def test_the_as_real_condition_writes_inputs_as_users_bring_them(tmp_path, anny_body,
+                                                                 monkeypatch):
+    """FrankMocap files with each detection twice, JPEG photos, a small one, spectators
+    without labels, and instance maps as drawn, binary, merged and missing."""
+    import pickle
+
+    from PIL import Image
+
+    from smplicit.benchmark import data as bench_data
+    from smplicit.benchmark.suites import ConditionSpec
+    from smplicit.synth.scenes import SceneConfig
+
+    monkeypatch.setattr(bench_data, "seed_block", lambda suite, name: range(700, 800))
+    cfg = SceneConfig(width=192, height=144, min_people=2, max_people=2, max_garments=1,
+                      spp=1, coat_probability=0.0, spectators=1)
+    spec = ConditionSpec("asreal", 4, cfg, layout="frankmocap", repeats=True, jpeg_quality=80,
+                         instance_variants=True, small_every=3)
+    data = bench_data.generate_condition(SUITES["smoke"], spec, tmp_path, anny_body)
+    names = [f"asreal_{seed}" for seed in data.seeds]
+    assert sorted(p.name for p in (data.input / "images").iterdir()) == sorted(
+        f"{n}.jpg" for n in names)
+    sizes = [Image.open(data.input / "images" / f"{n}.jpg").size for n in names]
+    assert sizes == [(192, 144), (192, 144), (64, 48), (192, 144)]
+    prediction = pickle.loads((data.input / "smpl_prediction" /
+                               f"{names[0]}_prediction_result.pkl").read_bytes())
+    n = len(prediction["body_bbox_list"])
+    assert n == 3 and len(prediction["pred_output_list"]) == 2 * n  # 2 people, 1 spectator
+    assert prediction["hand_bbox_list"] == [None] * n
+    assert all("pred_vertices_img" not in e for e in prediction["pred_output_list"][n:])
+    maps = data.input / "instance_segmentation"
+    assert data.instance_maps[names[0]] == "as drawn"
+    assert set(np.unique(np.asarray(Image.open(maps / f"{names[1]}.png")))) <= {0, 255}
+    merged = np.asarray(Image.open(maps / f"{names[2]}.png"))
+    assert data.instance_maps[names[2]].startswith("merged") and len(np.unique(merged)) == 2
+    assert not (maps / f"{names[3]}.png").exists()
+    truth = np.asarray(Image.open(data.truth / "instance_segmentation" / f"{names[1]}.png"))
+    assert set(np.unique(truth)) == {0, 1, 2}  # the truth keeps the true map
+    index = json.loads((data.truth / "gt" / names[0] / "index.json").read_text())
+    assert [p["id"] for p in index["people"]] == [1, 2] and index["spectators"] == [3]
+
+
 # -- tables ------------------------------------------------------------------------------------
 
 

@@ -39,6 +39,52 @@ def _timings(run_dir: Path, pipeline, metrics: dict) -> None:
     metrics["peak_memory_mib"] = pipeline.peak_rss_mib
 
 
+def account_detections(input_dir: Path, run_dir: Path) -> dict[str, int]:
+    """Every body detection of the input, and what became of it: fitted (kept by
+    ``person_masks``), merged (a FrankMocap repeat), left out (with a reason, by any stage).
+    ``unaccounted`` counts the detections the run lists nowhere; ``fitted_twice`` the
+    detections behind two fitted people."""
+    from pipeline.artifacts import read_artifact
+    from smplicit.safe_pickle import load_pickle
+
+    counts = {"detections": 0, "fitted": 0, "merged": 0, "left_out": 0, "unaccounted": 0,
+              "fitted_twice": 0}
+    for image in sorted((input_dir / "images").iterdir()):
+        name = image.stem
+        pickle_path = input_dir / "smpl_prediction" / f"{name}_prediction_result.pkl"
+        if pickle_path.is_file():
+            entries = load_pickle(pickle_path)["pred_output_list"]
+            detections = set(range(len(entries)))
+        else:
+            native = json.loads((input_dir / "body_estimates" / f"{name}.json").read_text())
+            detections = {int(p["id"]) - 1 for p in native["people"]}
+        counts["detections"] += len(detections)
+        item = run_dir / name
+        try:
+            estimated = read_artifact(item / "body_registration" / "estimated_bodies.json",
+                                      "json")
+            bodies = read_artifact(item / "body_refinement" / "bodies.json", "json")
+        except Exception:  # noqa: BLE001 -- an image the run did not get through
+            counts["unaccounted"] += len(detections)
+            continue
+
+        def index(entry):
+            k = entry.get("detection_index")
+            return int(entry["id"]) - 1 if k is None else int(k)
+
+        fitted = [index(p) for p in bodies["people"]]
+        merged = {int(e["detection_index"]) for e in estimated.get("merged_detections", [])}
+        left = ({int(e["detection_index"]) for e in estimated.get("unusable_detections", [])}
+                | {index(e) for e in estimated.get("dropped", [])}
+                | {index(e) for e in bodies.get("left_out", [])})
+        counts["fitted"] += len(set(fitted))
+        counts["fitted_twice"] += len(fitted) - len(set(fitted))
+        counts["merged"] += len(merged)
+        counts["left_out"] += len(left)
+        counts["unaccounted"] += len(detections - set(fitted) - merged - left)
+    return counts
+
+
 def _precision(run_dir: Path) -> dict | None:
     path = run_dir / "summary.json"
     if not path.is_file():
@@ -75,7 +121,8 @@ def run_condition(suite: Suite, spec: ConditionSpec, root: Path, body, threads: 
         entry.update(metrics=score.metrics, missing=score.missing, extra=score.extra,
                      unmeshed=score.unmeshed, garments=score.garments, views=score.views,
                      alignment=score.alignment, corruption=data.corruption,
-                     precision=_precision(run_dir))
+                     instance_maps=data.instance_maps, precision=_precision(run_dir),
+                     detections=account_detections(data.input, run_dir))
     except Exception as exc:  # noqa: BLE001 -- one condition's failure is reported, not raised
         entry["error"] = f"{type(exc).__name__}: {exc}"
         entry["traceback"] = traceback.format_exc()

@@ -33,6 +33,8 @@ class ConditionData:
     """{"seed", "error"} of the seeds whose scene could not be generated (skipped)."""
     corruption: dict[str, dict] = field(default_factory=dict)
     """image -> {"changed_fraction", "operations"} for corrupted conditions."""
+    instance_maps: dict[str, str] = field(default_factory=dict)
+    """image -> what its instance map became (``ConditionSpec.instance_variants``)."""
 
 
 def generate_condition(suite: Suite, spec: ConditionSpec, root: Path, body,
@@ -49,8 +51,12 @@ def generate_condition(suite: Suite, spec: ConditionSpec, root: Path, body,
         if len(data.seeds) == wanted:
             break
         name = f"{spec.name}_{seed}"
+        scene_cfg = spec.scene
+        if spec.small_every and len(data.seeds) % spec.small_every == spec.small_every - 1:
+            scene_cfg = replace(scene_cfg, width=scene_cfg.width // 3,
+                                height=scene_cfg.height // 3)
         try:
-            scene = generate_scene(name, seed, spec.scene, body)
+            scene = generate_scene(name, seed, scene_cfg, body)
         except Exception as exc:  # noqa: BLE001 -- a seed that cannot be built is listed
             log.warning("%s: seed %d cannot be generated: %s: %s", spec.name, seed,
                         type(exc).__name__, exc)
@@ -69,9 +75,56 @@ def generate_condition(suite: Suite, spec: ConditionSpec, root: Path, body,
     if spec.layout == "frankmocap":
         from smplicit.synth.original_layout import write_original_layout
 
-        write_original_layout(truth, data.input, body)
+        write_original_layout(truth, data.input, body, repeats=spec.repeats,
+                              jpeg_quality=spec.jpeg_quality)
     elif spec.layout != "native":
         raise ValueError(f"{spec.name}: unknown layout {spec.layout!r} (native, frankmocap)")
+    if spec.instance_variants:
+        if data.input == data.truth:
+            raise ValueError(f"{spec.name}: instance_variants needs a layout with its own input")
+        for k, seed in enumerate(data.seeds):
+            data.instance_maps[f"{spec.name}_{seed}"] = _instance_variant(
+                data.input / "instance_segmentation" / f"{spec.name}_{seed}.png",
+                INSTANCE_VARIANTS[k % len(INSTANCE_VARIANTS)])
     (root / "seeds.json").write_text(json.dumps(
-        {"seeds": data.seeds, "failed_seeds": data.failed_seeds}, indent=1))
+        {"seeds": data.seeds, "failed_seeds": data.failed_seeds,
+         "instance_maps": data.instance_maps}, indent=1))
     return data
+
+
+INSTANCE_VARIANTS = ("as drawn", "binary", "merged", "none")
+"""What the instance maps of ``ConditionSpec.instance_variants`` become, image by image."""
+
+
+def _instance_variant(path: Path, variant: str) -> str:
+    """Rewrite the instance map at ``path`` as ``variant``; returns what was written."""
+    import numpy as np
+    from PIL import Image
+
+    from pipeline.artifacts import write_artifact
+
+    if variant == "none":
+        path.unlink()
+        return "none"
+    ids = np.asarray(Image.open(path))
+    if variant == "binary":
+        ids = np.where(ids > 0, 255, 0).astype(np.uint8)
+    elif variant == "merged":
+        present = sorted(set(np.unique(ids).tolist()) - {0})
+        if len(present) < 2:
+            return "as drawn (one person: nothing to merge)"
+        # The two people whose pixels touch most, as a parser merges neighbours.
+        a, b = max(((p, q) for i, p in enumerate(present) for q in present[i + 1:]),
+                   key=lambda pq: _contact(ids, *pq))
+        ids = np.where(ids == b, a, ids).astype(np.uint8)
+        variant = f"merged {b} into {a}"
+    write_artifact(path, "png", ids)
+    return variant
+
+
+def _contact(ids, a: int, b: int) -> int:
+    """Pixels of ``a`` next to a pixel of ``b`` (4-neighbours)."""
+
+    ma, mb = ids == a, ids == b
+    return int((ma[:, 1:] & mb[:, :-1]).sum() + (ma[:, :-1] & mb[:, 1:]).sum()
+               + (ma[1:] & mb[:-1]).sum() + (ma[:-1] & mb[1:]).sum())

@@ -120,6 +120,17 @@ def markdown(results: dict, deltas: dict | None = None, compared_to: str | None 
         fmt = next((f for k, _, f in _rows(results) if k == key), "{:.3f}")
         rows = [[g] + [_cell(metrics[c].get(f"{key}/{g}"), fmt) for c in conds] for g in GROUPS]
         out += [f"Per layer group: {label}", ""] + _table(["group"] + conds, rows) + [""]
+    accounted = {c: results["conditions"][c].get("detections") for c in conds}
+    if any(accounted.values()):
+        keys = ("detections", "fitted", "merged", "left_out", "unaccounted", "fitted_twice")
+        rows = [[k] + [str((accounted[c] or {}).get(k, "–")) for c in conds] for k in keys]
+        out += ["Body detections and what became of them", ""] + _table(
+            ["detections"] + conds, rows) + [""]
+        maps = {c: results["conditions"][c].get("instance_maps") for c in conds}
+        for c, variants in maps.items():
+            if variants:
+                out += [f"Instance maps of `{c}`: " + "; ".join(
+                    f"{k}: {v}" for k, v in variants.items()) + ".", ""]
     missing = [[c, x["item"], str(x["person"]), x["garment"]]
                for c in conds for x in results["conditions"][c].get("missing", [])]
     out += [f"Missing garments ({len(missing)})", ""]

@@ -21,7 +21,11 @@ DEVELOPMENT_SEED_END = 1_000
 RESERVED_SEED_START = 10_000
 SEED_BLOCK = 100
 """Reserved seeds per (suite, condition): room for the images and the seeds that fail."""
-CONDITIONS: tuple[str, ...] = ("exact", "noisy", "frankmocap", "corrupted", "crowd")
+CONDITIONS: tuple[str, ...] = ("exact", "noisy", "frankmocap", "corrupted", "crowd", "asreal")
+_FIRST_CONDITIONS = 5
+"""The conditions the seed blocks were first laid out for (``seed_block``): the later ones
+take blocks after all of theirs, so that adding a condition never changes another's scenes."""
+_SUITE_SLOTS = 3
 
 # Rendered images are only looked at (the pipeline reads labels, instances and bodies), so
 # the RGB render uses few samples.
@@ -30,6 +34,9 @@ _EXACT = replace(_SCENE, pose_noise_deg=0.0, shape_noise=0.0, transl_noise=0.0)
 # SceneConfig has no spacing option: a crowd is many people in the scenes' usual row, where
 # neighbours overlap in the image.
 _CROWD = replace(_SCENE, min_people=5, max_people=6)
+# As users bring them: FrankMocap files with repeated entries, corrupted parses, spectators
+# with no labels, instance maps binary, merged or missing, JPEG, some photos small.
+_AS_REAL = replace(_SCENE, spectators=3)
 
 FAST_OVERRIDES: tuple[str, ...] = (
     "fit_garments.fit.iterations=6", "fit_garments.fit.positive_rays=60",
@@ -57,6 +64,15 @@ class ConditionSpec:
     alignment: str = "none"
     """How fitted people are put onto the true ones before 3D and held-out scores
     (``smplicit.evaluate_scenes.ALIGNMENTS``): ``similarity`` where bodies are not metric."""
+    repeats: bool = False
+    """``frankmocap`` layout: every detection listed twice, as FrankMocap's body demo does."""
+    jpeg_quality: int = 0
+    """> 0: the images the pipeline reads are JPEG of this quality."""
+    instance_variants: bool = False
+    """Image k's instance map, by k mod 4: as drawn, binary (0/255), two neighbours merged
+    into one id, or none at all."""
+    small_every: int = 0
+    """> 0: every this-many-th scene is drawn at a third of the size (a small photo)."""
 
 
 @dataclass(frozen=True)
@@ -101,8 +117,14 @@ def seed_block(suite: Suite, condition: str) -> range:
     """The reserved seeds of one (suite, condition)."""
     if condition not in CONDITIONS:
         raise ValueError(f"unknown condition {condition!r}; conditions: {list(CONDITIONS)}")
-    start = RESERVED_SEED_START + SEED_BLOCK * (len(CONDITIONS) * suite.index
-                                                + CONDITIONS.index(condition))
+    k = CONDITIONS.index(condition)
+    if k < _FIRST_CONDITIONS:
+        block = _FIRST_CONDITIONS * suite.index + k
+    else:
+        later = len(CONDITIONS) - _FIRST_CONDITIONS
+        block = (_FIRST_CONDITIONS * _SUITE_SLOTS + later * suite.index
+                 + k - _FIRST_CONDITIONS)
+    start = RESERVED_SEED_START + SEED_BLOCK * block
     return range(start, start + SEED_BLOCK)
 
 
@@ -115,7 +137,10 @@ def _conditions(images: dict[str, int], max_people: int) -> tuple[ConditionSpec,
             ConditionSpec("frankmocap", images["frankmocap"], scene, layout="frankmocap",
                           alignment="similarity"),
             ConditionSpec("corrupted", images["corrupted"], scene, corrupt=True),
-            ConditionSpec("crowd", images["crowd"], _CROWD))
+            ConditionSpec("crowd", images["crowd"], _CROWD),
+            ConditionSpec("asreal", images["asreal"], _AS_REAL, layout="frankmocap",
+                          corrupt=True, alignment="similarity", repeats=True, jpeg_quality=85,
+                          instance_variants=True, small_every=3))
 
 
 _SMOKE_SCENE = replace(_SCENE, max_people=2, max_garments=3)
@@ -129,9 +154,10 @@ SUITES: dict[str, Suite] = {
     # Sized from measured pieces (docs/benchmark.md): ~25 s of pipeline per garment on a
     # 2-core CPU without native bfloat16, ~2.75 garments a person.
     "standard": Suite("standard", 1, _conditions(
-        {"exact": 3, "noisy": 3, "frankmocap": 2, "corrupted": 2, "crowd": 1}, 3),
+        {"exact": 3, "noisy": 3, "frankmocap": 2, "corrupted": 2, "crowd": 1, "asreal": 4}, 3),
         heldout_angles=(90.0, 45.0), minutes=45),
     "full": Suite("full", 2, _conditions(
-        {"exact": 20, "noisy": 20, "frankmocap": 12, "corrupted": 20, "crowd": 8}, 4),
+        {"exact": 20, "noisy": 20, "frankmocap": 12, "corrupted": 20, "crowd": 8,
+         "asreal": 12}, 4),
         heldout_angles=(90.0, 45.0), minutes=600),
 }

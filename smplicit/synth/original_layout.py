@@ -17,8 +17,9 @@ vertices are the exact perspective projection (what FrankMocap's 2D alignment ai
 ``projection="weak"`` uses FrankMocap's own weak-perspective formula instead.
 
 CLI: ``python -m smplicit.synth.original_layout --scenes examples/demo --out DIR
-[--empty-entries N]`` (N extra ``None`` detections per image, as FrankMocap writes for
-people it detected but could not fit).
+[--empty-entries N] [--repeats] [--jpeg-quality Q]`` (N extra ``None`` detections per image,
+as FrankMocap writes for people it detected but could not fit; every detection listed twice,
+as its body demo does; JPEG images).
 """
 
 from __future__ import annotations
@@ -164,10 +165,14 @@ def camera_frame_body(body: BodyModel, shape, pose, transl, camera: Camera):
 
 
 def frankmocap_prediction(estimates: dict, body: BodyModel, image_path: str,
-                          empty_entries: int = 0, projection: str = "perspective") -> dict:
+                          empty_entries: int = 0, projection: str = "perspective",
+                          repeats: bool = False) -> dict:
     """A FrankMocap prediction dict for one native ``body_estimates`` dict.
 
     ``empty_entries`` ``None`` detections are appended (people FrankMocap could not fit).
+    ``repeats``: as the body demo writes them, ``pred_output_list`` then lists every
+    detection a second time without vertex arrays (2N entries for N boxes), and
+    ``hand_bbox_list`` holds N ``None``.
     """
     camera = Camera.from_dict(estimates["camera"])
     outputs, boxes = [], []
@@ -180,13 +185,25 @@ def frankmocap_prediction(estimates: dict, body: BodyModel, image_path: str,
     for _ in range(empty_entries):
         outputs.append(None)
         boxes.append(np.zeros(4, np.float32))
-    return {"demo_type": "body", "smpl_type": "smpl", "image_path": image_path,
-            "body_bbox_list": boxes, "pred_output_list": outputs}
+    prediction = {"demo_type": "body", "smpl_type": "smpl", "image_path": image_path,
+                  "body_bbox_list": boxes, "pred_output_list": outputs}
+    if repeats:
+        outputs += [None if e is None else {k: v for k, v in e.items()
+                                            if k not in ("pred_vertices_smpl",
+                                                         "pred_vertices_img")}
+                    for e in list(outputs)]
+        prediction["hand_bbox_list"] = [None] * len(boxes)
+    return prediction
 
 
 def write_original_layout(scenes: Path, out: Path, body: BodyModel | None = None,
-                          empty_entries: int = 0, projection: str = "perspective") -> list[str]:
-    """Convert every image of a native folder; returns the image names written."""
+                          empty_entries: int = 0, projection: str = "perspective",
+                          repeats: bool = False, jpeg_quality: int = 0) -> list[str]:
+    """Convert every image of a native folder; returns the image names written.
+
+    ``repeats``: FrankMocap's repeated entries (``frankmocap_prediction``); ``jpeg_quality``
+    > 0 writes the images as JPEG of that quality (as photos come), else as they are.
+    """
     from PIL import Image
 
     from pipeline.artifacts import atomic_write_bytes
@@ -202,9 +219,16 @@ def write_original_layout(scenes: Path, out: Path, body: BodyModel | None = None
         estimates = json.loads(est_path.read_text())
         name = Path(estimates["image"]).stem
         image = scenes / "images" / estimates["image"]
-        atomic_write_bytes(out / "images" / image.name, image.read_bytes())
-        prediction = frankmocap_prediction(estimates, body, f"./images/{image.name}",
-                                           empty_entries, projection)
+        target = image.name
+        if jpeg_quality > 0:
+            target = f"{name}.jpg"
+            buffer = io.BytesIO()
+            Image.open(image).convert("RGB").save(buffer, format="JPEG", quality=jpeg_quality)
+            atomic_write_bytes(out / "images" / target, buffer.getvalue())
+        else:
+            atomic_write_bytes(out / "images" / target, image.read_bytes())
+        prediction = frankmocap_prediction(estimates, body, f"./images/{target}",
+                                           empty_entries, projection, repeats)
         atomic_write_bytes(out / "smpl_prediction" / f"{name}_prediction_result.pkl",
                            pickle.dumps(prediction, protocol=4))
         labels = Image.open(scenes / "cloth_segmentation" / f"{name}.png")
@@ -226,9 +250,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--empty-entries", type=int, default=0,
                     help="None detections appended to every prediction")
     ap.add_argument("--projection", choices=("perspective", "weak"), default="perspective")
+    ap.add_argument("--repeats", action="store_true",
+                    help="list every detection twice, the second without vertices (body demo)")
+    ap.add_argument("--jpeg-quality", type=int, default=0, help="> 0: write JPEG images")
     args = ap.parse_args(argv)
     names = write_original_layout(args.scenes, args.out, empty_entries=args.empty_entries,
-                                  projection=args.projection)
+                                  projection=args.projection, repeats=args.repeats,
+                                  jpeg_quality=args.jpeg_quality)
     print(f"wrote {len(names)} images in the original layout -> {args.out}")
     return 0
 
