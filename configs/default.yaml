@@ -26,6 +26,7 @@ body_registration:            # FrankMocap predictions -> metric bodies (native 
     pose_prior: 0.002         # weight of |pose - FrankMocap's pose|^2
     shape_prior: 0.002        # weight of |shape - average shape|^2
     seed: 0
+  min_labelled_fraction: 0.1  # detections with fewer image points on labelled pixels are left out unregistered
 
 cloth_segmentation:
   scheme: cihp                # label scheme: cihp (also LIP, RP-R-CNN), atr (SCHP-ATR), or a YAML path

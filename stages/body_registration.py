@@ -15,7 +15,12 @@ side, at the origin) and then
 A person whose residual exceeds ``max_surface_residual_mm`` / ``max_joint_residual_mm`` is
 dropped with the reason; the rest go on.
 
-Inputs: ``body_predictions`` (json, ``stages.body_input``), ``image_vertices`` (npz).
+A FrankMocap detection whose image-space points land mostly off the parse's labels
+(``min_labelled_fraction``: a spectator the parse did not label) is dropped before
+registration, so that it costs nothing.
+
+Inputs: ``body_predictions`` (json, ``stages.body_input``), ``image_vertices`` (npz),
+``garment_masks`` (npz, ``stages.cloth_segmentation``).
 
 Output ``estimated_bodies`` (json, format ``smplicit-bodies/1``; ``stages.body_refinement``
 then refines them into ``bodies``): as ``body_predictions`` for native input;
@@ -39,6 +44,7 @@ from smplicit.body import BodyConfig, build_body_model
 from smplicit.body.joints import JOINT
 from smplicit.body.registration import RegistrationConfig, RegistrationTarget, register_bodies
 from smplicit.formats.frankmocap import LSP_JOINTS, assumed_camera, image_points_to_camera
+from smplicit.formats.label_maps import GarmentMasks
 
 __all__ = ["STAGE", "BodyRegistrationConfig", "run"]
 
@@ -62,6 +68,25 @@ class BodyRegistrationConfig:
     dropped."""
     fit: RegistrationConfig = field(default_factory=RegistrationConfig)
     """The Anny fit (iterations, learning rate, weights of the terms)."""
+    min_labelled_fraction: float = 0.1
+    """A FrankMocap detection with fewer of its image-space vertices (or joints) on labelled
+    pixels than this is left out before registration: a spectator the parse did not label
+    costs nothing. (Those over someone's labels go on; ``person_masks`` decides.)"""
+
+
+def labelled_fraction(points_img: np.ndarray, labelled: np.ndarray,
+                      image_size: tuple[int, int]) -> float:
+    """Share of FrankMocap image points (N, 2+; pixel centres at integers, in the
+    ``image_size`` (W, H) frame) that land on ``labelled`` (h, w) pixels, which may be in a
+    smaller working frame. Points off the picture count as unlabelled."""
+    if len(points_img) == 0:
+        return 0.0
+    h, w = labelled.shape
+    u = np.floor((points_img[:, 0] + 0.5) * w / image_size[0]).astype(np.int64)
+    v = np.floor((points_img[:, 1] + 0.5) * h / image_size[1]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    hits = labelled[v[inside], u[inside]]
+    return float(hits.sum()) / len(points_img)
 
 
 def _lifted(person: dict, points_img: np.ndarray, camera) -> np.ndarray:
@@ -109,7 +134,8 @@ def _register_fit(body, people, vertices, joints, cfg: BodyRegistrationConfig) -
 
 
 def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
-    """inputs: ``body_predictions`` (json), ``image_vertices`` (npz); see the module doc."""
+    """inputs: ``body_predictions`` (json), ``image_vertices`` (npz), ``garment_masks``
+    (npz); see the module doc."""
     predictions = inputs["body_predictions"]
     if not predictions.get("registration_required"):
         return {"estimated_bodies": predictions}
@@ -117,18 +143,35 @@ def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
     camera = assumed_camera((width, height), cfg.focal_factor)
     stored = inputs["image_vertices"]
     by_id = {int(i): v for i, v in zip(stored["ids"], stored["vertices"], strict=True)}
-    people = predictions["people"]
+    masks = inputs.get("garment_masks")  # None (a caller without a parse): no screening
+    labelled = None if masks is None else ~GarmentMasks.from_npz(masks).background
+    people, screened = [], []
+    for p in predictions["people"]:
+        if labelled is None:
+            people.append(p)
+            continue
+        points = by_id.get(int(p["id"]))
+        points = np.asarray(p["joints_img"], np.float64) if points is None else points
+        share = labelled_fraction(np.asarray(points), labelled, (width, height))
+        if share >= cfg.min_labelled_fraction:
+            people.append(p)
+        else:
+            screened.append({"id": p["id"], "detection_index": p["detection_index"],
+                             "reason": f"no labelled pixels under it ({share:.0%} of its image "
+                                       "points on labels): not registered"})
     vertices = [None if int(p["id"]) not in by_id else _lifted(p, by_id[int(p["id"])], camera)
                 for p in people]
     joints = [_lifted(p, np.asarray(p["joints_img"], np.float64)[_LSP_ROWS], camera)
               for p in people]
     body = build_body_model(cfg.body)
-    if body.name == "smpl":
+    if not people:
+        fits = []
+    elif body.name == "smpl":
         fits = _register_smpl(body, people, vertices, joints)
     else:
         fits = _register_fit(body, people, vertices, joints, cfg)
 
-    kept, dropped = [], list(predictions.get("dropped", []))
+    kept, dropped = [], list(predictions.get("dropped", [])) + screened
     for person, fit in zip(people, fits, strict=True):
         residuals = {"surface_residual_mm": fit["surface_residual_mm"],
                      "joint_residual_mm": fit["joint_residual_mm"], "method": fit["method"]}
@@ -157,8 +200,8 @@ def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_registration", version="1",
-    inputs=("body_predictions", "image_vertices"),
+    name="body_registration", version="2",  # 2: spectators screened out first
+    inputs=("body_predictions", "image_vertices", "garment_masks"),
     outputs={"estimated_bodies": "json"},
     config_cls=BodyRegistrationConfig, run=run,
     description="express every person as a metric body of the pipeline's body model "

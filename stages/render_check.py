@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 from pipeline import Stage
 from smplicit.camera import Camera
@@ -237,15 +238,28 @@ def placeholder_image(height: int, width: int, message: str) -> np.ndarray:
     return np.array(picture)
 
 
-def _side_view(meshes: list[RenderMesh], camera: Camera,
-               cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
+def scene_up(bodies: dict[str, Any]) -> np.ndarray:
+    """(3,) world up of a ``bodies`` artifact: the mean of the people's own up (the body
+    model's +Y turned by each root orientation); world +Y without posed people. Native scenes are
+    Y-up; FrankMocap bodies live in the assumed camera's frame, y down."""
+    from smplicit.body.lbs import axis_angle_to_matrix
+
+    ups = [axis_angle_to_matrix(torch.tensor(p["pose"][0], dtype=torch.float64))[:, 1].numpy()
+           for p in bodies.get("people", []) if p.get("pose")]
+    up = np.mean(ups, axis=0) if ups else np.array([0.0, 1.0, 0.0])
+    return up / max(float(np.linalg.norm(up)), 1e-9)
+
+
+def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
+               up: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
     info: dict[str, Any] = {"angle_deg": cfg.side_view_angle_deg, "spp": cfg.rgb_spp}
     if not meshes:
         info.update(rendered=False, error=None)
         return placeholder_image(camera.height, camera.width, "no layers"), info
     try:
         picture = render_side_view(meshes, camera, cfg.side_view_angle_deg, spp=cfg.rgb_spp,
-                                   background=(1.0, 1.0, 1.0), ground=GroundPlane())
+                                   background=(1.0, 1.0, 1.0),
+                                   ground=GroundPlane(up=tuple(up)))
     except Exception as exc:  # noqa: BLE001 -- a failed picture must not fail the check
         log.warning("side view render failed: %s: %s", type(exc).__name__, exc)
         info.update(rendered=False, error=f"{type(exc).__name__}: {exc}")
@@ -306,7 +320,7 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     labels = label_fit(meshes, owners, camera)
     report = check_fit(labels, masks, regions, people, layered, cfg.iou_threshold, matched,
                        instance_ids)
-    side, side_info = _side_view(meshes, camera, cfg)
+    side, side_info = _side_view(meshes, camera, cfg, scene_up(inputs["bodies"]))
     report["side_view"] = side_info
     return {"render_check": report, "overlay": overlay_image(image, labels, cfg.overlay_alpha),
             "side_view": side}

@@ -123,6 +123,35 @@ def test_failed_registration_drops_the_person_with_a_reason(anny_body, one_threa
     assert [u["detection_index"] for u in bodies["unusable_detections"]] == [2]
 
 
+def test_a_detection_over_no_labels_is_left_out_before_registration(anny_body, one_thread):
+    """A spectator the parse did not label is not registered (it would cost a fit); the
+    labelled person next to it is."""
+    from smplicit.formats.label_maps import garment_masks, load_scheme
+
+    shape, pose, transl, _ = _known_body(anny_body, 3)
+    entries, boxes = [], []
+    for dx in (-0.6, 0.6):
+        verts, joints, pose_cam = camera_frame_body(
+            anny_body, shape[0], pose[0], transl[0] + torch.tensor([dx, 0.0, 0.0]), CAMERA)
+        entry, box = frankmocap_entry(verts, joints, pose_cam, CAMERA)
+        entries.append(entry)
+        boxes.append(box)
+    image = np.zeros((CAMERA.height, CAMERA.width, 3), np.uint8)
+    read = body_input.run({"body_estimates": _prediction_pickle(entries, boxes),
+                           "image": image}, body_input.BodyInputConfig())
+    labels = np.zeros((CAMERA.height, CAMERA.width), np.uint8)
+    u = entries[0]["pred_vertices_img"][:, 0]
+    labels[:, int(u.min()):int(u.max()) + 1] = 5  # "upper clothes" over the first person only
+    masks = garment_masks(labels, load_scheme("cihp"), 0).to_npz()
+    config = body_registration.BodyRegistrationConfig(
+        fit=body_registration.RegistrationConfig(iterations=10))
+    bodies = body_registration.run({**read, "garment_masks": masks}, config)["estimated_bodies"]
+    assert [p["id"] for p in bodies["people"]] == [1]
+    [dropped] = bodies["dropped"]
+    assert dropped["id"] == 2 and dropped["reason"].startswith("no labelled pixels under it")
+    assert "not registered" in dropped["reason"] and "registration" not in dropped
+
+
 def test_smpl_model_uses_frankmocap_parameters(synthetic_smpl_path):
     from smplicit.body import BodyConfig, build_body_model
 

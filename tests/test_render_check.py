@@ -499,3 +499,23 @@ def test_export_bundle_files_and_layered_npz_round_trip():
     assert all(layer in LAYERS for layers in back.values() for layer in layers)
     with pytest.raises(ValueError, match="p1__upper__f"):
         layered_from_npz({"p1__upper__v": npz["p1__upper__v"]})
+
+
+def test_the_side_view_floor_lies_under_the_feet_of_camera_frame_bodies():
+    """FrankMocap bodies are registered in the assumed camera's frame (y down): the floor
+    goes under their feet, not over their heads."""
+    from smplicit.render.scene import GroundPlane, RenderMesh, _ground_dict
+    from stages.render_check import scene_up
+
+    upright = {"people": [{"pose": [[0.0, 0.0, 0.0]] + [[0.0] * 3] * 23}]}
+    flipped = {"people": [{"pose": [[np.pi, 0.0, 0.0]] + [[0.0] * 3] * 23}]}  # camera frame
+    np.testing.assert_allclose(scene_up(upright), [0, 1, 0], atol=1e-9)
+    np.testing.assert_allclose(scene_up(flipped), [0, -1, 0], atol=1e-9)
+    person = np.array([[0.0, -0.9, 5.0], [0.1, 0.8, 5.2], [-0.1, 0.0, 4.9]])  # feet at y 0.8
+    mesh = RenderMesh("p", person, np.array([[0, 1, 2]]))
+    for up, floor_y in (((0.0, 1.0, 0.0), -0.9), (tuple(scene_up(flipped)), 0.8)):
+        to_world = _ground_dict(GroundPlane(up=up), [mesh])["to_world"]
+        normal = to_world[:3, 2] / np.linalg.norm(to_world[:3, 2])
+        np.testing.assert_allclose(normal, up, atol=1e-9)
+        assert abs(to_world[1, 3] - floor_y) < 1e-6  # float32 vertices
+        np.testing.assert_allclose(to_world[[0, 2], 3], [0.0, 5.05], atol=1e-6)

@@ -97,10 +97,13 @@ class LightRig:
 
 @dataclass(frozen=True)
 class GroundPlane:
-    """Horizontal square floor (world Y up) under the meshes; shaded but never labelled."""
+    """Square floor under the meshes, normal to ``up``; shaded but never labelled."""
 
     height: float | None = None
-    """World y of the floor, metres; None: the lowest mesh vertex."""
+    """Height of the floor along ``up``, metres; None: the lowest mesh vertex."""
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """(3,) world direction of up (the floor's normal): world Y for native scenes; FrankMocap
+    bodies live in a camera frame, whose y points down."""
     size: float = 20.0
     """Side length, metres, centred under the meshes."""
     color: tuple[float, float, float] = (0.55, 0.55, 0.55)
@@ -250,12 +253,21 @@ def _light_dict(light: PointLight | DirectionalLight) -> dict:
             "irradiance": _rgb(light.irradiance)}
 
 
-def _ground_dict(ground: GroundPlane, bounds: MeshBounds) -> dict:
-    height = bounds.lo[1] if ground.height is None else ground.height
+def _ground_dict(ground: GroundPlane, meshes: list[RenderMesh]) -> dict:
+    up = np.asarray(_vec3("ground up", ground.up))
+    if np.linalg.norm(up) < 1e-9:
+        raise ValueError("GroundPlane.up: a zero vector")
+    up = up / np.linalg.norm(up)
+    along = np.concatenate([np.asarray(m.vertices, np.float64) for m in meshes]) @ up
+    height = float(along.min()) if ground.height is None else float(ground.height)
+    center = mesh_bounds(meshes).center
+    # rectangle: [-1, 1]^2 in local xy, normal +z; local z onto up, centred under the meshes
+    x = np.cross(up, [0.0, 0.0, 1.0] if abs(up[2]) < 0.9 else [1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(up, x)
     to_world = np.eye(4)
-    # rectangle: [-1, 1]^2 in local xy, normal +z; rotate local z onto world +y
-    to_world[:3, :3] = 0.5 * ground.size * np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]])
-    to_world[:3, 3] = (bounds.center[0], height, bounds.center[2])
+    to_world[:3, :3] = 0.5 * ground.size * np.stack([x, y, up], axis=1)
+    to_world[:3, 3] = center - (center @ up - height) * up
     return {"type": "rectangle", "to_world": to_world,
             "bsdf": {"type": "diffuse", "reflectance": _rgb(_vec3("ground color",
                                                                    ground.color, 0, 1))}}
@@ -291,7 +303,7 @@ def build_mitsuba_scene(
         scene["sky"] = {"type": "constant", "radiance": _rgb(lights.env_radiance)}
         scene.update({f"light_{i}": _light_dict(li) for i, li in enumerate(lights.lights)})
     if ground is not None:
-        g = _ground_dict(ground, mesh_bounds(meshes))
+        g = _ground_dict(ground, meshes)
         g["to_world"] = to_transform(g["to_world"].tolist())
         scene["ground"] = g
     return mi.load_dict(scene), shapes
