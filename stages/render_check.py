@@ -247,7 +247,10 @@ def scene_up(bodies: dict[str, Any]) -> np.ndarray:
     ups = [axis_angle_to_matrix(torch.tensor(p["pose"][0], dtype=torch.float64))[:, 1].numpy()
            for p in bodies.get("people", []) if p.get("pose")]
     up = np.mean(ups, axis=0) if ups else np.array([0.0, 1.0, 0.0])
-    return up / max(float(np.linalg.norm(up)), 1e-9)
+    up = up / max(float(np.linalg.norm(up)), 1e-9)
+    if abs(up[1]) >= np.cos(np.radians(30.0)):  # people standing in a Y-up or y-down frame:
+        up = np.array([0.0, np.sign(up[1]), 0.0])  # that axis, not their estimates' lean
+    return up
 
 
 def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,

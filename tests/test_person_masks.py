@@ -198,3 +198,31 @@ def test_the_pipeline_fits_and_draws_only_the_labelled_people(crowd, tmp_path):
     expected[60] = f"repeat of person {labelled[0]} (bodies 0 mm apart on average)"
     assert left == expected
     shutil.rmtree(out)
+
+
+@pytest.mark.slow
+def test_a_tiny_jpeg_photo_from_frankmocap_is_fitted(anny_body, tmp_path):
+    """A whole person in a 150 x 229 JPEG, FrankMocap's file listing the detection twice:
+    the repeat merged, the person registered, fitted and meshed."""
+    import json
+
+    import run_pipeline
+    from smplicit.synth.original_layout import write_original_layout
+    from smplicit.synth.scenes import SceneConfig, generate_scene, write_scene
+
+    cfg = SceneConfig(width=150, height=229, min_people=1, max_people=1, min_garments=2,
+                      max_garments=2, spp=1, coat_probability=0.0)
+    write_scene(generate_scene("tiny", 31, cfg, anny_body), tmp_path / "native",
+                gt_meshes=False)
+    write_original_layout(tmp_path / "native", tmp_path / "original", anny_body, repeats=True,
+                          jpeg_quality=80)
+    out = tmp_path / "out"
+    assert run_pipeline.main(["--images", str(tmp_path / "original" / "images"), "--out",
+                              str(out), "--no-progress", *FAST]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert [(p["detection_index"], p["reason"].split(" (")[0]) for p in
+            summary["people_left_out"]] == [(1, "repeats detection 0")]
+    check = json.loads((out / "tiny" / "render_check" / "render_check.json").read_text())
+    [person] = check["people"]
+    assert person["id"] == 1 and len(person["garments"]) >= 2
+    assert person["mean_iou"] > 0.5, person

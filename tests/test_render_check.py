@@ -519,3 +519,14 @@ def test_the_side_view_floor_lies_under_the_feet_of_camera_frame_bodies():
         np.testing.assert_allclose(normal, up, atol=1e-9)
         assert abs(to_world[1, 3] - floor_y) < 1e-6  # float32 vertices
         np.testing.assert_allclose(to_world[[0, 2], 3], [0.0, 5.05], atol=1e-6)
+
+
+def test_the_floor_of_people_standing_in_a_y_frame_is_that_axis_exactly():
+    from stages.render_check import scene_up
+
+    leaning = {"people": [{"pose": [[0.2, 0.0, 0.1]] + [[0.0] * 3] * 23},
+                          {"pose": [[np.pi - 0.15, 0.0, 0.0]] + [[0.0] * 3] * 23}]}
+    np.testing.assert_allclose(scene_up({"people": leaning["people"][:1]}), [0, 1, 0])
+    np.testing.assert_allclose(scene_up({"people": leaning["people"][1:]}), [0, -1, 0])
+    lying = {"people": [{"pose": [[np.pi / 2, 0.0, 0.0]] + [[0.0] * 3] * 23}]}
+    np.testing.assert_allclose(scene_up(lying), [0, 0, 1], atol=1e-9)
