@@ -114,7 +114,7 @@ class FitConfig:
     """A coat starts from the open jacket and from it moved along the first z_cut direction
     (the sleeve length) by these many standard deviations; the starts race as the searched
     ones do. () keeps the open jacket alone. From the long-sleeved jacket alone, Adam kept
-    the sleeves on a sleeveless open shirt (demo_0101: coat IoU 0.63 -> 0.84 with them)."""
+    the sleeves on a sleeveless open shirt."""
     start: str = "regress"
     """How the starts of ``search_clusters`` are found: ``regress`` reads one code off the
     garment's mask with the cluster's start regressor (``smplicit.start_regressor``, trained
@@ -137,15 +137,11 @@ class FitConfig:
     finds a crop top, and the per-ray hinges give no gradient towards a cut far away."""
     search_clusters: tuple[str, ...] = ("upper", "pants", "skirt")
     """Clusters whose starts are searched. Not hair: from the front its length behind the
-    back is hidden, and a search picks any length that matches the front (measured on the
-    fresh exact-body set: hair 3D 20 -> 30 mm); nor shoes (no z_cut; 0.96 IoU already)."""
+    back is hidden, and a search picks any length that matches the front (worse in 3D); nor
+    shoes (no z_cut, and they fit well from the mean)."""
     search_ray_fraction: float = 0.6
     """Share of each garment's rays the search screens its codes on (forward only), and the
-    race runs on. 0.3 -> 0.6 (``evaluate_scenes``, with the upper weights from
-    before the opening samples): fresh exact-body set IoU
-    0.812 -> 0.825, 3D 11.2 -> 8.8 mm (one skirt 64.7 -> 13.9 mm picked a better start);
-    demo 0.710 -> 0.719, 18.1 -> 18.1 mm; fresh noisy set 0.765 -> 0.762, 21.3 -> 21.7 mm.
-    Slowest person of the three sets 8.2 -> 15.6 s (bar 20)."""
+    race runs on: more rays rank starts better (fewer wrong cuts picked) at more time."""
     search_dtype: str = "auto"
     """Precision of that screening: ``auto`` (bfloat16 where this CPU runs it faster,
     ``smplicit.precision``), ``float32`` or ``bfloat16``; the race and the fit stay float32.
@@ -204,24 +200,17 @@ class FitConfig:
     with more ``iterations`` goes on alone once the others have stopped. Giving it replaces
     the whole mapping (keep hair's entry). Hair weighs its negative pixels double: its
     positive ones are few (100-500 pixels a head) and the fitted hair spread past them, beside
-    the face. 1 -> 2: demo hair IoU 0.43 -> 0.56 and 3D 14.6 -> 12.3 mm; fresh
-    noisy set 0.55 -> 0.59 but 40.7 -> 45.1 mm (its unseen length); exact set (seed 0) 0.83
-    -> 0.86, 18.6 -> 17.2 mm. 3 scored alike in 2D and worse in 3D.
+    the face.
 
     Skirts are searched (the brute force as it was tuned): their start regressor is the
-    weakest (``bench_start_regressor.py --cluster skirt``: a start of IoU 0.665 on fresh
-    views against 0.843 for the best of 128 draws; upper 0.899 / 0.926, pants 0.946 / 0.980).
+    weakest (``python benchmarks/bench_start_regressor.py --cluster skirt``).
 
-    Offsets: hair may move up to 5 cm (a head a few pixels off leaves the hair no
-    code that fits), kept where they take the final data term below 0.62 of the fit without:
-    measured ratios 0.45-0.58 where the head was off (noisy set, demo), 0.67-0.82 on exact
-    bodies, where keeping them cost one hair 0.83 -> 0.77 IoU and 16 -> 21 mm (the offset
-    trims the model's misfit, not the body's error). Upper garments may move 3 cm, kept where
-    lower at all (ratios 0.3-0.97 either way). Coats too (``coat: {offset_max: 0.03}``) scored
-    better on the demo (0.823 -> 0.834: the opening moves, and the shirt seen through it,
-    demo_0104 0.29 -> 0.49) and alike on the fresh sets, but its twin took the demo's
-    five-garment person to 17.1-23.2 s (bar 20): not by default. Hair: demo 0.56 -> 0.67 IoU
-    (3D 12.3 -> 14.8 mm), fresh noisy set 0.59 -> 0.73 (45.1 -> 41.4 mm)."""
+    Offsets: hair may move up to 5 cm (a head a few pixels off leaves the hair no code that
+    fits), kept only where they lower the final data term clearly (below 0.62 of the fit
+    without): on exact bodies an offset trims the model's misfit, not the body's error.
+    Upper garments may move 3 cm, kept where lower at all. Coats are not offset by default:
+    their twin fit costs more time than it gains. The measurements behind these choices are
+    in ``docs/experiments.md``."""
 
     def __post_init__(self) -> None:
         for name in ("search_dtype", "nearest_dtype"):

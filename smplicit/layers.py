@@ -29,8 +29,7 @@ canonical pose (upper and coat: T; pants and skirt: A), so one body serves both.
    and legs only: first each bottom is pulled in under the tops (``pull_under_layers``; the
    part of it under a top is unseen, the top's outline is what the fit saw), down to its own
    floor (the body, a skirt's pants); then the tops are pushed out over what is still in the
-   way (``push_over_layers``). Pushing alone bent a coat's hem out over a flared skirt
-   (fresh exact-body set, coat 7.9 -> 10.2 mm; with the pull first 7.8 mm).
+   way (``push_over_layers``). Pushing alone bent a coat's hem out over a flared skirt.
 
 Each vertex moves on its own: where an outer shell is pushed as a whole, its two sheets (the
 iso-shell's inside and outside) end up on one another; shapes are kept elsewhere.

@@ -79,10 +79,9 @@ def udf_literal(
 def zero_subnormals_(tensors) -> None:
     """Set the subnormal entries (|x| < 1.2e-38) of trained tensors to zero, in place.
 
-    Training calls this after each optimiser step, for the reason ``_flush_denormals`` gives:
-    upper decoder, 2 threads, 60 steps of 12 x 1536 points from the shipped run's checkpoint,
-    16 -> 10 s (an ad-hoc fine-tune). A weight this small adds nothing that
-    float32 can represent to any activation.
+    Training calls this after each optimiser step, for the reason ``_flush_denormals`` gives
+    (subnormal arithmetic is slow on CPUs). A weight this small adds nothing that float32 can
+    represent to any activation.
     """
     with torch.no_grad():
         for t in tensors:

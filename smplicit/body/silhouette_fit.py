@@ -62,21 +62,16 @@ class SilhouetteFitConfig:
     """Pixels drawn once per person and body part."""
     part_gate: float = 1.0
     """A part is refined only when 90 % of its pixels are not within this much (% of the
-    person's height) of its vertices at the start. Measured at the true bodies of the fresh
-    exact set: 0.31 (face), 0.32 (arms), 0.64 (legs), 0.52 % (shoes), mean over people; at
-    the noisy estimates 1.5-3.6 %. Ungated, the parts pulled exact bodies off (2D 0.60 ->
-    0.79 px, garments 3D 8.8 -> 10.8 mm)."""
+    person's height) of its vertices at the start: a part already in place is left alone
+    (ungated, the parts pulled exact bodies off their place)."""
     pose_prior: float = 2.0
     """Weight of |pose - estimate|^2 (radians^2, summed over joints)."""
     transl_prior: float = 30.0
     """Weight of |transl - estimate|^2 across the image plane (metres^2).
 
-    ``iterations``, ``pose_prior`` and this were tuned together on the mean 2D
-    vertex error to the true bodies, on three synthetic sets: noisy estimates (fresh set,
-    demo) and exact ones, where every pixel moved is drift. From 60 / 5 / 200 to 100 / 2 /
-    30: noisy 3.45 -> 2.54 px, demo 4.23 -> 3.77 px, exact 0.44 -> 0.60 px. Weaker priors
-    (100 / 0.5 / 10) fit the noisy bodies a little better (2.50, 3.67 px) but drift 1.09 px
-    on exact ones, which cost their garments 0.03 IoU and 4 mm."""
+    ``iterations``, ``pose_prior`` and this were tuned together on the mean 2D vertex
+    error to the true bodies, on noisy estimates and on exact ones (where every pixel moved
+    is drift): weaker priors fit noisy bodies a little better and pull exact ones off."""
     depth_prior: float = 2000.0
     """Weight of the squared translation change along the camera axis (metres^2)."""
     seed: int = 0
