@@ -67,6 +67,9 @@ def parse_args(argv):
     ap.add_argument("--debug", action="store_true", help="write each stage's debug pictures")
     ap.add_argument("--workers", type=int, default=1, help="images processed in parallel")
     ap.add_argument("--executor", default="local", choices=("local", "ray"))
+    ap.add_argument("--ray-address", help="Ray cluster to join (default: a local Ray)")
+    ap.add_argument("--cpus-per-image", type=float, default=1.0,
+                    help="CPUs (and threads) of each image's Ray task")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_intermixed_args(argv)
 

@@ -43,6 +43,9 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--debug", action="store_true", help="write debug outputs")
     parser.add_argument("--workers", type=int, default=1, help="parallel items (processes)")
     parser.add_argument("--executor", default="local", choices=("local", "ray"))
+    parser.add_argument("--ray-address", help="Ray cluster to join (default: a local Ray)")
+    parser.add_argument("--cpus-per-image", type=float, default=1.0,
+                        help="CPUs (and threads) of each image's Ray task")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -52,7 +55,9 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
         only = tuple(name for group in args.only for name in group.split(",") if name)
     return RunOptions(stage=args.stage, from_stage=args.from_stage, until=args.until,
                       force=args.force, only=only, debug=args.debug, workers=args.workers,
-                      executor=args.executor, progress=False if args.no_progress else None)
+                      executor=args.executor, ray_address=args.ray_address,
+                      cpus_per_image=args.cpus_per_image,
+                      progress=False if args.no_progress else None)
 
 
 def run_cli(graph: Graph, discover: Callable[[Path], Sequence[Item]],

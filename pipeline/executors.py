@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol, TypeVar
@@ -98,47 +99,98 @@ class ProcessExecutor:
                     yield futures[future], exc
 
 
-class RayExecutor:
-    """Item jobs as Ray tasks, for a cluster. Not exercised by the tests (ray is optional).
+_RAY_WORKER_READY = False
 
-    Workers must see the same ``OUT`` folder (a shared filesystem) and import the stage
-    modules; log lines written by stages go to each node's log, not to the run log.
+
+def _ray_task(fn: Callable[[J], R], job: J, initializer: Callable[..., Any] | None,
+              initargs: tuple[Any, ...]) -> R:
+    """One job in a Ray worker process; the caller's initializer runs once per process."""
+    global _RAY_WORKER_READY
+    if not _RAY_WORKER_READY and initializer is not None:
+        initializer(*initargs)
+    _RAY_WORKER_READY = True
+    return fn(job)
+
+
+class RayExecutor:
+    """Item jobs as Ray tasks, one task per item, on a cluster or a local Ray.
+
+    ``address`` None starts a local Ray for the run (``workers`` x ``cpus_per_item`` CPUs,
+    within the cores) and stops it after; an address joins a running cluster, whose nodes
+    must see the same ``OUT`` folder (one path on a shared filesystem) and this project.
+    Each task's thread pools are capped at ``cpus_per_item`` (a user's own setting wins), so
+    that the tasks of a node never oversubscribe its cores. A task whose worker dies is
+    retried (``max_retries``); the stage cache makes a retried item redo only what it had
+    not written. ``initializer(*initargs)`` runs once in each worker (the runner sends the
+    stage logs to the run log there, which a cluster must also see).
     """
 
     def __init__(self, address: str | None = None, cpus_per_item: float = 1.0,
-                 gpus_per_item: float = 0.0):
+                 gpus_per_item: float = 0.0, workers: int | None = None,
+                 initializer: Callable[..., Any] | None = None,
+                 initargs: tuple[Any, ...] = (), max_retries: int = 3):
         try:
             import ray  # optional dependency: pip install smplicit-pipeline[ray]
         except ImportError as exc:
             raise RuntimeError("the ray executor needs ray: pip install "
                                "'smplicit-pipeline[ray]'") from exc
+        if cpus_per_item <= 0:
+            raise ValueError(f"cpus per image must be > 0, got {cpus_per_item}")
         self._ray = ray
         self.address = address
         self.cpus_per_item = cpus_per_item
         self.gpus_per_item = gpus_per_item
+        self.workers = workers
+        self.initializer = initializer
+        self.initargs = initargs
+        self.max_retries = max_retries
 
     def map_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]
                       ) -> Iterator[tuple[int, R | BaseException]]:
+        if not jobs:
+            return
         ray = self._ray
-        ray.init(address=self.address, ignore_reinit_error=True)
-        task = ray.remote(num_cpus=self.cpus_per_item, num_gpus=self.gpus_per_item)(fn)
-        pending = {task.remote(job): index for index, job in enumerate(jobs)}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                index = pending.pop(ref)
-                try:
-                    yield index, ray.get(ref)
-                except Exception as exc:  # noqa: BLE001 -- reported per job
-                    yield index, exc
+        started = not ray.is_initialized()
+        if started and self.address:
+            ray.init(address=self.address)
+        elif started:
+            cores = os.cpu_count() or 1
+            wanted = (self.workers or cores) * self.cpus_per_item
+            ray.init(num_cpus=max(self.cpus_per_item, min(wanted, cores)),
+                     include_dashboard=False)
+        threads = str(max(1, int(self.cpus_per_item)))
+        env = {name: os.environ.get(name, threads) for name in THREAD_VARIABLES}
+        if not self.address:  # local workers import what this process imports, as spawn does
+            env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+        task = ray.remote(num_cpus=self.cpus_per_item, num_gpus=self.gpus_per_item,
+                          max_retries=self.max_retries,
+                          runtime_env={"env_vars": env})(_ray_task)
+        try:
+            pending = {task.remote(fn, job, self.initializer, self.initargs): index
+                       for index, job in enumerate(jobs)}
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    index = pending.pop(ref)
+                    try:
+                        yield index, ray.get(ref)
+                    except Exception as exc:  # noqa: BLE001 -- reported per job
+                        yield index, exc
+        finally:
+            if started:
+                ray.shutdown()
 
 
 def make_executor(workers: int = 1, backend: str = "local",
                   initializer: Callable[..., Any] | None = None,
-                  initargs: tuple[Any, ...] = ()) -> Executor:
-    """``backend="local"``: serial for ``workers == 1``, else a process pool; ``"ray"``: Ray."""
+                  initargs: tuple[Any, ...] = (), ray_address: str | None = None,
+                  cpus_per_item: float = 1.0) -> Executor:
+    """``backend="local"``: serial for ``workers == 1``, else a process pool; ``"ray"``: Ray
+    (``RayExecutor``: a local one of ``workers`` x ``cpus_per_item`` CPUs, or the cluster at
+    ``ray_address``)."""
     if backend == "ray":
-        return RayExecutor()
+        return RayExecutor(ray_address, cpus_per_item, workers=workers,
+                           initializer=initializer, initargs=initargs)
     if backend != "local":
         raise ValueError(f"unknown executor backend {backend!r}; use 'local' or 'ray'")
     if workers == 1:

@@ -58,6 +58,8 @@ class RunOptions:
         debug: also write the stages' debug outputs (and rerun stages that lack them).
         workers: item-level parallelism; 1 runs in this process.
         executor: "local" (serial or process pool) or "ray".
+        ray_address: the Ray cluster to join (None: a local Ray of ``workers`` CPUs).
+        cpus_per_image: CPUs (and threads) of each image's Ray task.
         progress: tqdm bars; None = only when stderr is a terminal.
     """
 
@@ -69,6 +71,8 @@ class RunOptions:
     debug: bool = False
     workers: int = 1
     executor: str = "local"
+    ray_address: str | None = None
+    cpus_per_image: float = 1.0
     progress: bool | None = None
 
 
@@ -189,7 +193,9 @@ class Runner:
             progress=progress and serial,  # nested bars from several processes would garble
         ) for item in self.items]
         executor = make_executor(self.options.workers, self.options.executor,
-                                 initializer=_init_worker_logging, initargs=(str(log_file),))
+                                 initializer=_init_worker_logging, initargs=(str(log_file),),
+                                 ray_address=self.options.ray_address,
+                                 cpus_per_item=self.options.cpus_per_image)
         by_index: dict[int, list[StageResult]] = {}
         with tqdm(total=len(jobs), desc="items", unit="item", disable=not progress) as bar:
             for index, outcome in executor.map_unordered(run_item, jobs):

@@ -24,7 +24,7 @@ fi
 if ! $PY -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2.13.0') else 1)" 2>/dev/null; then
   $PY -m pip install -q torch==2.13.0
 fi
-if ! $PY -c "import smplicit, pytest, smplx, anny, mitsuba, open3d" 2>/dev/null \
+if ! $PY -c "import smplicit, pytest, smplx, anny, mitsuba, open3d, ray" 2>/dev/null \
    || [ pyproject.toml -nt .setup-stamp ]; then
   $PY -m pip install -q -e ".[dev]"
   touch .setup-stamp

@@ -196,6 +196,24 @@ def test_a_large_image_is_fitted_at_the_working_resolution(tiny_dataset, tmp_pat
     assert overlay.shape[:2] == (camera.height, camera.width)
 
 
+@pytest.mark.slow
+def test_a_local_ray_run_writes_what_the_process_pool_writes(tiny_dataset, tmp_path):
+    """Two images through Ray (a local Ray of 2 CPUs, one task per image) and through the
+    process pool: the same fits and meshes, bit for bit (both run one thread per image)."""
+    pytest.importorskip("ray")
+    code, _ = run(tiny_dataset, tmp_path / "pool", "--workers", "2")
+    assert code == 0
+    code, statuses = run(tiny_dataset, tmp_path / "ray", "--workers", "2", "--executor", "ray")
+    assert code == 0 and all(s == "done" for st in statuses.values() for s in st.values()), statuses
+    for item in ("tiny_0", "tiny_1"):
+        for rel in ("fit_garments/garment_fits.json", "mesh_layers/layered_meshes.npz",
+                    "render_check/render_check.json"):
+            assert (tmp_path / "pool" / item / rel).read_bytes() == \
+                   (tmp_path / "ray" / item / rel).read_bytes(), (item, rel)
+    log = next((tmp_path / "ray" / "logs").glob("run-*.log")).read_text()
+    assert "tiny_1/fit_garments: ran" in log  # the workers' stage logs reach the run log
+
+
 def test_every_stage_config_has_docstring_defaults():
     from stages.graph import build_graph
 

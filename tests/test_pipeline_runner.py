@@ -295,6 +295,39 @@ def test_two_workers_match_one_worker(tmp_path, items):
     assert "alice/count: ran" in two.log_file.read_text()  # workers log to the run's file
 
 
+def test_a_local_ray_matches_one_worker(tmp_path, items):
+    """The same artifacts, statuses and cache keys as the serial run, a failing item kept
+    to itself, and the stage logs of the Ray workers in the run's log."""
+    pytest.importorskip("ray")
+    serial, on_ray = tmp_path / "serial", tmp_path / "ray"
+    items = [*items, *make_items(tmp_path / "inputs", {"carol": "boom"})]
+    one = run(serial, items, workers=1)
+    two = run(on_ray, items, workers=2, executor="ray")
+    assert [(r.item, r.stage, r.status) for r in one.results] == \
+           [(r.item, r.stage, r.status) for r in two.results]
+    assert output_files(serial) == output_files(on_ray) != {}
+    for name in NOTES:
+        a, b = (Manifest.load(d / name / "manifest.json", name) for d in (serial, on_ray))
+        assert {s: (r.key, r.outputs) for s, r in a.stages.items()} == \
+               {s: (r.key, r.outputs) for s, r in b.stages.items()}
+    assert "alice/count: ran" in two.log_file.read_text()
+    import ray
+
+    assert not ray.is_initialized()  # the run's own local Ray is stopped after it
+
+
+def test_ray_tasks_share_the_cores_between_their_threads(monkeypatch):
+    pytest.importorskip("ray")
+    from pipeline.executors import RayExecutor
+
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    results = dict(RayExecutor(cpus_per_item=1, workers=2).map_unordered(_thread_caps, [0, 1]))
+    assert [caps["OMP_NUM_THREADS"] for caps in results.values()] == ["1", "1"]
+    with pytest.raises(ValueError, match="cpus per image must be > 0"):
+        RayExecutor(cpus_per_item=0)
+
+
 def run_for_kill_test(out: str, inputs: str) -> None:
     """Entry point of the subprocess killed by the test below."""
     items = make_items(Path(inputs), NOTES)
