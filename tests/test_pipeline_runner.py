@@ -280,39 +280,30 @@ def test_missing_item_input_fails_that_item(tmp_path, items):
 # -- processes and interruption --------------------------------------------------------------
 
 
-def test_two_workers_match_one_worker(tmp_path, items):
-    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+def _matches_one_worker(tmp_path, items, **options):
+    """Run ``items`` serially and with ``options``: the same statuses, artifacts and cache
+    keys, a failing item kept to itself, and the workers' stage logs in the run's log."""
+    serial, other = tmp_path / "serial", tmp_path / "other"
     items = [*items, *make_items(tmp_path / "inputs", {"carol": "boom"})]
     one = run(serial, items, workers=1)
-    two = run(parallel, items, workers=2)
+    two = run(other, items, **options)
     assert [(r.item, r.stage, r.status) for r in one.results] == \
            [(r.item, r.stage, r.status) for r in two.results]
-    assert output_files(serial) == output_files(parallel) != {}
+    assert output_files(serial) == output_files(other) != {}
     for name in NOTES:
-        a, b = (Manifest.load(d / name / "manifest.json", name) for d in (serial, parallel))
+        a, b = (Manifest.load(d / name / "manifest.json", name) for d in (serial, other))
         assert {s: (r.key, r.outputs) for s, r in a.stages.items()} == \
                {s: (r.key, r.outputs) for s, r in b.stages.items()}
     assert "alice/count: ran" in two.log_file.read_text()  # workers log to the run's file
 
 
-def test_a_local_ray_matches_one_worker(tmp_path, items):
-    """The same artifacts, statuses and cache keys as the serial run, a failing item kept
-    to itself, and the stage logs of the Ray workers in the run's log."""
-    pytest.importorskip("ray")
-    serial, on_ray = tmp_path / "serial", tmp_path / "ray"
-    items = [*items, *make_items(tmp_path / "inputs", {"carol": "boom"})]
-    one = run(serial, items, workers=1)
-    two = run(on_ray, items, workers=2, executor="ray")
-    assert [(r.item, r.stage, r.status) for r in one.results] == \
-           [(r.item, r.stage, r.status) for r in two.results]
-    assert output_files(serial) == output_files(on_ray) != {}
-    for name in NOTES:
-        a, b = (Manifest.load(d / name / "manifest.json", name) for d in (serial, on_ray))
-        assert {s: (r.key, r.outputs) for s, r in a.stages.items()} == \
-               {s: (r.key, r.outputs) for s, r in b.stages.items()}
-    assert "alice/count: ran" in two.log_file.read_text()
-    import ray
+def test_two_workers_match_one_worker(tmp_path, items):
+    _matches_one_worker(tmp_path, items, workers=2)
 
+
+def test_a_local_ray_matches_one_worker(tmp_path, items):
+    ray = pytest.importorskip("ray")
+    _matches_one_worker(tmp_path, items, workers=2, executor="ray")
     assert not ray.is_initialized()  # the run's own local Ray is stopped after it
 
 
