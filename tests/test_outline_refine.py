@@ -151,3 +151,25 @@ def test_a_garment_hidden_behind_another_surface_stays():
                                                               None], cam, OutlineConfig())
     np.testing.assert_array_equal(moved, garment[0])
     assert stats.outline_vertices == [0, 0] and stats.max_shift_px == 0.0
+
+
+def test_a_ragged_parse_does_not_pull_a_right_outline_into_its_noise():
+    """A garment already in place, its parse ragged: half the pixels within 2 px of the
+    outline flipped at random and 1 % speckle (IoU 0.78 with the clean mask). The step moves
+    the outline by a fraction of a pixel on average and never by 1.5 px, instead of following
+    the notches."""
+    from scipy.ndimage import binary_dilation, binary_erosion
+
+    cam = camera()
+    garment = plate(0.25)
+    clean = silhouette(garment, cam)
+    rng = np.random.default_rng(0)
+    rim = binary_dilation(clean, iterations=2) & ~binary_erosion(clean, iterations=2)
+    ragged = np.where(rim & (rng.random(clean.shape) < 0.5), ~clean, clean)
+    ragged ^= rng.random(clean.shape) < 0.01  # speckle
+    assert iou(clean, ragged) < 0.8
+    (moved,), _ = refine_outlines([garment], [OutlineTarget(ragged, ~ragged)], cam,
+                                  OutlineConfig(rounds=3))
+    shift_px = np.linalg.norm(moved - garment[0], axis=1) / metres_per_px(cam)
+    assert shift_px.mean() < 0.5 and shift_px.max() < 1.5, (shift_px.mean(), shift_px.max())
+    assert iou(silhouette((moved, garment[1]), cam), clean) > 0.95
