@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -214,10 +215,14 @@ class Runner:
 # -- logging ---------------------------------------------------------------------------------
 
 
-def _attach_log_file(path: Path) -> tuple[logging.Handler, dict[str, int]]:
-    """Send records of the runner and stage loggers (and warnings of any) to ``path``."""
+def _attach_log_file(path: Path, node: str | None = None
+                     ) -> tuple[logging.Handler, dict[str, int]]:
+    """Send records of the runner and stage loggers (and warnings of any) to ``path``; a
+    worker's lines carry its ``node`` (host and process id)."""
     handler = logging.FileHandler(path, mode="a", encoding="utf-8")
-    handler.setFormatter(logging.Formatter(_LOG_FORMAT))
+    fmt = _LOG_FORMAT if node is None else _LOG_FORMAT.replace(
+        "[%(processName)s]", f"[{node.replace('%', '%%')} %(processName)s]")
+    handler.setFormatter(logging.Formatter(fmt))
     handler.setLevel(logging.INFO)
     logging.getLogger().addHandler(handler)
     saved = {}
@@ -237,5 +242,8 @@ def _detach_log_file(handler: logging.Handler, saved_levels: dict[str, int]) -> 
 
 
 def _init_worker_logging(log_file: str) -> None:
-    """Process-pool initializer: a spawned worker logs to the run's file too (append mode)."""
-    _attach_log_file(Path(log_file))
+    """Worker initializer (process pool, Ray): the worker logs to the run's file too (append
+    mode), each line tagged with its host and process id."""
+    import socket
+
+    _attach_log_file(Path(log_file), node=f"{socket.gethostname()}:{os.getpid()}")

@@ -210,8 +210,11 @@ def test_a_local_ray_run_writes_what_the_process_pool_writes(tiny_dataset, tmp_p
                     "render_check/render_check.json"):
             assert (tmp_path / "pool" / item / rel).read_bytes() == \
                    (tmp_path / "ray" / item / rel).read_bytes(), (item, rel)
+    import socket
+
     log = next((tmp_path / "ray" / "logs").glob("run-*.log")).read_text()
-    assert "tiny_1/fit_garments: ran" in log  # the workers' stage logs reach the run log
+    lines = [line for line in log.splitlines() if "tiny_1/fit_garments: ran" in line]
+    assert lines and f"[{socket.gethostname()}:" in lines[0]  # a worker's line, tagged
 
 
 def test_every_stage_config_has_docstring_defaults():
