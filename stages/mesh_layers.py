@@ -391,15 +391,11 @@ def _tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
 
 
 def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
-              people_out: list[dict[str, Any]], inputs: dict[str, Any], camera,
-              cfg: OutlineConfig) -> np.ndarray:
+              people_out: list[dict[str, Any]], inputs: dict[str, Any], masks: GarmentMasks,
+              camera, cfg: OutlineConfig) -> np.ndarray:
     """Step 5 of the module doc, in place on ``layered``; each garment's record gets its
-    ``outline`` stats. Returns the debug picture ``outline_steps``."""
-    masks = GarmentMasks.from_npz(inputs["garment_masks"])
-    if masks.background.shape != (camera.height, camera.width):
-        raise ValueError(f"garment_masks are {masks.background.shape[1]}x"
-                         f"{masks.background.shape[0]} pixels but the camera of bodies is "
-                         f"{camera.width}x{camera.height}")
+    ``outline`` stats. ``camera`` is in the masks' frame. Returns the debug picture
+    ``outline_steps``."""
     ids = [int(i) for i in inputs["person_masks"]["ids"]]
     owned = np.asarray(inputs["person_masks"]["owned"], bool)
     meshes, targets, owners = [], [], []
@@ -464,8 +460,9 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     _check_config(cfg)
     bodies = inputs["bodies"]
     # Meshes are posed in this camera's world frame; the outline step works in the masks'.
+    masks = GarmentMasks.from_npz(inputs["garment_masks"])
     image_cam = image_camera(bodies)
-    camera = image_camera(bodies, GarmentMasks.from_npz(inputs["garment_masks"]).frame)
+    camera = image_camera(bodies, masks.frame)
     body, people = person_bodies(bodies, cfg.body)
     fits = _fits_by_person(inputs["garment_fits"], [p.id for p in people])
     model, hashes = garment_model(cfg)
@@ -481,7 +478,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
             "layers": list(result.layers), "empty_layers": result.empty_layers})
     picture = np.full((camera.height, camera.width, 3), 255, np.uint8)
     if cfg.outline.rounds > 0:
-        picture = _outlines(layered, people_out, inputs, camera, cfg.outline)
+        picture = _outlines(layered, people_out, inputs, masks, camera, cfg.outline)
         for person in people_out:
             _body_inside_again(layered[person["id"]], person["garments"],
                                cfg.clearance_mm / 1000.0)

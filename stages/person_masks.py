@@ -160,6 +160,8 @@ def find_repeats(vertices: list[np.ndarray], repeat_m: float) -> dict[int, tuple
 class Ownership:
     """Who owns which pixels, for the bodies of one image (indices into those bodies)."""
 
+    visible: np.ndarray
+    """(P, H, W) bool visible silhouette of each body (the index pass)."""
     owned: np.ndarray
     """(P, H, W) bool."""
     matched: np.ndarray
@@ -260,7 +262,7 @@ def assign_pixels(body_owner: np.ndarray, num_bodies: int, labelled: np.ndarray,
                                                body_owner, 0), cfg.assign_radius_px)
         for i in holders:
             owned[i] |= derived == i + 1
-    return Ownership(owned, matched, iou, region, lost_to)
+    return Ownership(visible, owned, matched, iou, region, lost_to)
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -307,7 +309,7 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     kept = []
     for c, k in enumerate(candidates):
         count = int((own.owned[c] & labelled).sum())
-        share = count / max(int((body_owner == c + 1).sum()), 1)
+        share = count / max(int(own.visible[c].sum()), 1)
         noise = (own.region[c] == "derived" and bool(instances["present"])
                  and share < cfg.min_derived_share)
         if count >= cfg.min_person_pixels and not noise:
@@ -326,9 +328,7 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
         left_out[people[k].id] = reason
     for pid, reason in left_out.items():
         log.info("person %d left out: %s", pid, reason)
-    owned = own.owned[kept]
-    body_visible = np.stack([body_owner == c + 1 for c in kept]) if kept else np.zeros(
-        (0, H, W), bool)
+    owned, body_visible = own.owned[kept], own.visible[kept]
     preview = np.zeros((H, W, 3), np.uint8)
     palette = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48],
                         [145, 30, 180], [70, 240, 240], [240, 50, 230], [210, 245, 60]])

@@ -89,36 +89,38 @@ def _check_paths(out_dir: Path, item: str) -> dict[str, Path]:
             for name, kind in kinds.items()}
 
 
-def _collect_people(out_dir: Path, report: ItemReport) -> None:
-    path = artifact_path(out_dir / report.item, BODIES_STAGE.name, "estimated_bodies", "json")
+def _read_json(path: Path) -> dict[str, Any] | None:
+    """A json artifact, or None when it is missing or unreadable (the stage's own failure is
+    reported from the manifest)."""
     if not path.is_file():
-        return
+        return None
     try:
-        bodies = read_artifact(path, "json")
-    except Exception:  # noqa: BLE001 -- the stage's own failure is reported from the manifest
+        return read_artifact(path, "json")
+    except Exception:  # noqa: BLE001 -- reported from the manifest
+        return None
+
+
+def _left_out(entries: list[dict[str, Any]], with_person: bool = True) -> list[dict[str, Any]]:
+    return [{"person": e.get("id") if with_person else None,
+             "detection_index": e.get("detection_index"), "reason": e.get("reason")}
+            for e in entries]
+
+
+def _collect_people(out_dir: Path, report: ItemReport) -> None:
+    item = out_dir / report.item
+    bodies = _read_json(artifact_path(item, BODIES_STAGE.name, "estimated_bodies", "json"))
+    if bodies is None:
         return
-    for entry in (*bodies.get("unusable_detections", []), *bodies.get("merged_detections", [])):
-        report.people_left_out.append({"person": None,
-                                       "detection_index": entry.get("detection_index"),
-                                       "reason": entry.get("reason")})
-    for entry in bodies.get("dropped", []):
-        report.people_left_out.append({"person": entry.get("id"),
-                                       "detection_index": entry.get("detection_index"),
-                                       "reason": entry.get("reason")})
+    report.people_left_out += _left_out([*bodies.get("unusable_detections", []),
+                                         *bodies.get("merged_detections", [])],
+                                        with_person=False)
+    report.people_left_out += _left_out(bodies.get("dropped", []))
     for person in bodies.get("people", []):
         if person.get("registration"):
             report.registration[str(person["id"])] = person["registration"]
-    path = artifact_path(out_dir / report.item, REFINED_STAGE.name, "bodies", "json")
-    if not path.is_file():
-        return
-    try:
-        refined = read_artifact(path, "json")
-    except Exception:  # noqa: BLE001 -- as above
-        return
-    for entry in refined.get("left_out", []):  # person_masks' verdicts: spectators, repeats
-        report.people_left_out.append({"person": entry.get("id"),
-                                       "detection_index": entry.get("detection_index"),
-                                       "reason": entry.get("reason")})
+    refined = _read_json(artifact_path(item, REFINED_STAGE.name, "bodies", "json"))
+    if refined is not None:  # person_masks' verdicts: spectators, repeats
+        report.people_left_out += _left_out(refined.get("left_out", []))
 
 
 def _collect_item(out_dir: Path, item: str, results: dict[str, Any]) -> ItemReport:

@@ -39,6 +39,12 @@ def _timings(run_dir: Path, pipeline, metrics: dict) -> None:
     metrics["peak_memory_mib"] = pipeline.peak_rss_mib
 
 
+def _detection(entry: dict) -> int:
+    """The detection a person entry came from (native estimates: its id - 1)."""
+    k = entry.get("detection_index")
+    return int(entry["id"]) - 1 if k is None else int(k)
+
+
 def account_detections(input_dir: Path, run_dir: Path) -> dict[str, int]:
     """Every body detection of the input, and what became of it: fitted (kept by
     ``person_masks``), merged (a FrankMocap repeat), left out (with a reason, by any stage).
@@ -68,15 +74,11 @@ def account_detections(input_dir: Path, run_dir: Path) -> dict[str, int]:
             counts["unaccounted"] += len(detections)
             continue
 
-        def index(entry):
-            k = entry.get("detection_index")
-            return int(entry["id"]) - 1 if k is None else int(k)
-
-        fitted = [index(p) for p in bodies["people"]]
+        fitted = [_detection(p) for p in bodies["people"]]
         merged = {int(e["detection_index"]) for e in estimated.get("merged_detections", [])}
         left = ({int(e["detection_index"]) for e in estimated.get("unusable_detections", [])}
-                | {index(e) for e in estimated.get("dropped", [])}
-                | {index(e) for e in bodies.get("left_out", [])})
+                | {_detection(e) for e in estimated.get("dropped", [])}
+                | {_detection(e) for e in bodies.get("left_out", [])})
         counts["fitted"] += len(set(fitted))
         counts["fitted_twice"] += len(fitted) - len(set(fitted))
         counts["merged"] += len(merged)

@@ -124,7 +124,6 @@ def _instance_variant(path: Path, variant: str) -> str:
 
 def _contact(ids, a: int, b: int) -> int:
     """Pixels of ``a`` next to a pixel of ``b`` (4-neighbours)."""
-
     ma, mb = ids == a, ids == b
     return int((ma[:, 1:] & mb[:, :-1]).sum() + (ma[:, :-1] & mb[:, 1:]).sum()
                + (ma[1:] & mb[:-1]).sum() + (ma[:-1] & mb[1:]).sum())
