@@ -154,3 +154,4 @@ render_check:
   side_view_angle_deg: 90.0   # the side view's rotation about the vertical axis
   rgb_spp: 8                  # samples per pixel of the side-view render
   overlay_alpha: 0.55         # opacity of the garment labels on the overlay
+  thumbnail_size: 256         # longer side of the report's thumbnail, pixels

@@ -11,6 +11,8 @@ Kinds (name: object <-> file):
 - ``png``: uint8 (H, W) / (H, W, 3) / (H, W, 4) or uint16 (H, W) array <-> ``.png``;
   reading returns what is stored (a palette PNG gives its indices, which is what label maps
   want)
+- ``jpeg``: uint8 (H, W, 3) RGB array <-> ``.jpg`` at quality 85: lossy, for pictures meant
+  for eyes (thumbnails), never for data; reading returns (H, W, 3) uint8 RGB
 - ``image_rgb``: any image file PIL reads (PNG, JPEG, ...) -> (H, W, 3) uint8 RGB; written as
   PNG. Meant for photographs given as item inputs.
 - ``text``: str <-> UTF-8 ``.txt``
@@ -160,6 +162,22 @@ def _decode_png(data: bytes) -> np.ndarray:
         return np.array(image)
 
 
+JPEG_QUALITY = 85  # thumbnails: a fifth of the PNG's bytes, artefacts hard to see at that size
+
+
+def _encode_jpeg(obj: Any) -> bytes:
+    from PIL import Image
+
+    array = np.asarray(obj)
+    if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
+        raise TypeError(f"jpeg artifact expects uint8 (H, W, 3) RGB; got {array.dtype} "
+                        f"{tuple(array.shape)}")
+    buf = io.BytesIO()
+    # No EXIF, no timestamps, fixed settings: the same array always gives the same bytes.
+    Image.fromarray(np.ascontiguousarray(array)).save(buf, format="JPEG", quality=JPEG_QUALITY)
+    return buf.getvalue()
+
+
 def _decode_image_rgb(data: bytes) -> np.ndarray:
     from PIL import Image
 
@@ -230,6 +248,7 @@ for _kind in (
     ArtifactKind("npz", "npz", _encode_npz, _decode_npz, "dict of numpy arrays"),
     ArtifactKind("png", "png", _encode_png, _decode_png, "uint8/uint16 image array"),
     ArtifactKind("image_rgb", "png", _encode_png, _decode_image_rgb, "(H, W, 3) uint8 RGB"),
+    ArtifactKind("jpeg", "jpg", _encode_jpeg, _decode_image_rgb, "(H, W, 3) uint8 RGB, lossy"),
     ArtifactKind("text", "txt", _encode_text, lambda data: data.decode("utf-8"), "str"),
     ArtifactKind("bytes", "bin", _encode_bytes, bytes, "raw bytes"),
     ArtifactKind("mesh_obj", "obj", _encode_text_or_bytes, bytes, "Wavefront OBJ bytes"),

@@ -31,6 +31,9 @@ Outputs:
   the error goes into the json and a placeholder of the image's size is written instead; the
   stage does not fail for it. No people or no layers: empty results, the image as overlay, a
   placeholder side view.
+- ``thumbnail`` (jpeg): the overlay shrunk (area average) so that its longer side is
+  ``thumbnail_size`` pixels, never enlarged: what the run report shows per image, so that a
+  page of 50 images does not load 50 full-size PNGs.
 """
 
 from __future__ import annotations
@@ -49,7 +52,8 @@ from smplicit.render import GroundPlane, RenderMesh, render_index, render_overla
 from stages.mesh_export import LAYER_CLASS, LAYER_COLORS, LAYERS, Layered, layered_from_npz
 
 __all__ = ["RENDER_CHECK_FORMAT", "STAGE", "FitLabels", "RenderCheckConfig", "check_fit",
-           "label_fit", "overlay_image", "placeholder_image", "run", "scene_meshes"]
+           "label_fit", "overlay_image", "placeholder_image", "run", "scene_meshes",
+           "thumbnail_image"]
 
 log = logging.getLogger("stages.render_check")
 
@@ -69,6 +73,9 @@ class RenderCheckConfig:
     """Samples per pixel of the Mitsuba side-view render."""
     overlay_alpha: float = 0.55
     """Weight in [0, 1] of the layer colours blended over the image in the overlay."""
+    thumbnail_size: int = 256
+    """Longer side of the ``thumbnail``, pixels: a report card shows it at this size, small
+    enough that a page of 50 loads fast, large enough to see which garment went wrong."""
 
 
 @dataclass(frozen=True)
@@ -238,6 +245,22 @@ def placeholder_image(height: int, width: int, message: str) -> np.ndarray:
     return np.array(picture)
 
 
+def thumbnail_image(image: np.ndarray, size: int) -> np.ndarray:
+    """(h, w, 3) uint8: ``image`` (H, W, 3) uint8 area-averaged down so that max(h, w) is
+    ``size``; an image already that small is returned as it is."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"thumbnail_image expects a uint8 (H, W, 3) image, got {image.dtype} "
+                         f"{tuple(image.shape)}")
+    height, width = image.shape[:2]
+    if max(height, width) <= size:
+        return image
+    from PIL import Image
+
+    scale = size / max(height, width)
+    frame = (max(1, round(width * scale)), max(1, round(height * scale)))
+    return np.asarray(Image.fromarray(image).resize(frame, Image.Resampling.BOX))
+
+
 def scene_up(bodies: dict[str, Any]) -> np.ndarray:
     """(3,) world up of a ``bodies`` artifact: the mean of the people's own up (the body
     model's +Y turned by each root orientation); world +Y without posed people. Native scenes are
@@ -278,6 +301,9 @@ def _check_config(cfg: RenderCheckConfig) -> None:
         raise ValueError(f"render_check.overlay_alpha: expected [0, 1], got {cfg.overlay_alpha}")
     if int(cfg.rgb_spp) < 1:
         raise ValueError(f"render_check.rgb_spp: expected >= 1, got {cfg.rgb_spp}")
+    if int(cfg.thumbnail_size) < 1:
+        raise ValueError(f"render_check.thumbnail_size: expected >= 1 pixel, got "
+                         f"{cfg.thumbnail_size}")
 
 
 def _camera(bodies: dict[str, Any], image: np.ndarray, frame: tuple[int, int]) -> Camera:
@@ -325,15 +351,18 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
                        instance_ids)
     side, side_info = _side_view(meshes, camera, cfg, scene_up(inputs["bodies"]))
     report["side_view"] = side_info
-    return {"render_check": report, "overlay": overlay_image(image, labels, cfg.overlay_alpha),
-            "side_view": side}
+    overlay = overlay_image(image, labels, cfg.overlay_alpha)
+    return {"render_check": report, "overlay": overlay, "side_view": side,
+            "thumbnail": thumbnail_image(overlay, int(cfg.thumbnail_size))}
 
 
 STAGE = Stage(
-    # 2: small dropped regions left out of the IoU; 3: people's pixels from person_masks
-    name="render_check", version="3",
+    # 2: small dropped regions left out of the IoU; 3: people's pixels from person_masks;
+    # 4: thumbnail
+    name="render_check", version="4",
     inputs=("image", "bodies", "garment_masks", "instances", "person_masks", "layered_meshes"),
-    outputs={"render_check": "json", "overlay": "png", "side_view": "png"},
+    outputs={"render_check": "json", "overlay": "png", "side_view": "png",
+             "thumbnail": "jpeg"},
     config_cls=RenderCheckConfig, run=run,
     description="re-render the fitted layers; IoU per person and garment vs the input masks",
 )

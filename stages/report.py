@@ -1,9 +1,11 @@
-"""Run-level report: gather every item's ``render_check`` and failures into one page and one JSON.
+"""Run-level report: every item's ``render_check`` and failures as HTML pages, a JSON and a CSV.
 
 Not a per-item stage: it runs after the ``Runner`` over the whole ``OUT`` folder, reading
 
-- ``OUT/<item>/render_check/render_check.json`` (and the ``overlay`` / ``side_view`` PNGs
-  beside it, shown by relative path),
+- ``OUT/<item>/render_check/render_check.json`` (and the ``thumbnail`` / ``overlay`` /
+  ``side_view`` pictures beside it, linked by relative path, never opened),
+- ``OUT/<item>/fit_garments/garment_fits.json``: each garment's losses, iterations and codes,
+  and the garments it did not fit,
 - ``OUT/<item>/body_registration/estimated_bodies.json``: the people left out (FrankMocap entries with
   no prediction, scores under the threshold, failed registrations) with their reasons, and
   the registration residuals of the people kept,
@@ -14,8 +16,11 @@ Not a per-item stage: it runs after the ``Runner`` over the whole ``OUT`` folder
 - the ``RunSummary`` of the run, when given: this run's statuses and messages (they take
   precedence over the manifests) and its total time,
 
-and writes, atomically, ``OUT/report.html`` (self-contained: inline CSS, no scripts, images by
-relative path) and ``OUT/summary.json`` (format ``smplicit-run-summary/1``).
+and writes, atomically, ``OUT/report.html`` (the front page) with ``OUT/report/page-NNNN.html``
+(one card per image, ``page_size`` a page; see ``stages.report_pages``), ``OUT/summary.json``
+(format ``smplicit-run-summary/1``) and ``OUT/results.csv`` (a row per image, person and
+garment; see ``stages.results_table``). Every image costs a few small JSON reads and no
+image decoding: the cost is linear in the number of images, about 1.5 ms an image.
 
 Means: a person's and an image's mean IoU are the means over their scored garments (as in
 ``render_check``); the run's ``mean_iou`` and ``mean_iou_per_class`` are means over all scored
@@ -24,12 +29,10 @@ Means: a person's and an image's mean IoU are the means over their scored garmen
 
 from __future__ import annotations
 
-import html
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from urllib.parse import quote
 
 import numpy as np
 
@@ -40,15 +43,21 @@ from pipeline.item_job import artifact_path
 from smplicit.formats.label_maps import GARMENT_CLASSES
 from stages.body_refinement import STAGE as REFINED_STAGE
 from stages.body_registration import STAGE as BODIES_STAGE
+from stages.fit_garments import STAGE as FIT_STAGE
+from stages.mesh_layers import STAGE as MESH_STAGE
 from stages.render_check import STAGE as CHECK_STAGE
+from stages.report_pages import PAGES_DIR, render_front_page, write_pages
+from stages.results_table import RESULTS_NAME, write_results_table
 
-__all__ = ["REPORT_NAME", "SUMMARY_FORMAT", "SUMMARY_NAME", "Failure", "ItemReport",
-           "collect", "render_html", "summary_dict", "write_report"]
+__all__ = ["PAGES_DIR", "PAGE_SIZE", "REPORT_NAME", "RESULTS_NAME", "SUMMARY_FORMAT",
+           "SUMMARY_NAME", "Failure", "FitRecord", "ItemReport", "collect", "summary_dict",
+           "write_report", "write_results_table"]
 
 REPORT_NAME = "report.html"
 SUMMARY_NAME = "summary.json"
 SUMMARY_FORMAT = "smplicit-run-summary/1"
 _PROBLEMS = ("failed", "skipped", "missing")  # stage statuses listed as failures, worst first
+PAGE_SIZE = 50  # images a page: 50 thumbnails load at once, 200 pages hold 10 000 images
 
 
 @dataclass(frozen=True)
@@ -62,6 +71,18 @@ class Failure:
     message: str
 
 
+@dataclass(frozen=True)
+class FitRecord:
+    """What ``results.csv`` shows of one ``fit_garments`` fit (a ``GarmentFit``)."""
+
+    loss: float | None
+    initial_loss: float | None
+    iterations: int | None
+    z_cut: str
+    """The cut code, space-separated floats to 6 significant digits."""
+    z_style: str
+
+
 @dataclass
 class ItemReport:
     """What the report knows about one item."""
@@ -72,7 +93,14 @@ class ItemReport:
     problem: str | None = None
     """Why there is no check, when there is none."""
     images: dict[str, str] = field(default_factory=dict)
-    """"overlay" / "side_view" -> path relative to OUT, for the files that exist."""
+    """"thumbnail" / "overlay" / "side_view" -> path relative to OUT, for the files that
+    exist."""
+    mesh: str | None = None
+    """Path of the ``mesh_layers`` npz relative to OUT, when it exists."""
+    fits: dict[tuple[int, str], FitRecord] = field(default_factory=dict)
+    """(person id, garment class) -> its fit, from ``garment_fits.json``."""
+    not_fitted: dict[tuple[int, str], str] = field(default_factory=dict)
+    """(person id, garment class) -> why ``fit_garments`` did not fit it."""
     failures: list[Failure] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     """stage -> seconds it took when it last ran (from the manifest)."""
@@ -123,9 +151,27 @@ def _collect_people(out_dir: Path, report: ItemReport) -> None:
         report.people_left_out += _left_out(refined.get("left_out", []))
 
 
+def _code(values: Any) -> str:
+    return " ".join(f"{float(v):.6g}" for v in values or [])
+
+
+def _collect_fits(out_dir: Path, report: ItemReport) -> None:
+    fits = _read_json(artifact_path(out_dir / report.item, FIT_STAGE.name, "garment_fits",
+                                    "json"))
+    for person in (fits or {}).get("people", []):
+        pid = person.get("id")
+        for fit in person.get("garments", []):
+            report.fits[(pid, fit.get("class"))] = FitRecord(
+                fit.get("loss"), fit.get("initial_loss"), fit.get("iterations"),
+                _code(fit.get("z_cut")), _code(fit.get("z_style")))
+        for skipped in person.get("not_fitted", []):
+            report.not_fitted[(pid, skipped.get("class"))] = skipped.get("reason") or ""
+
+
 def _collect_item(out_dir: Path, item: str, results: dict[str, Any]) -> ItemReport:
     report = ItemReport(item)
     _collect_people(out_dir, report)
+    _collect_fits(out_dir, report)
     failures: dict[str, Failure] = {}
     try:
         manifest = Manifest.load(out_dir / item / MANIFEST_NAME, item)
@@ -151,9 +197,12 @@ def _collect_item(out_dir: Path, item: str, results: dict[str, Any]) -> ItemRepo
             report.problem = f"cannot read {json_path.relative_to(out_dir)}: {exc}"
     else:
         report.problem = "no render_check output"
-    for name in ("overlay", "side_view"):
+    for name in ("thumbnail", "overlay", "side_view"):
         if paths[name].is_file():
             report.images[name] = paths[name].relative_to(out_dir).as_posix()
+    mesh = artifact_path(out_dir / item, MESH_STAGE.name, "layered_meshes", "npz")
+    if mesh.is_file():
+        report.mesh = mesh.relative_to(out_dir).as_posix()
     return report
 
 
@@ -225,175 +274,38 @@ def summary_dict(reports: list[ItemReport], summary: RunSummary | None,
     }
 
 
-# -- HTML --------------------------------------------------------------------------------------
-_CSS = """
-body{font-family:system-ui,sans-serif;margin:1.5em;color:#222}
-table{border-collapse:collapse;margin:.5em 0 1.5em}
-th,td{border:1px solid #bbb;padding:.25em .6em;text-align:center}
-th{background:#eee} td.name{text-align:left} td.na{color:#aaa}
-td.flag{background:#f8c9c4;font-weight:bold} td.ok{background:#d7f0d2}
-figure{display:inline-block;margin:.3em 1em .3em 0} figure img{max-width:480px;
-image-rendering:pixelated;border:1px solid #999}
-pre{white-space:pre-wrap;margin:0;text-align:left;max-width:70em}
-.totals td{text-align:left} .warn{color:#a00}
-"""
-
-
-def _e(value: Any) -> str:
-    return html.escape(str(value), quote=True)
-
-
-def _iou(value: float | None) -> str:
-    return "–" if value is None else f"{value:.3f}"
-
-
-def _cell(entry: dict[str, Any] | None) -> str:
-    if entry is None:
-        return '<td class="na">–</td>'
-    if entry.get("flagged"):
-        return (f'<td class="flag" title="{_e(entry.get("reason") or "below threshold")}">'
-                f'{_iou(entry.get("iou"))}</td>')
-    return f'<td class="ok">{_iou(entry.get("iou"))}</td>'
-
-
-def _iou_table(reports: list[ItemReport], data: dict[str, Any]) -> list[str]:
-    head = "".join(f"<th>{_e(g)}</th>" for g in GARMENT_CLASSES)
-    out = ["<table><tr><th>image</th><th>image mean</th><th>person</th>", head,
-           "<th>person mean</th></tr>"]
-    for rep in reports:
-        if rep.check is None:
-            continue
-        people = rep.check.get("people", [])
-        if not people:
-            out.append(f'<tr><td class="name">{_e(rep.item)}</td><td>–</td>'
-                       f'<td class="na" colspan="{len(GARMENT_CLASSES) + 2}">no people</td></tr>')
-            continue
-        span = f' rowspan="{len(people)}"'
-        for k, person in enumerate(people):
-            first = (f'<td class="name"{span}><a href="#item-{_e(rep.item)}">{_e(rep.item)}</a>'
-                     f'</td><td{span}>{_iou(rep.check.get("mean_iou"))}</td>') if k == 0 else ""
-            cells = "".join(_cell(person["garments"].get(g)) for g in GARMENT_CLASSES)
-            out.append(f"<tr>{first}<td>{_e(person['id'])}</td>{cells}"
-                       f"<td>{_iou(person.get('mean_iou'))}</td></tr>")
-    per_class = data["mean_iou_per_class"]
-    out.append('<tr><th colspan="3">mean per class</th>' + "".join(
-        f"<th>{_iou(per_class.get(g))}</th>" for g in GARMENT_CLASSES)
-        + f"<th>{_iou(data['mean_iou'])}</th></tr></table>")
-    return out
-
-
-def _gallery(reports: list[ItemReport]) -> list[str]:
-    out = []
-    for rep in reports:
-        out.append(f'<section id="item-{_e(rep.item)}"><h3>{_e(rep.item)}</h3>')
-        if rep.problem:
-            out.append(f'<p class="warn">{_e(rep.problem)}</p>')
-        error = ((rep.check or {}).get("side_view") or {}).get("error")
-        if error:
-            out.append(f'<p class="warn">side view not rendered: {_e(error)}</p>')
-        for name, caption in (("overlay", "re-rendered fit over the image"),
-                              ("side_view", "side view")):
-            if name in rep.images:
-                src = quote(rep.images[name])
-                out.append(f'<figure><img src="{_e(src)}" alt="{_e(rep.item)} {name}">'
-                           f"<figcaption>{caption}</figcaption></figure>")
-        out.append("</section>")
-    return out
-
-
-def _failures(reports: list[ItemReport], skipped: list[tuple[str, str]]) -> list[str]:
-    failures = [f for rep in reports for f in rep.failures]
-    out = [f"<h2>Failures ({len(failures)})</h2>"]
-    if failures:
-        out.append("<table><tr><th>item</th><th>stage</th><th>status</th><th>message</th></tr>")
-        out += [f'<tr><td class="name">{_e(f.item)}</td><td>{_e(f.stage)}</td>'
-                f"<td>{_e(f.status)}</td><td><pre>{_e(f.message)}</pre></td></tr>"
-                for f in failures]
-        out.append("</table>")
-    else:
-        out.append("<p>none</p>")
-    out.append(f"<h2>Skipped inputs ({len(skipped)})</h2>")
-    if skipped:
-        out.append("<table><tr><th>image</th><th>reason</th></tr>")
-        out += [f'<tr><td class="name">{_e(name)}</td><td><pre>{_e(why)}</pre></td></tr>'
-                for name, why in skipped]
-        out.append("</table>")
-    else:
-        out.append("<p>none</p>")
-    return out
-
-
-def _people_left_out(data: dict[str, Any]) -> list[str]:
-    left = data["people_left_out"]
-    out = [f"<h2>People not fitted ({len(left)})</h2>"]
-    if not left:
-        return out + ["<p>none</p>"]
-    out.append("<table><tr><th>image</th><th>person</th><th>detection</th><th>reason</th></tr>")
-    out += [f'<tr><td class="name">{_e(p["item"])}</td><td>{_e(p["person"] or "–")}</td>'
-            f'<td>{_e("–" if p["detection_index"] is None else p["detection_index"])}</td>'
-            f'<td><pre>{_e(p["reason"])}</pre></td></tr>' for p in left]
-    out.append("</table>")
-    return out
-
-
-def render_html(reports: list[ItemReport], data: dict[str, Any]) -> str:
-    """The self-contained report page (``data``: the ``summary_dict``)."""
-    run_s = data["timings"]["run_seconds"]
-    counts = data["status_counts"]
-    totals = [("images", data["num_images"]), ("checked", data["num_images_checked"]),
-              ("with failures", len({f["item"] for f in data["failed"]})),
-              ("skipped inputs", len(data["skipped_inputs"])),
-              ("people not fitted", len(data["people_left_out"])),
-              ("garments scored", data["num_garments"]),
-              ("flagged garments", data["num_flagged"]),
-              ("mean IoU", _iou(data["mean_iou"])),
-              ("run time", "–" if run_s is None else f"{run_s:.1f} s"),
-              ("stage statuses", "–" if counts is None else
-               ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())))]
-    parts = ['<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">',
-             "<title>Render check report</title>", f"<style>{_CSS}</style></head><body>",
-             "<h1>Render check report</h1>", '<table class="totals">']
-    parts += [f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in totals]
-    parts.append("</table><h2>IoU per image, person and garment</h2>")
-    if data["num_garments"]:
-        parts.append("<p>Flagged cells (red) are under the IoU threshold; hover for why.</p>")
-        parts += _iou_table(reports, data)
-    else:
-        parts.append("<p>no garment was scored</p>")
-    if data["flagged"]:
-        parts.append(f"<h2>Flagged garments ({len(data['flagged'])})</h2><table><tr>"
-                     "<th>image</th><th>person</th><th>garment</th><th>IoU</th><th>why</th></tr>")
-        parts += [f'<tr><td class="name">{_e(f["item"])}</td><td>{_e(f["person"])}</td>'
-                  f'<td>{_e(f["garment"])}</td><td class="flag">{_iou(f["iou"])}</td>'
-                  f'<td>{_e(f["reason"])}</td></tr>' for f in data["flagged"]]
-        parts.append("</table>")
-    parts += _failures(reports, [(s["image"], s["reason"]) for s in data["skipped_inputs"]])
-    parts += _people_left_out(data)
-    parts.append("<h2>Images</h2>")
-    parts += _gallery(reports)
-    parts.append("</body></html>\n")
-    return "\n".join(parts)
-
-
 def write_report(out_dir: Path, summary: RunSummary | None, items: list[str],
                  skipped: list[tuple[str, str]] | None = None,
-                 machine: dict[str, Any] | None = None) -> tuple[Path, Path]:
-    """Write ``OUT/report.html`` and ``OUT/summary.json`` (atomically) for ``items``.
+                 machine: dict[str, Any] | None = None,
+                 page_size: int = PAGE_SIZE) -> tuple[Path, Path]:
+    """Write, atomically, for ``items``: ``OUT/results.csv``, the pages
+    ``OUT/report/page-NNNN.html`` (stale ones of an earlier, larger run removed),
+    ``OUT/summary.json``, and last the front page ``OUT/report.html``.
 
     summary: the run's ``RunSummary``, or None to report from what is on disk only.
     skipped: (image file name, reason) of inputs that discovery left out.
     machine: facts about the machine the run ran on (``precision``: the probe's verdict),
         stored under ``machine`` in summary.json.
-    Returns (report.html path, summary.json path).
+    page_size: images a page (>= 1).
+    Returns (report.html path, summary.json path); results.csv is ``OUT / RESULTS_NAME``.
     """
+    if int(page_size) < 1:
+        raise ValueError(f"write_report: page_size must be >= 1 image, got {page_size}")
+    page_size = int(page_size)
     out_dir = Path(out_dir)
     skipped = list(skipped or [])
     reports = collect(out_dir, summary, list(items))
+    table = write_results_table(out_dir, reports, skipped)
+    pages = write_pages(out_dir, reports, page_size)
     data = summary_dict(reports, summary, skipped)
+    data.update(pages=pages, page_size=page_size, results_table=RESULTS_NAME,
+                result_status_counts=table.status_counts)
     if machine:
         data["machine"] = machine
     html_path, json_path = out_dir / REPORT_NAME, out_dir / SUMMARY_NAME
     text = json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n"
     atomic_write_bytes(json_path, text.encode("utf-8"))
-    atomic_write_bytes(html_path, render_html(reports, data).encode("utf-8"))
+    front = render_front_page(reports, data, pages, page_size, RESULTS_NAME,
+                              table.status_counts)
+    atomic_write_bytes(html_path, front.encode("utf-8"))
     return html_path, json_path

@@ -151,12 +151,49 @@ def test_outputs_are_images_of_the_input_size(exact_run):
     overlay, side = exact_run["overlay"], exact_run["side_view"]
     assert overlay.shape == side.shape == (H, W, 3)
     assert overlay.dtype == side.dtype == np.uint8
+    # the image is under thumbnail_size (256): its thumbnail is the overlay, not enlarged
+    assert exact_run["thumbnail"].shape == (H, W, 3)
+    assert (exact_run["thumbnail"] == overlay).all()
     assert exact_run["render_check"]["side_view"]["rendered"] is True
     assert exact_run["render_check"]["side_view"]["error"] is None
     background = np.full((H, W, 3), 90, np.uint8)
     assert (overlay != background).any(-1).mean() > 0.1  # the people are tinted
     assert (overlay == 20).all(-1).sum() > 50  # outlines
     assert side.std() > 5  # not a flat picture
+
+
+def _block_mean(image: np.ndarray, k: int) -> np.ndarray:
+    """(H/k, W/k, 3) float: the mean of each k x k block (the literal area average)."""
+    h, w = image.shape[0] // k, image.shape[1] // k
+    return image[:h * k, :w * k].reshape(h, k, w, k, 3).astype(np.float64).mean(axis=(1, 3))
+
+
+def test_thumbnail_is_the_overlay_shrunk_to_its_longer_side():
+    out = render_check.run(make_inputs(), RenderCheckConfig(thumbnail_size=W // 2))
+    overlay, thumb = out["overlay"], out["thumbnail"]
+    assert thumb.shape == (H // 2, W // 2, 3) and thumb.dtype == np.uint8
+    # a factor of 2 exactly: the box filter is the 2 x 2 block mean, up to rounding
+    assert np.abs(thumb - _block_mean(overlay, 2)).max() <= 1.0
+    odd = render_check.thumbnail_image(overlay, 64)  # 160 x 120 -> 64 x 48: factor 2.5
+    assert odd.shape == (48, 64, 3)
+    assert np.abs(odd.astype(np.float64).mean((0, 1)) - overlay.mean((0, 1))).max() < 2.0
+    with pytest.raises(ValueError, match="thumbnail_size"):
+        render_check.run(make_inputs(), RenderCheckConfig(thumbnail_size=0))
+    with pytest.raises(ValueError, match=r"uint8 \(H, W, 3\)"):
+        render_check.thumbnail_image(overlay[..., 0], 64)
+
+
+def test_jpeg_kind_round_trips_close_and_is_deterministic(tmp_path, exact_run):
+    overlay = exact_run["overlay"]
+    digest = write_artifact(tmp_path / "a.jpg", "jpeg", overlay)
+    assert write_artifact(tmp_path / "b.jpg", "jpeg", overlay.copy()) == digest
+    assert (tmp_path / "a.jpg").read_bytes()[:3] == b"\xff\xd8\xff"
+    back = read_artifact(tmp_path / "a.jpg", "jpeg")
+    assert back.shape == overlay.shape and back.dtype == np.uint8
+    assert np.abs(back.astype(np.int16) - overlay).mean() < 3.0  # lossy, but close
+    for bad in (overlay[..., 0], overlay.astype(np.float32), np.dstack([overlay, overlay[..., :1]])):
+        with pytest.raises(TypeError, match="jpeg artifact expects uint8"):
+            write_artifact(tmp_path / "c.jpg", "jpeg", bad)
 
 
 def test_shifted_garment_loses_iou_and_is_flagged():
@@ -334,9 +371,13 @@ def test_stage_runs_in_the_runner_and_caches(tmp_path):
     assert summary.status("scene", "render_check") is StageStatus.RAN, summary.table()
     folder = out / "scene" / "render_check"
     assert {p.name for p in folder.iterdir()} == {"render_check.json", "overlay.png",
-                                                 "side_view.png"}
+                                                 "side_view.png", "thumbnail.jpg"}
     report = read_artifact(folder / "render_check.json", "json")
     assert report["mean_iou"] >= 0.99
+    thumb = read_artifact(folder / "thumbnail.jpg", "jpeg")
+    overlay = read_artifact(folder / "overlay.png", "png")
+    assert thumb.shape == overlay.shape  # 160 x 120 is under the default thumbnail_size
+    assert np.abs(thumb.astype(np.int16) - overlay).mean() < 3.0
     again = Runner(check_graph(), out, [item]).run()
     assert again.status("scene", "render_check") is StageStatus.CACHED  # deterministic
 
