@@ -14,11 +14,16 @@ The layout is decided per image by which body file exists (native first). Keywor
 override where each kind of file is looked for (``--body-estimates DIR`` and friends). An
 image lacking a body estimate or a cloth segmentation is listed in ``skipped`` with what is
 missing and what produces it; only when no image is usable is that an error.
+
+Each folder is read once, with ``os.scandir``, and files are then looked up by name: no
+``stat`` call per image and file, which on a network filesystem would cost more than the
+listing itself for a dataset of tens of thousands of images.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -70,6 +75,29 @@ class DiscoveryResult:
     formats present, ..."""
 
 
+class _Listing:
+    """The file names of each folder, read once (``os.scandir``) when first asked."""
+
+    def __init__(self):
+        self._names: dict[Path, frozenset[str] | None] = {}  # None: no such folder
+
+    def _read(self, folder: Path) -> frozenset[str] | None:
+        if folder not in self._names:
+            try:
+                with os.scandir(folder) as entries:
+                    self._names[folder] = frozenset(
+                        e.name for e in entries if e.is_file())  # d_type: no stat call
+            except (FileNotFoundError, NotADirectoryError):
+                self._names[folder] = None
+        return self._names[folder]
+
+    def is_file(self, path: Path) -> bool:
+        return path.name in (self._read(path.parent) or ())
+
+    def is_dir(self, folder: Path) -> bool:
+        return self._read(folder) is not None
+
+
 def _show(path: Path, root: Path) -> str:
     try:
         return path.relative_to(root).as_posix()
@@ -85,8 +113,10 @@ def _list_images(images: Path | str | Sequence[Path | str]) -> tuple[list[Path],
             return [folder], None
         if not folder.is_dir():
             raise DiscoveryError(f"images folder {folder} does not exist")
-        found = [p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")
-                 and p.suffix.lower() in IMAGE_EXTENSIONS]
+        with os.scandir(folder) as entries:
+            found = [folder / e.name for e in entries if not e.name.startswith(".")
+                     and os.path.splitext(e.name)[1].lower() in IMAGE_EXTENSIONS
+                     and e.is_file()]
         if not found and (folder / "images").is_dir():  # given the dataset root
             return _list_images(folder / "images")
         if not found:
@@ -104,7 +134,8 @@ def _list_images(images: Path | str | Sequence[Path | str]) -> tuple[list[Path],
     return paths, None
 
 
-def _find_body(stem: str, root: Path, override: Path | None) -> tuple[list[Path], str]:
+def _find_body(stem: str, root: Path, override: Path | None, listing: _Listing
+               ) -> tuple[list[Path], str]:
     """Existing body files for ``stem`` (native first), and the text for 'none found'."""
     if override is not None:
         native = [override / f"{stem}.json"]
@@ -117,17 +148,18 @@ def _find_body(stem: str, root: Path, override: Path | None) -> tuple[list[Path]
     expected = (f"no body estimate: expected {_show(native[0], root)} (native) or "
                 f"{_show(frank[0], root)} (FrankMocap); run your body estimator or "
                 "smplicit.synth.scenes")
-    return [p for p in native + frank if p.is_file()], expected
+    return [p for p in native + frank if listing.is_file(p)], expected
 
 
-def _find_map(stem: str, folder: Path, root: Path) -> tuple[Path | None, str | None]:
+def _find_map(stem: str, folder: Path, root: Path, listing: _Listing
+              ) -> tuple[Path | None, str | None]:
     """The PNG label map for ``stem`` in ``folder``, or why there is none usable."""
     png = folder / f"{stem}.png"
-    if png.is_file():
+    if listing.is_file(png):
         return png, None
     for ext in _LOSSY:
         for candidate in (folder / f"{stem}{ext}", folder / f"{stem}{ext.upper()}"):
-            if candidate.is_file():
+            if listing.is_file(candidate):
                 return None, (f"{_show(candidate, root)} is a JPEG; label maps must be "
                               "lossless PNG (JPEG changes label values)")
     return None, f"expected {_show(png, root)}"
@@ -160,13 +192,14 @@ def discover(images: Path | str | Sequence[Path | str], *,
     cloth_dir = Path(cloth_segmentation) if cloth_segmentation is not None else None
     instance_dir = Path(instance_segmentation) if instance_segmentation is not None else None
     stems = Counter(p.stem for p in paths)
+    listing = _Listing()
     items: list[Item] = []
     skipped: list[tuple[str, str]] = []
     notes: list[tuple[str, str]] = []
     for path in paths:
         stem, root = path.stem, path.parent.parent
         reasons = []
-        if not path.is_file():
+        if not listing.is_file(path):
             reasons.append(f"image {path} not found")
         elif path.suffix.lower() not in IMAGE_EXTENSIONS:
             reasons.append(f"not an image file ({', '.join(IMAGE_EXTENSIONS)})")
@@ -181,13 +214,13 @@ def discover(images: Path | str | Sequence[Path | str], *,
         except GraphError:
             reasons.append(f"name {stem!r} cannot name an output folder: use letters, digits, "
                            "'_', '-', '.'")
-        bodies, body_missing = _find_body(stem, root, body_dir)
+        bodies, body_missing = _find_body(stem, root, body_dir, listing)
         if not bodies:
             reasons.append(body_missing)
         elif len(bodies) > 1 and bodies[0].suffix == ".json":
             both = f"both {_show(bodies[0], root)} and {_show(bodies[1], root)} exist"
             notes.append((path.name, f"{both}; using the native one"))
-        cloth, cloth_why = _find_map(stem, cloth_dir or root / CLOTH_DIR, root)
+        cloth, cloth_why = _find_map(stem, cloth_dir or root / CLOTH_DIR, root, listing)
         if cloth is None:
             reasons.append(f"no cloth segmentation: {cloth_why}; run a human parser (e.g. "
                            "SCHP with CIHP/LIP or ATR labels) or smplicit.synth.scenes")
@@ -196,8 +229,8 @@ def discover(images: Path | str | Sequence[Path | str], *,
             continue
         inputs = {"image": path, "body_estimates": bodies[0], "cloth_segmentation": cloth}
         instance_folder = instance_dir or root / INSTANCE_DIR
-        if instance_folder.is_dir():  # optional: no folder at all is no remark per image
-            instance, instance_why = _find_map(stem, instance_folder, root)
+        if listing.is_dir(instance_folder):  # optional: no folder at all, no remark per image
+            instance, instance_why = _find_map(stem, instance_folder, root, listing)
             if instance is not None:
                 inputs["instance_segmentation"] = instance
             else:
