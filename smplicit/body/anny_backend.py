@@ -13,10 +13,13 @@ top of it exactly as in SMPL.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import os
 import tempfile
+import time
+from pathlib import Path
 
 import torch
 
@@ -73,15 +76,40 @@ def init_warp_quietly() -> None:
 
 def load_anny(**kwargs):
     """Build (or reuse, within this process) the Anny model; the first build ever takes ~60 s
-    while Anny writes its ~0.8 GB cache, later builds ~1 s."""
+    while Anny writes its ~0.8 GB cache, later builds ~1 s.
+
+    Anny writes its cache files in place, so a second process reading one mid-write would
+    load a truncated file: builds take an exclusive lock in the cache folder (``flock``), and
+    the workers of a run wait for the first one's cache instead of each writing their own.
+    """
     key = repr(sorted(kwargs.items()))
     if key not in _ANNY_CACHE:
         init_warp_quietly()
         import anny
+        from anny.paths import get_anny_cache_path
 
         log.info("building the Anny model (the first build on a machine takes about a minute)")
-        _ANNY_CACHE[key] = anny.Anny(**kwargs).to(dtype=torch.float32).eval()
+        t0 = time.perf_counter()
+        with _cache_lock(Path(get_anny_cache_path())):
+            _ANNY_CACHE[key] = anny.Anny(**kwargs).to(dtype=torch.float32).eval()
+        log.info("Anny model built in %.1f s", time.perf_counter() - t0)
     return _ANNY_CACHE[key]
+
+
+@contextlib.contextmanager
+def _cache_lock(folder: Path):
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock, as before
+        yield
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "smplicit-build.lock", "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 class AnnyBody(BodyModel):
