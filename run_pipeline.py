@@ -10,9 +10,11 @@ instance_segmentation/) or given explicitly. Parameters come from the stage data
 body.smpl_path=F``; ``garments.model=official garments.weights_dir=CKPT`` for the official
 checkpoints); ``weights_dir=DIR`` is short for ``garments.weights_dir=DIR``.
 
-Outputs: OUT/<image>/<stage>/<artifact> (see docs/pipeline.md), OUT/report.html,
-OUT/summary.json, OUT/logs/. Exit status 0 when every image completed, 1 when any failed,
-2 for bad arguments.
+Outputs: OUT/<image>/<stage>/<artifact> (see docs/pipeline.md), OUT/report.html (and its
+pages in OUT/report/), OUT/summary.json, OUT/results.csv, OUT/index/ (finished images),
+OUT/logs/. A run with ``--shard I/N`` writes no run-level report (the shards would race on
+it): once every shard is done, ``--report-only`` writes it for the whole dataset. Exit status
+0 when every image completed, 1 when any failed, 2 for bad arguments.
 """
 
 from __future__ import annotations
@@ -24,9 +26,11 @@ import sys
 from pathlib import Path
 
 from pipeline import Runner
-from pipeline.cli import options_from_args
+from pipeline.cli import add_run_options, options_from_args
 from pipeline.config import ConfigError, load_configs
+from pipeline.runner import LOGGED_PACKAGES
 
+_TABLE_MAX_ITEMS = 50  # larger runs print counts; the report and results.csv have the rest
 SHARED = ("body", "garments")
 """Config sections several stages have: ``body.X=V`` / ``garments.X=V`` set all of them."""
 
@@ -59,18 +63,9 @@ def parse_args(argv):
     ap.add_argument("--body-estimates", type=Path, help="folder of body estimates")
     ap.add_argument("--cloth-segmentation", type=Path, help="folder of label maps")
     ap.add_argument("--instance-segmentation", type=Path, help="folder of instance maps")
-    ap.add_argument("--stage", help="run only this stage (upstream from cache)")
-    ap.add_argument("--from", dest="from_stage", help="run this stage and what follows")
-    ap.add_argument("--until", help="run up to and including this stage")
-    ap.add_argument("--force", action="store_true", help="rerun the selected stages")
-    ap.add_argument("--only", action="append", metavar="IMAGE[,IMAGE]", help="only these images")
-    ap.add_argument("--debug", action="store_true", help="write each stage's debug pictures")
-    ap.add_argument("--workers", type=int, default=1, help="images processed in parallel")
-    ap.add_argument("--executor", default="local", choices=("local", "ray"))
-    ap.add_argument("--ray-address", help="Ray cluster to join (default: a local Ray)")
-    ap.add_argument("--cpus-per-image", type=float, default=1.0,
-                    help="CPUs (and threads) of each image's Ray task")
-    ap.add_argument("--no-progress", action="store_true")
+    add_run_options(ap)
+    ap.add_argument("--report-only", action="store_true",
+                    help="run no stage: write the report and results table from OUT")
     return ap.parse_intermixed_args(argv)
 
 
@@ -99,19 +94,35 @@ def main(argv: list[str] | None = None) -> int:
     precision = probe_precision()  # once here; stages and workers read the per-machine cache
     try:
         runner = Runner(graph, args.out, found.items, configs, options_from_args(args),
-                        facts={"precision": precision.describe()})
+                        facts={"precision": precision.describe()},
+                        log_packages=(*LOGGED_PACKAGES, "smplicit"))  # Anny, Mitsuba
     except (ConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    names = [i.name for i in found.items]
+    machine = {"precision": precision.to_dict()}
+    if args.report_only:
+        report, summary_json = write_report(args.out, None, names, skipped=found.skipped,
+                                            machine=machine)
+        print(f"report: {report}\nsummary: {summary_json}")
+        return 0
     summary = runner.run()
-    report, summary_json = write_report(args.out, summary, [i.name for i in found.items],
-                                        skipped=found.skipped,
-                                        machine={"precision": precision.to_dict()})
-    print(summary.table())
+    if len(runner.items) <= _TABLE_MAX_ITEMS:
+        print(summary.table())
+    else:
+        print(f"{len(runner.items)} images: {summary.counts()}")
     for result in summary.results:
         if result.message:
             print(f"{result.item}/{result.stage}: {result.status}: {result.message}")
-    print(f"report: {report}\nsummary: {summary_json}\nlog: {summary.log_file}")
+    if args.shard is None:
+        report, summary_json = write_report(args.out, summary, names, skipped=found.skipped,
+                                            machine=machine)
+        print(f"report: {report}\nsummary: {summary_json}")
+    else:
+        print(f"shard {args.shard[0]}/{args.shard[1]} done; once every shard is, write the "
+              f"report with: python run_pipeline.py --images {args.images} --out {args.out} "
+              "--report-only")
+    print(f"log: {summary.log_file}")
     return summary.exit_code
 
 

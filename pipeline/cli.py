@@ -21,10 +21,11 @@ from pathlib import Path
 
 from .config import ConfigError, load_configs
 from .graph import Graph, GraphError
+from .index import parse_shard
 from .item_job import Item
 from .runner import Runner, RunOptions
 
-__all__ = ["add_run_arguments", "options_from_args", "run_cli"]
+__all__ = ["add_run_arguments", "add_run_options", "options_from_args", "run_cli"]
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +35,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         help="config overrides, e.g. fit.iterations=50")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--config", type=Path, help="YAML file, one section per stage")
+    add_run_options(parser)
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """Add the options that become ``RunOptions``: selection, force, debug, parallelism."""
     parser.add_argument("--stage", help="run only this stage (upstream must be cached)")
     parser.add_argument("--from", dest="from_stage", help="run this stage and downstream")
     parser.add_argument("--until", help="run this stage and upstream")
@@ -46,7 +52,17 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ray-address", help="Ray cluster to join (default: a local Ray)")
     parser.add_argument("--cpus-per-image", type=float, default=1.0,
                         help="CPUs (and threads) of each image's Ray task")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--shard", type=_shard_arg, metavar="I/N",
+                        help="run only shard I of N (0 <= I < N), split by a hash of the "
+                             "item name: one per Slurm array task")
+    parser.add_argument("--no-progress", action="store_true", help="no progress output")
+
+
+def _shard_arg(text: str) -> tuple[int, int]:
+    try:
+        return parse_shard(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def options_from_args(args: argparse.Namespace) -> RunOptions:
@@ -56,7 +72,7 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
     return RunOptions(stage=args.stage, from_stage=args.from_stage, until=args.until,
                       force=args.force, only=only, debug=args.debug, workers=args.workers,
                       executor=args.executor, ray_address=args.ray_address,
-                      cpus_per_image=args.cpus_per_image,
+                      cpus_per_image=args.cpus_per_image, shard=args.shard,
                       progress=False if args.no_progress else None)
 
 

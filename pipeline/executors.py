@@ -1,9 +1,11 @@
-"""Where item jobs run: in this process, in local worker processes, or (later) on Ray.
+"""Where item jobs run: in this process, in local worker processes, or on Ray.
 
 All executors share one method, ``map_unordered(fn, jobs)``, which yields ``(index, outcome)``
-as jobs finish; ``outcome`` is ``fn(jobs[index])`` or the exception it raised (a dead worker
-process, an unpicklable job), so one broken item never stops the others. ``fn`` and the jobs
-must be picklable for the process and Ray executors: module-level functions and dataclasses.
+as jobs finish; ``outcome`` is ``fn(job)`` for the index-th job or the exception it raised (a
+dead worker process, an unpicklable job), so one broken item never stops the others. ``fn``
+and the jobs must be picklable for the process and Ray executors: module-level functions and
+dataclasses. ``jobs`` may be any iterable: it is consumed as workers free up, with at most a
+few jobs per worker in flight, so a dataset of any size is never submitted all at once.
 
 Parallelism is per item, never per stage: the stages of an item depend on each other, while
 items are independent, and one process per item keeps each item's manifest single-writer.
@@ -11,31 +13,39 @@ items are independent, and one process per item keeps each item's manifest singl
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import os
 import sys
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol, TypeVar
 
 __all__ = ["Executor", "ProcessExecutor", "RayExecutor", "SerialExecutor", "make_executor",
            "threads_per_worker"]
 
+log = logging.getLogger("pipeline.executors")
+
 J = TypeVar("J")
 R = TypeVar("R")
+
+IN_FLIGHT_PER_WORKER = 2
+"""Jobs submitted per worker slot: one running, one queued so no worker waits on the driver."""
 
 
 class Executor(Protocol):
     """Runs ``fn`` over jobs; yields ``(job index, result or exception)`` in completion order."""
 
-    def map_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]
+    def map_unordered(self, fn: Callable[[J], R], jobs: Iterable[J]
                       ) -> Iterator[tuple[int, R | BaseException]]: ...
 
 
 class SerialExecutor:
     """Runs jobs one after another in this process (``workers=1``): easy to debug and profile."""
 
-    def map_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]
+    def map_unordered(self, fn: Callable[[J], R], jobs: Iterable[J]
                       ) -> Iterator[tuple[int, R | BaseException]]:
         for index, job in enumerate(jobs):
             try:
@@ -72,31 +82,65 @@ class ProcessExecutor:
     pools, tqdm's monitor) into children, which deadlocks at random; spawn starts clean.
     ``initializer(*initargs)`` runs once in each worker (the runner sets up logging there),
     after the worker's thread pools are capped to ``threads_per_worker``.
+
+    A worker that dies (killed, out of memory) breaks the whole pool: every job in flight
+    then fails with ``BrokenProcessPool``. Those jobs are resubmitted to a fresh pool, each
+    at most ``max_retries`` times; the stage cache makes a retried item redo only the stages
+    it had not finished.
     """
 
     def __init__(self, workers: int, initializer: Callable[..., Any] | None = None,
-                 initargs: tuple[Any, ...] = ()):
+                 initargs: tuple[Any, ...] = (), max_retries: int = 3):
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = workers
         self.initializer = initializer
         self.initargs = initargs
+        self.max_retries = max_retries
 
-    def map_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]
+    def map_unordered(self, fn: Callable[[J], R], jobs: Iterable[J]
                       ) -> Iterator[tuple[int, R | BaseException]]:
-        if not jobs:
-            return
+        source = enumerate(jobs)
+        retry: deque[tuple[int, J]] = deque()
+        attempts: dict[int, int] = {}
         context = multiprocessing.get_context("spawn")
-        workers = min(self.workers, len(jobs))
-        start = (threads_per_worker(workers), self.initializer, self.initargs)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                 initializer=_start_worker, initargs=start) as pool:
-            futures = {pool.submit(fn, job): index for index, job in enumerate(jobs)}
-            for future in as_completed(futures):
-                try:
-                    yield futures[future], future.result()
-                except Exception as exc:  # noqa: BLE001 -- e.g. BrokenProcessPool: worker died
-                    yield futures[future], exc
+        start = (threads_per_worker(self.workers), self.initializer, self.initargs)
+        window = self.workers * IN_FLIGHT_PER_WORKER
+        exhausted = False
+        while True:
+            first = retry.popleft() if retry else next(source, None)
+            if first is None:
+                return
+            with ProcessPoolExecutor(max_workers=self.workers, mp_context=context,
+                                     initializer=_start_worker, initargs=start) as pool:
+                futures = {pool.submit(fn, first[1]): first}
+                broken = False
+                while futures:
+                    while not broken and len(futures) < window:
+                        nxt = retry.popleft() if retry else (
+                            None if exhausted else next(source, None))
+                        if nxt is None:
+                            exhausted = True
+                            break
+                        futures[pool.submit(fn, nxt[1])] = nxt
+                    done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        index, job = futures.pop(future)
+                        try:
+                            yield index, future.result()
+                        except BrokenProcessPool as exc:
+                            broken = True
+                            attempts[index] = attempts.get(index, 0) + 1
+                            if attempts[index] > self.max_retries:
+                                yield index, exc
+                            else:
+                                log.warning("a worker process died; job %d is resubmitted "
+                                            "(attempt %d)", index, attempts[index] + 1)
+                                retry.append((index, job))
+                        except Exception as exc:  # noqa: BLE001 -- e.g. an unpicklable job
+                            yield index, exc
+            if not retry and exhausted:
+                return
 
 
 _RAY_WORKER_READY = False
@@ -145,9 +189,11 @@ class RayExecutor:
         self.initargs = initargs
         self.max_retries = max_retries
 
-    def map_unordered(self, fn: Callable[[J], R], jobs: Sequence[J]
+    def map_unordered(self, fn: Callable[[J], R], jobs: Iterable[J]
                       ) -> Iterator[tuple[int, R | BaseException]]:
-        if not jobs:
+        source = enumerate(jobs)
+        first = next(source, None)
+        if first is None:
             return
         ray = self._ray
         started = not ray.is_initialized()
@@ -165,20 +211,30 @@ class RayExecutor:
         task = ray.remote(num_cpus=self.cpus_per_item, num_gpus=self.gpus_per_item,
                           max_retries=self.max_retries,
                           runtime_env={"env_vars": env})(_ray_task)
+        slots = max(1, int(ray.cluster_resources().get("CPU", 1) // self.cpus_per_item))
+        window = slots * IN_FLIGHT_PER_WORKER
         try:
-            pending = {task.remote(fn, job, self.initializer, self.initargs): index
-                       for index, job in enumerate(jobs)}
+            pending = {task.remote(fn, first[1], self.initializer, self.initargs): first[0]}
+            for index, job in source:
+                pending[task.remote(fn, job, self.initializer, self.initargs)] = index
+                while len(pending) >= window:
+                    yield from self._collect(pending)
             while pending:
-                done, _ = ray.wait(list(pending), num_returns=1)
-                for ref in done:
-                    index = pending.pop(ref)
-                    try:
-                        yield index, ray.get(ref)
-                    except Exception as exc:  # noqa: BLE001 -- reported per job
-                        yield index, exc
+                yield from self._collect(pending)
         finally:
             if started:
                 ray.shutdown()
+
+    def _collect(self, pending: dict[Any, int]) -> Iterator[tuple[int, Any]]:
+        """Wait for one task of ``pending`` (ref -> index), yield its outcome(s)."""
+        ray = self._ray
+        done, _ = ray.wait(list(pending), num_returns=1)
+        for ref in done:
+            index = pending.pop(ref)
+            try:
+                yield index, ray.get(ref)
+            except Exception as exc:  # noqa: BLE001 -- reported per job
+                yield index, exc
 
 
 def make_executor(workers: int = 1, backend: str = "local",

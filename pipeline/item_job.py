@@ -9,15 +9,25 @@ Order of writes for a stage that runs, which is what makes a killed run resumabl
 3. record the stage as ``done`` with its key and output hashes.
 A kill before step 3 leaves no entry, so the next run recomputes the stage; a kill inside
 step 2 leaves at worst a ``*.tmp-*`` file, which the next run of the stage deletes.
+
+One process works on an item at a time: ``run_item`` holds an exclusive lock on
+``<item>/manifest.json.lock`` (``flock``) while it walks the plan. A worker orphaned by a
+killed driver may still be finishing an item when the restarted run reaches it; the new
+worker then waits for it instead of racing it on the manifest.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import resource
 import shutil
+import socket
+import sys
 import time
 import traceback
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -39,7 +49,7 @@ from .cache import (
 from .graph import Graph, Stage
 from .results import StageResult, StageStatus
 
-__all__ = ["Item", "ItemJob", "artifact_path", "run_item"]
+__all__ = ["Item", "ItemJob", "ItemOutcome", "artifact_path", "run_item"]
 
 log = logging.getLogger("pipeline.runner")
 
@@ -69,6 +79,21 @@ class ItemJob:
     progress: bool = False
 
 
+@dataclass(frozen=True)
+class ItemOutcome:
+    """What ``run_item`` sends back: the stage results and where and how the job ran."""
+
+    results: list[StageResult]
+    seconds: float
+    node: str
+    """``host:pid`` of the process that ran it."""
+    peak_rss_mb: float
+    """That process's peak resident memory so far, in MiB (``getrusage``)."""
+    files: dict[str, list[int]] = field(default_factory=dict)
+    """Path relative to the item folder -> [size, mtime_ns] of the manifest and of every
+    output it records: what the run index checks before trusting the item as finished."""
+
+
 def artifact_path(item_dir: Path, stage: str, artifact: str, kind: str,
                   debug: bool = False) -> Path:
     """``<item_dir>/<stage>/[debug/]<artifact>.<ext>``: the folder names say what it holds."""
@@ -90,14 +115,68 @@ class _ItemState:
     unavailable: dict[str, str] = field(default_factory=dict)  # stage -> why not usable
 
 
-def run_item(job: ItemJob) -> list[StageResult]:
-    """Run (or find cached) every stage of ``job.plan`` for one item, in order."""
+def run_item(job: ItemJob) -> ItemOutcome:
+    """Run (or find cached) every stage of ``job.plan`` for one item, in order, holding the
+    item's lock."""
+    t0 = time.perf_counter()
+    with _item_lock(job.item_dir, job.item.name):
+        results, manifest = _run_plan(job)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak_mb = peak / 2**20 if sys.platform == "darwin" else peak / 1024  # bytes vs KiB
+    return ItemOutcome(results, time.perf_counter() - t0,
+                       f"{socket.gethostname()}:{os.getpid()}", round(peak_mb, 1),
+                       _file_stats(job.item_dir, manifest))
+
+
+def _file_stats(item_dir: Path, manifest: Manifest | None) -> dict[str, list[int]]:
+    if manifest is None:
+        return {}
+    names = [MANIFEST_NAME] + [out.file for record in manifest.stages.values()
+                               for out in (*record.outputs.values(),
+                                           *record.debug_outputs.values())]
+    stats = {}
+    for name in names:
+        path = item_dir / name
+        # A bundle is a folder: an in-place edit of a file inside it leaves the folder's own
+        # mtime alone, so its files are listed one by one.
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        for file in files:
+            try:
+                st = file.stat()
+            except OSError:
+                continue
+            stats[file.relative_to(item_dir).as_posix()] = [st.st_size, st.st_mtime_ns]
+    return stats
+
+
+@contextlib.contextmanager
+def _item_lock(item_dir: Path, name: str) -> Iterator[None]:
+    item_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: one run per OUT at a time, unchecked
+        yield
+        return
+    with open(item_dir / f"{MANIFEST_NAME}.lock", "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.warning("%s: another process holds the item (a run killed earlier?); "
+                        "waiting for it", name)
+            fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _run_plan(job: ItemJob) -> tuple[list[StageResult], Manifest | None]:
     name = job.item.name
     try:
         manifest = Manifest.load(job.item_dir / MANIFEST_NAME, name)
     except ManifestError as exc:
         log.error("%s: %s", name, exc)
-        return [StageResult(name, s, StageStatus.FAILED, 0.0, str(exc)) for s in job.plan]
+        return [StageResult(name, s, StageStatus.FAILED, 0.0, str(exc)) for s in job.plan], None
     for stray in job.item_dir.glob(f"{MANIFEST_NAME}.tmp-*"):
         stray.unlink(missing_ok=True)  # left by a killed run; never valid
     state = _ItemState(job, manifest)
@@ -109,7 +188,7 @@ def run_item(job: ItemJob) -> list[StageResult]:
         _log_result(result)
         results.append(result)
     bar.close()
-    return results
+    return results, manifest
 
 
 def _log_result(result: StageResult) -> None:

@@ -143,9 +143,17 @@ def test_first_run_writes_layout_second_run_is_cached(tmp_path, items):
     assert (out / "config.resolved.yaml").read_text().count("repeat: 2") == 1
     assert len(list((out / "logs").glob("run-*.log"))) == 1
 
-    second = run(out, items)
+    second = run(out, items)  # the run index knows both items are finished
     assert {r.status for r in second.results} == {CACHED}
-    assert "alice/shout: cached" in second.log_file.read_text()
+    assert "2 of 2 items finished in earlier runs" in second.log_file.read_text()
+    assert "alice/shout" not in second.log_file.read_text()
+
+    note = items[0].inputs["note"]
+    os.utime(note, ns=(note.stat().st_atime_ns, note.stat().st_mtime_ns + 10**9))
+    third = run(out, items)  # a touched input: back to the worker, whose cache sees the content
+    assert {r.status for r in third.results} == {CACHED}
+    assert "1 of 2 items finished in earlier runs" in third.log_file.read_text()
+    assert "alice/shout: cached" in third.log_file.read_text()
 
 
 def test_significant_config_change_reruns_stage_and_downstream_only(tmp_path, items):
