@@ -28,7 +28,7 @@ from pipeline.progress import Progress
 @dataclass(frozen=True)
 class TallyConfig:
     sleep_s: float = 0.0
-    log_dir: str = ""  # each completed run appends "<note>\n" to log_dir/completed.txt
+    log_dir: str = ""  # each completed run appends "<note> <parent pid>" to log_dir/completed.txt
     kill_once: str = ""  # note whose first run SIGKILLs its own worker process
     NOT_SIGNIFICANT: ClassVar[frozenset[str]] = frozenset({"sleep_s", "log_dir", "kill_once"})
 
@@ -43,7 +43,7 @@ def tally(inputs, cfg: TallyConfig):
     time.sleep(cfg.sleep_s)
     if cfg.log_dir:
         with open(Path(cfg.log_dir) / "completed.txt", "a") as f:
-            f.write(note + "\n")
+            f.write(f"{note} {os.getppid()}\n")  # a Ray worker's parent: its node's raylet
     return {"tally": {"note": note, "letters": len(note)}}
 
 
@@ -70,7 +70,7 @@ def run(out: Path, items, cfg: TallyConfig | None = None, **options):
 
 def completed(log_dir: Path) -> list[str]:
     path = log_dir / "completed.txt"
-    return path.read_text().split() if path.exists() else []
+    return [line.split()[0] for line in path.read_text().splitlines()] if path.exists() else []
 
 
 def index_lines(out: Path) -> list[dict]:
@@ -244,3 +244,38 @@ def test_progress_lines_reach_the_run_log(tmp_path):
     log = summary.log_file.read_text()
     assert "img_002: done; 3/3 images" in log or "3/3 images" in log
     assert "images/min" in log
+
+
+# -- a Ray cluster of two nodes ----------------------------------------------------------------
+
+
+def test_a_two_node_ray_cluster_runs_every_item_once(tmp_path, monkeypatch):
+    """Two raylets on this machine stand in for two machines: the run joins the cluster by
+    address, as on a real one, and its items spread over both nodes."""
+    pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    # The nodes' workers import the stages as a cluster's would: from their own environment.
+    here = str(Path(__file__).parent)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [
+        here, str(Path(here).parent), os.environ.get("PYTHONPATH")])))
+
+    items = make_items(tmp_path / "inputs", 6)
+    serial = run(tmp_path / "serial", items)
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    try:
+        cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        logs = tmp_path / "logs"
+        logs.mkdir()
+        summary = run(tmp_path / "ray", items, TallyConfig(sleep_s=0.5, log_dir=str(logs)),
+                      workers=2, executor="ray", ray_address=cluster.address)
+    finally:
+        cluster.shutdown()
+    assert [(r.item, r.status) for r in summary.results] == \
+           [(r.item, r.status) for r in serial.results]
+    for item in items:
+        a, b = (d / item.name / "tally/tally.json" for d in (tmp_path / "serial", tmp_path / "ray"))
+        assert a.read_bytes() == b.read_bytes()
+    raylets = {line.split()[1] for line in (logs / "completed.txt").read_text().splitlines()}
+    assert len(raylets) == 2, raylets  # the workers of both nodes took items
