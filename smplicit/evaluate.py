@@ -44,7 +44,7 @@ import torch
 
 from smplicit.body import BodyModel
 from smplicit.clusters import CLUSTERS, ClusterSpec, get_spec
-from smplicit.meshing import drop_nested_sheets, sheets_along_largest
+from smplicit.meshing import drop_nested_sheets, face_components, sheets_along_largest
 from smplicit.metrics import chamfer_mm, point_to_surface_mm
 from smplicit.model import ClusterWeights, GarmentCode, SMPLicit
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
@@ -227,23 +227,11 @@ def coverage(body: BodyModel, spec: ClusterSpec, shape: torch.Tensor, vertices: 
     return Coverage(out["arms"], out["legs"], float(vertices[:, 1].min()))
 
 
-def _face_components(faces: np.ndarray, n_vertices: int) -> tuple[int, np.ndarray]:
-    """(number of components, (F,) component label of every face)."""
-    from scipy import sparse
-    from scipy.sparse.csgraph import connected_components
-
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
-    adj = sparse.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
-                            (n_vertices, n_vertices))
-    n, labels = connected_components(adj, directed=False)
-    return int(n), labels[faces[:, 0]]
-
-
 def largest_component_fraction(faces: np.ndarray, n_vertices: int) -> tuple[int, float]:
     """(number of connected components, fraction of faces in the largest); faces (F, 3)."""
     if len(faces) == 0:
         return 0, 0.0
-    n, face_labels = _face_components(faces, n_vertices)
+    n, face_labels = face_components(faces, n_vertices)
     return n, float(np.bincount(face_labels).max() / len(faces))
 
 
@@ -733,7 +721,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fixed-samples", action="store_true",
                     help="fit z to the fixed UDF samples only (no SurfaceQuery)")
     ap.add_argument("--no-project", action="store_true",
-                    help="keep the marching-cubes shell (SMPLicit.project_meshes = False)")
+                    help="keep the marching-cubes shell (SMPLicit(project_meshes=False))")
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -741,8 +729,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give --cluster and/or --prototypes-png")
     if args.seed < MIN_HELD_OUT_SEED:
         ap.error(f"--seed must be >= {MIN_HELD_OUT_SEED} (held-out garments)")
-    model = SMPLicit(weights_dir=args.weights_dir)
-    model.project_meshes = not args.no_project
+    model = SMPLicit(weights_dir=args.weights_dir, project_meshes=not args.no_project)
     results = []
     if args.cluster is not None:
         clusters = (model.available() if args.cluster == "all"

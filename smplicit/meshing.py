@@ -348,10 +348,11 @@ def vertex_adjacency(num_verts: int, faces: np.ndarray) -> sparse.csr_matrix:
     return adj
 
 
-def _face_labels(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) connected-component label of every face."""
-    _, labels = connected_components(vertex_adjacency(len(verts), faces), directed=False)
-    return labels[faces[:, 0]]
+def face_components(faces: np.ndarray, num_verts: int) -> tuple[int, np.ndarray]:
+    """Connected components of a mesh: (how many, counting unreferenced vertices as their
+    own; (F,) component label of every face of ``faces`` (F, 3))."""
+    count, labels = connected_components(vertex_adjacency(num_verts, faces), directed=False)
+    return int(count), labels[faces[:, 0]]
 
 
 def drop_small_components(
@@ -363,7 +364,7 @@ def drop_small_components(
     """
     if len(faces) == 0 or min_ratio <= 0:
         return verts, faces
-    face_labels = _face_labels(verts, faces)
+    face_labels = face_components(faces, len(verts))[1]
     face_counts = np.bincount(face_labels)
     keep_faces = face_counts[face_labels] >= min_ratio * face_counts.max()
     return _keep_faces(verts, faces, keep_faces)
@@ -384,7 +385,7 @@ def sheets_along_largest(
     are not measured (False for them).
     """
     if face_labels is None:
-        face_labels = _face_labels(verts, faces)
+        face_labels = face_components(faces, len(verts))[1]
     counts = np.bincount(face_labels)
     main = int(counts.argmax())
     along = np.zeros(len(counts), bool)
@@ -420,7 +421,7 @@ def drop_nested_sheets(
     """
     if len(faces) == 0:
         return verts, faces
-    face_labels = _face_labels(verts, faces)
+    face_labels = face_components(faces, len(verts))[1]
     counts = np.bincount(face_labels)
     small = counts < min_ratio * counts.max()
     _, along = sheets_along_largest(verts, faces, gap, face_labels, skip=small)

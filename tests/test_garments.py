@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from smplicit.body.joints import PART
+from smplicit.meshing import vertex_adjacency
 from smplicit.synth import (
     CLUSTER_POSE,
     PROTOTYPES,
@@ -23,7 +24,7 @@ from smplicit.synth import (
     sample_garment,
 )
 from smplicit.synth.garment_body import body_context
-from smplicit.synth.garment_mesh import boundary_edges, vertex_adjacency
+from smplicit.synth.garment_mesh import boundary_edges
 
 TALL_HEAVY = [0.5, 0.5, 0.5, 0.9, 1.0, 0.5]  # gender, age, muscle, weight, height, proportions
 SHAPES = {"average": [0.5] * 6, "tall-heavy": TALL_HEAVY}

@@ -11,7 +11,8 @@ import torch
 
 from smplicit.body import BodyModel, BodyOutput
 from smplicit.body.joints import JOINT
-from smplicit.synth.garment_mesh import vertex_adjacency, vertex_normals
+from smplicit.layers import vertex_normals
+from smplicit.meshing import vertex_adjacency
 
 # Garment vertices closer to the skin than this are pushed out to PUSH_CLEARANCE.
 MIN_CLEARANCE = 0.004

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from smplicit.layers import vertex_normals
 from smplicit.synth.garment_body import BodyContext
 from smplicit.synth.garment_mesh import (
     clamp01,
@@ -26,7 +27,6 @@ from smplicit.synth.garment_mesh import (
     smoothing_operator,
     subdivide_midpoint,
     taubin_smooth,
-    vertex_normals,
 )
 from smplicit.synth.garment_params import PantsParams, ShoeParams, UpperParams
 

@@ -12,6 +12,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, cKDTree
 
+from smplicit.meshing import vertex_adjacency
+
 
 @dataclass
 class ClippedMesh:
@@ -83,16 +85,6 @@ def clip_mesh(vertices: np.ndarray, faces: np.ndarray, field: np.ndarray) -> Cli
     return ClippedMesh(all_vertices[used], remap[tris], src[used], weight[used])
 
 
-def vertex_adjacency(num_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
-    """Symmetric (V, V) 0/1 adjacency of the mesh edges."""
-    i = faces.ravel()
-    j = np.roll(faces, 1, axis=1).ravel()
-    a = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(num_vertices, num_vertices)).tocsr()
-    a = a + a.T
-    a.data[:] = 1.0
-    return a
-
-
 def compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Drop unused vertices. Returns vertices, faces, and (V',) old index of each vertex."""
     used = np.unique(faces)
@@ -138,16 +130,6 @@ def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
             v = following[v]
         loops.append(np.asarray(loop, dtype=np.int64))
     return loops
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted unit vertex normals."""
-    tri = vertices[faces]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], face_n)
-    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
 
 
 def smoothing_operator(num_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
