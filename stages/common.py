@@ -2,12 +2,47 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
 from smplicit.body import BodyConfig, BodyModel, BodyOutput, build_body_model
 from smplicit.camera import Camera
+from smplicit.model import GarmentModelConfig, SMPLicit, build_garment_model
+
+_GARMENT_MODELS: dict[tuple[BodyConfig, GarmentModelConfig],
+                      tuple[tuple, SMPLicit, dict[str, str]]] = {}
+
+
+def garment_model(body: BodyConfig, garments: GarmentModelConfig
+                  ) -> tuple[SMPLicit, dict[str, str]]:
+    """The ``SMPLicit`` model of a body and garment config, built once per process and
+    rebuilt when a weights file changes (size or mtime: a long-lived worker must not keep
+    weights replaced in place), and the sha256 of each cluster's weight files
+    ``{cluster: hex}``."""
+    key = (body, garments)
+    cached = _GARMENT_MODELS.get(key)
+    probe = build_garment_model(build_body_model(body), garments)  # cheap: weights load lazily
+    files = probe.weight_files()
+    signature = tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size)
+                      for paths in files.values() for p in paths if p.is_file())
+    if cached is None or cached[0] != signature:
+        hashes = {c: _sha256(paths) for c, paths in files.items()
+                  if all(p.is_file() for p in paths)}
+        _GARMENT_MODELS[key] = cached = (signature, probe, hashes)
+    return cached[1], cached[2]
+
+
+def _sha256(paths: list[Path]) -> str:
+    """One digest over the files' bytes, in order."""
+    digest = hashlib.sha256()
+    for path in paths:
+        with open(path, "rb") as f:
+            for block in iter(lambda f=f: f.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
 
 
 @dataclass

@@ -38,14 +38,13 @@ from pipeline import Stage
 from smplicit.body import BodyConfig
 from smplicit.fitting import FitConfig, GarmentTarget, fit_person
 from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
-from smplicit.model import GarmentModelConfig, build_garment_model
-from stages.common import image_camera, person_bodies
+from smplicit.model import GarmentModelConfig
+from stages.common import garment_model, image_camera, person_bodies
 
 __all__ = ["STAGE", "FitGarmentsConfig", "garment_targets", "run"]
 
 FITS_FORMAT = "smplicit-garment-fits/1"
 log = logging.getLogger(__name__)
-_MODELS: dict = {}
 
 
 @dataclass(frozen=True)
@@ -58,16 +57,6 @@ class FitGarmentsConfig:
     """Garment weights: ours (``open``, default: the shipped ones) or the official ones."""
     fit: FitConfig = field(default_factory=FitConfig)
     """Fitting parameters (iterations, learning rates, sample points, ...)."""
-
-
-def get_model(body_cfg: BodyConfig, garments: GarmentModelConfig):
-    """The SMPLicit model, built once per process and configuration."""
-    from smplicit.body import build_body_model
-
-    key = (body_cfg, garments)
-    if key not in _MODELS:
-        _MODELS[key] = build_garment_model(build_body_model(body_cfg), garments)
-    return _MODELS[key]
 
 
 def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,
@@ -116,7 +105,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     pm = inputs["person_masks"]
     camera = image_camera(bodies, masks.frame)
-    model = get_model(cfg.body, cfg.garments)
+    model, _ = garment_model(cfg.body, cfg.garments)
     body, people = person_bodies(bodies, cfg.body)
     H, W = masks.background.shape
     # Depth and visibility of the bodies as they are here (body_refinement may have moved

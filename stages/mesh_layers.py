@@ -54,18 +54,16 @@ ones used.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from pipeline import Stage
-from smplicit.body import BodyConfig, build_body_model
+from smplicit.body import BodyConfig
 from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
 from smplicit.layers import (
     BOTTOM_LAYERS,
@@ -84,20 +82,19 @@ from smplicit.model import (
     GarmentMesh,
     GarmentModelConfig,
     SMPLicit,
-    build_garment_model,
 )
 from smplicit.network import DecoderConfig
 from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
 from smplicit.precision import check_dtype_name, resolved_name
-from stages.common import PersonBody, image_camera, person_bodies
+from stages.common import PersonBody, garment_model, image_camera, person_bodies
+from stages.fit_garments import FITS_FORMAT
 from stages.mesh_export import LAYER_CLASS, LAYERS, export_bundle, layered_to_npz
 
-__all__ = ["GARMENT_FITS_FORMAT", "PARAMETERS_FORMAT", "STAGE", "MeshLayersConfig",
+__all__ = ["PARAMETERS_FORMAT", "STAGE", "MeshLayersConfig",
            "PersonLayers", "garment_model", "mesh_person", "run"]
 
 log = logging.getLogger("stages.mesh_layers")
 
-GARMENT_FITS_FORMAT = "smplicit-garment-fits/1"
 PARAMETERS_FORMAT = "smplicit-mesh-parameters/1"
 SPREAD_EDGES = 1.5
 """An inner layer's offsets are spread over this many of its (90th-percentile) edge lengths,
@@ -152,37 +149,6 @@ class PersonLayers:
 
 
 # -- the model, once per process ---------------------------------------------------------------
-_MODELS: dict[tuple[BodyConfig, GarmentModelConfig], tuple[tuple, SMPLicit, dict[str, str]]] = {}
-
-
-def _signature(files: list[Path]) -> tuple:
-    return tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for p in files if p.is_file())
-
-
-def _sha256(paths: list[Path]) -> str:
-    digest = hashlib.sha256()
-    for path in paths:
-        with open(path, "rb") as f:
-            for block in iter(lambda f=f: f.read(1 << 20), b""):
-                digest.update(block)
-    return digest.hexdigest()
-
-
-def garment_model(cfg: MeshLayersConfig) -> tuple[SMPLicit, dict[str, str]]:
-    """The ``SMPLicit`` model of a config, built once per process (rebuilt only when a
-    weights file changes), and the sha256 of each cluster's weight files ``{cluster: hex}``."""
-    key = (cfg.body, cfg.garments)
-    cached = _MODELS.get(key)
-    probe = build_garment_model(build_body_model(cfg.body), cfg.garments)
-    files = probe.weight_files()
-    signature = _signature([p for paths in files.values() for p in paths])
-    if cached is None or cached[0] != signature:
-        hashes = {c: _sha256(paths) for c, paths in files.items()
-                  if all(p.is_file() for p in paths)}
-        _MODELS[key] = cached = (signature, probe, hashes)
-    return cached[1], cached[2]
-
-
 # -- validation ----------------------------------------------------------------------------------
 def _check_config(cfg: MeshLayersConfig) -> None:
     r = cfg.resolution
@@ -242,8 +208,8 @@ def _offset(garment: dict[str, Any], where: str) -> np.ndarray | None:
 
 
 def _fits_by_person(fits: dict[str, Any], ids: list[int]) -> dict[int, list[dict[str, Any]]]:
-    if fits.get("format") != GARMENT_FITS_FORMAT:
-        raise ValueError(f"garment_fits: expected format {GARMENT_FITS_FORMAT!r}, got "
+    if fits.get("format") != FITS_FORMAT:
+        raise ValueError(f"garment_fits: expected format {FITS_FORMAT!r}, got "
                          f"{fits.get('format')!r}")
     out: dict[int, list[dict[str, Any]]] = {}
     for person in fits.get("people", []):
@@ -465,7 +431,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     camera = image_camera(bodies, masks.frame)
     body, people = person_bodies(bodies, cfg.body)
     fits = _fits_by_person(inputs["garment_fits"], [p.id for p in people])
-    model, hashes = garment_model(cfg)
+    model, hashes = garment_model(cfg.body, cfg.garments)
     entries = {int(p["id"]): p for p in bodies["people"]}
     layered, people_out = {}, []
     for person in people:

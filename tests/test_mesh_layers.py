@@ -31,6 +31,7 @@ from smplicit.layers import (
 )
 from smplicit.model import GarmentModelConfig
 from smplicit.outline_refine import OutlineConfig
+from stages.common import garment_model
 from stages.mesh_export import layered_from_npz
 
 CLEARANCE = 0.003
@@ -476,12 +477,20 @@ def test_bad_fits_are_refused_with_a_message(stage_run):
     assert set(only_body["meshes"]) == {"person3.glb", "person3_body.obj"}
 
 
-def test_model_is_built_once_per_process(stage_run):
-    from stages.mesh_layers import garment_model
+def test_model_is_built_once_per_process_and_again_for_new_weights(stage_run, tmp_path,
+                                                                   anny_body):
 
-    first, hashes = garment_model(stage_run["cfg"])
-    second, _ = garment_model(stage_run["cfg"])
+    cfg = stage_run["cfg"]
+    first, hashes = garment_model(cfg.body, cfg.garments)
+    second, _ = garment_model(cfg.body, cfg.garments)
     assert first is second and set(hashes) == {"upper", "shoes", "hair", "pants"}
+    export_random_cluster(anny_body, "upper", tmp_path, 0.0)
+    mine = GarmentModelConfig(weights_dir=str(tmp_path))
+    before, before_hashes = garment_model(cfg.body, mine)
+    assert garment_model(cfg.body, mine)[0] is before
+    export_random_cluster(anny_body, "upper", tmp_path, 0.5)  # replaced in place
+    after, after_hashes = garment_model(cfg.body, mine)
+    assert after is not before and after_hashes["upper"] != before_hashes["upper"]
 
 
 def test_tops_lie_over_bottoms(anny_body, tmp_path):
@@ -496,7 +505,7 @@ def test_tops_lie_over_bottoms(anny_body, tmp_path):
         export_random_cluster(anny_body, cluster, tmp_path, 0.0)
     cfg = mesh_layers.MeshLayersConfig(garments=GarmentModelConfig(weights_dir=str(tmp_path)),
                                        resolution=RESOLUTION)
-    model, _ = mesh_layers.garment_model(cfg)
+    model, _ = garment_model(cfg.body, cfg.garments)
     _, (person,) = person_bodies(one_person_bodies(anny_body), cfg.body)
     result = mesh_layers.mesh_person(
         model, person, [fit("upper", "upper", 6, 12), fit("skirt", "skirt", 6, 12)], cfg)
@@ -532,7 +541,7 @@ def test_a_fitted_offset_moves_the_garment(stage_run, anny_body):
     from stages.common import person_bodies
 
     cfg = stage_run["cfg"]
-    model, _ = mesh_layers.garment_model(cfg)
+    model, _ = garment_model(cfg.body, cfg.garments)
     _, (person,) = person_bodies(stage_run["bodies"], cfg.body)
     upper = fit("upper", "upper", 6, 12)
     offset = np.float32([0.02, 0.05, 0.0])
