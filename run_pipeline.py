@@ -72,7 +72,7 @@ def parse_args(argv):
 def main(argv: list[str] | None = None) -> int:
     from smplicit.precision import probe_precision
     from stages.discover import DiscoveryError, discover
-    from stages.graph import build_graph
+    from stages.graph import build_graph, check_configs
     from stages.report import write_report
 
     args = parse_args(argv)
@@ -86,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
                          cloth_segmentation=args.cloth_segmentation,
                          instance_segmentation=args.instance_segmentation)
         configs = load_configs(graph, args.config, expand_shared_overrides(graph, args.overrides))
+        check_configs(configs)
     except (DiscoveryError, ConfigError, ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

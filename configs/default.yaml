@@ -90,7 +90,7 @@ fit_garments:
     lambda_z: 0.001           # weight of |z|^2
     negative_weight: 1.0      # weight of the background / other-class term
     objective: silhouette     # silhouette (per-ray minima hinged at the meshed level) or paper (Eq. 2 as written)
-    mesh_resolution: 128      # keep equal to mesh_layers.resolution: sets the level the objective hinges at
+    mesh_resolution: 128      # must equal mesh_layers.resolution (checked): sets the level the objective hinges at
     positive_rays: 350        # rays through pixels of the garment (random subset)
     negative_rays: 250        # rays through negative pixels near the person
     samples_per_ray: 16       # stratified points per ray, in a depth band around the body

@@ -220,12 +220,13 @@ class SMPLicit:
     """
 
     def __init__(self, body: BodyModel | None = None, weights_dir: str | Path | None = None,
-                 official: bool = False, clusters_dir: str | Path | None = None):
+                 official: bool = False, clusters_dir: str | Path | None = None,
+                 project_meshes: bool = True):
         self.body = body or build_body_model()
         self.official = official
-        self.project_meshes = True
-        """Default of ``mesh_canonical(project=...)``: held-out Chamfer with / without
-        (``python -m smplicit.evaluate --cluster pants --n 4 [--project]``): 1.57 / 4.20 mm."""
+        self.project_meshes = project_meshes
+        """Default of ``mesh_canonical(project=...)``: move the marching-cubes shell onto the
+        learned surface (docs/experiments.md has the held-out Chamfer with and without)."""
         if official:
             if not weights_dir:
                 raise ValueError("official SMPLicit needs the folder of the official "

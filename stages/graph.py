@@ -3,7 +3,9 @@ bodies refined on their silhouettes -> fitting -> layered meshes -> re-rendering
 
 from __future__ import annotations
 
-from pipeline import Graph
+from typing import Any
+
+from pipeline import ConfigError, Graph
 from stages import (
     body_input,
     body_refinement,
@@ -24,3 +26,19 @@ def build_graph() -> Graph:
     """The validated graph of every stage."""
     return Graph([m.STAGE for m in STAGE_MODULES], item_inputs=ITEM_INPUTS,
                  optional_item_inputs=OPTIONAL_ITEM_INPUTS)
+
+
+def check_configs(configs: dict[str, Any]) -> None:
+    """Rules that span stages, checked before a run.
+
+    Raises:
+        ConfigError: ``fit_garments.fit.mesh_resolution`` differs from
+            ``mesh_layers.resolution``: fitting sets the level its objective hinges at from
+            the grid the meshes will be made on, so the two must name the same grid.
+    """
+    fit, mesh = configs.get("fit_garments"), configs.get("mesh_layers")
+    if fit is not None and mesh is not None and fit.fit.mesh_resolution != mesh.resolution:
+        raise ConfigError(
+            f"fit_garments.fit.mesh_resolution ({fit.fit.mesh_resolution}) must equal "
+            f"mesh_layers.resolution ({mesh.resolution}): set both, e.g. "
+            f"fit_garments.fit.mesh_resolution={mesh.resolution}")

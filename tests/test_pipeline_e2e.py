@@ -242,3 +242,10 @@ def test_shared_overrides_reach_every_stage_that_has_them():
     assert sorted(o for o in out if "garments.model" in o) == [
         "fit_garments.garments.model=official", "mesh_layers.garments.model=official"]
     assert "fit_garments.fit.iterations=3" in out
+
+
+def test_cross_stage_rule_is_checked_before_the_run(tiny_dataset, tmp_path, capsys):
+    code, statuses = run(tiny_dataset, tmp_path / "out", "mesh_layers.resolution=64")
+    assert code == 2 and statuses == {}
+    assert "fit_garments.fit.mesh_resolution (128) must equal mesh_layers.resolution (64)" \
+        in capsys.readouterr().err
