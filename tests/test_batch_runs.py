@@ -175,7 +175,7 @@ def driver_for_kill_test(out: str, inputs: str, logs: str) -> None:
     run(Path(out), items, TallyConfig(sleep_s=0.6, log_dir=logs), workers=2)
 
 
-@pytest.mark.parametrize("executor", ["local", "ray"])
+@pytest.mark.parametrize("executor", ["local", pytest.param("ray", marks=pytest.mark.slow)])
 def test_a_killed_driver_resumes_with_no_item_lost_or_redone(tmp_path, executor):
     if executor == "ray":
         pytest.importorskip("ray")
@@ -249,6 +249,7 @@ def test_progress_lines_reach_the_run_log(tmp_path):
 # -- a Ray cluster of two nodes ----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_two_node_ray_cluster_runs_every_item_once(tmp_path, monkeypatch):
     """Two raylets on this machine stand in for two machines: the run joins the cluster by
     address, as on a real one, and its items spread over both nodes."""
