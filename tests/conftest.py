@@ -29,7 +29,8 @@ FAST = [
     "fit_garments.fit.negative_rays=40", "fit_garments.fit.samples_per_ray=6",
     "fit_garments.fit.init_from_prototypes=false", "fit_garments.fit.start=search",
     "fit_garments.fit.search_codes=0",
-    "fit_garments.fit.race_starts=1", "mesh_layers.resolution=64", "render_check.rgb_spp=1",
+    "fit_garments.fit.race_starts=1", "mesh_layers.resolution=64",
+    "fit_garments.fit.mesh_resolution=64", "render_check.rgb_spp=1",
 ]  # fmt: skip
 
 

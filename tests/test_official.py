@@ -143,7 +143,8 @@ def test_cluster_files_are_checked(tmp_path):
     evil = np.empty(1, dtype=object)
     evil[0] = Evil()
     np.save(tmp_path / "evil.npy", evil, allow_pickle=True)
-    with pytest.raises(UnsafePickleError, match="builtins.print"):
+    # print itself, whichever module provides it (an imported ray replaces builtins.print)
+    with pytest.raises(UnsafePickleError, match=r"refusing to unpickle \S*print"):
         load_cluster_indices(tmp_path / "evil.npy", 500, 6890)
     np.save(tmp_path / "short.npy", {500: np.arange(499)}, allow_pickle=True)
     with pytest.raises(ValueError, match=r"short.npy: expected 500 integer vertex indices"):

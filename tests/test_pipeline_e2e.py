@@ -245,7 +245,7 @@ def test_shared_overrides_reach_every_stage_that_has_them():
 
 
 def test_cross_stage_rule_is_checked_before_the_run(tiny_dataset, tmp_path, capsys):
-    code, statuses = run(tiny_dataset, tmp_path / "out", "mesh_layers.resolution=64")
-    assert code == 2 and statuses == {}
-    assert "fit_garments.fit.mesh_resolution (128) must equal mesh_layers.resolution (64)" \
+    code, statuses = run(tiny_dataset, tmp_path / "out", "mesh_layers.resolution=128")
+    assert code == 2 and statuses == {}  # the tests' overrides fit at 64
+    assert "fit_garments.fit.mesh_resolution (64) must equal mesh_layers.resolution (128)" \
         in capsys.readouterr().err

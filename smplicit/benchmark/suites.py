@@ -42,7 +42,7 @@ FAST_OVERRIDES: tuple[str, ...] = (
     "fit_garments.fit.iterations=6", "fit_garments.fit.positive_rays=60",
     "fit_garments.fit.negative_rays=40", "fit_garments.fit.samples_per_ray=6",
     "fit_garments.fit.init_from_prototypes=false", "mesh_layers.resolution=64",
-    "render_check.rgb_spp=1",
+    "fit_garments.fit.mesh_resolution=64", "render_check.rgb_spp=1",
 )  # fmt: skip
 """The smoke suite's pipeline overrides: few rays and iterations, coarse meshes (as the
 tests' FAST)."""
