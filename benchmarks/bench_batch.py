@@ -30,6 +30,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline.index import RunIndex
+
 RUNS = {"serial": [], "serial1": [], "pool": ["--workers", "2"],
         "ray": ["--workers", "2", "--executor", "ray"]}
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
@@ -57,15 +61,14 @@ def run_once(data: Path, out: Path, extra: list[str], env: dict[str, str] | None
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
-    entries = [json.loads(line) for path in (out / "index").glob("*.jsonl")
-               for line in path.read_text().splitlines()]
+    entries = list(RunIndex(out).load().entries.values())
     peak: dict[str, float] = {}
     for e in entries:
-        peak[e["node"]] = max(peak.get(e["node"], 0.0), e.get("peak_rss_mb") or 0.0)
+        peak[e.node] = max(peak.get(e.node, 0.0), e.peak_rss_mb or 0.0)
     log = "\n".join(p.read_text() for p in (out / "logs").glob("run-*.log"))
     builds = [float(s) for s in re.findall(r"Anny model built in ([0-9.]+) s", log)]
     return {"rc": proc.returncode, "wall_s": wall, "images": len(entries),
-            "complete": sum(e["complete"] for e in entries), "peak_mb": peak,
+            "complete": sum(e.complete for e in entries), "peak_mb": peak,
             "anny_build_s": max(builds) if builds else None, "workers": len(peak)}
 
 

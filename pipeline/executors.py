@@ -108,14 +108,11 @@ class ProcessExecutor:
         window = self.workers * IN_FLIGHT_PER_WORKER
         exhausted = False
         while True:
-            first = retry.popleft() if retry else next(source, None)
-            if first is None:
-                return
             with ProcessPoolExecutor(max_workers=self.workers, mp_context=context,
                                      initializer=_start_worker, initargs=start) as pool:
-                futures = {pool.submit(fn, first[1]): first}
+                futures: dict[Any, tuple[int, J]] = {}
                 broken = False
-                while futures:
+                while True:
                     while not broken and len(futures) < window:
                         nxt = retry.popleft() if retry else (
                             None if exhausted else next(source, None))
@@ -123,6 +120,8 @@ class ProcessExecutor:
                             exhausted = True
                             break
                         futures[pool.submit(fn, nxt[1])] = nxt
+                    if not futures:
+                        break
                     done, _ = wait(futures, return_when=FIRST_COMPLETED)
                     for future in done:
                         index, job = futures.pop(future)
