@@ -50,6 +50,7 @@ from scipy.spatial import cKDTree
 __all__ = [
     "BOTTOM_LAYERS",
     "INNER_LAYERS",
+    "LAYERS",
     "OVER_LAYERS",
     "edge_lengths",
     "layer_clearance",
@@ -60,6 +61,9 @@ __all__ = [
     "push_over_layers",
     "vertex_normals",
 ]
+
+LAYERS: tuple[str, ...] = ("body", "upper", "coat", "pants", "skirt", "hair", "shoes")
+"""Mesh layers of one person, inner to outer where they overlap: the body, then garments."""
 
 INNER_LAYERS: dict[str, tuple[str, ...]] = {
     "upper": (), "coat": ("upper",), "pants": (), "skirt": ("pants",), "hair": (), "shoes": ()}

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from smplicit.body import BodyConfig, BodyModel, BodyOutput, build_body_model
+from smplicit.body import BodyConfig, BodyModel, build_body_model
 from smplicit.camera import Camera
+from smplicit.dressing import PersonBody
 from smplicit.model import GarmentModelConfig, SMPLicit, build_garment_model
 
 _GARMENT_MODELS: dict[tuple[BodyConfig, GarmentModelConfig],
@@ -43,17 +43,6 @@ def _sha256(paths: list[Path]) -> str:
             for block in iter(lambda f=f: f.read(1 << 20), b""):
                 digest.update(block)
     return digest.hexdigest()
-
-
-@dataclass
-class PersonBody:
-    """One person of an image: its parameters and its posed body."""
-
-    id: int
-    shape: torch.Tensor  # (1, S)
-    pose: torch.Tensor  # (1, 24, 3)
-    transl: torch.Tensor  # (1, 3)
-    posed: BodyOutput
 
 
 def image_camera(bodies: dict, frame: tuple[int, int] | None = None) -> Camera:

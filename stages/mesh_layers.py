@@ -60,45 +60,30 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
-from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
-from smplicit.layers import (
-    BOTTOM_LAYERS,
-    INNER_LAYERS,
-    OVER_LAYERS,
-    edge_lengths,
-    layer_clearance,
-    pull_under_layers,
-    push_outside,
-    push_over_layers,
-    vertex_normals,
+from smplicit.dressing import (
+    SPREAD_EDGES,
+    DressConfig,
+    PersonLayers,
+    body_inside_again,
 )
-from smplicit.meshing import MeshResult, laplacian_smooth, mirror_x
-from smplicit.model import (
-    GarmentCode,
-    GarmentMesh,
-    GarmentModelConfig,
-    SMPLicit,
-)
-from smplicit.network import DecoderConfig
+from smplicit.dressing import mesh_person as dress_person
+from smplicit.formats.label_maps import GarmentMasks
+from smplicit.model import GarmentModelConfig, SMPLicit
 from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
 from smplicit.precision import check_dtype_name, resolved_name
 from stages.common import PersonBody, garment_model, image_camera, person_bodies
 from stages.fit_garments import FITS_FORMAT
-from stages.mesh_export import LAYER_CLASS, LAYERS, export_bundle, layered_to_npz
+from stages.mesh_export import LAYER_CLASS, export_bundle, layered_to_npz
 
-__all__ = ["PARAMETERS_FORMAT", "STAGE", "MeshLayersConfig",
+__all__ = ["PARAMETERS_FORMAT", "SPREAD_EDGES", "STAGE", "MeshLayersConfig",
            "PersonLayers", "garment_model", "mesh_person", "run"]
 
 log = logging.getLogger("stages.mesh_layers")
 
 PARAMETERS_FORMAT = "smplicit-mesh-parameters/1"
-SPREAD_EDGES = 1.5
-"""An inner layer's offsets are spread over this many of its (90th-percentile) edge lengths,
-so that body vertices denser than the garment's vertices see it too."""
 _COARSE = 32  # mesh_udf's first grid: the resolution must be 32 * 2^k
 
 
@@ -135,20 +120,18 @@ class MeshLayersConfig:
         return {name: resolved_name(getattr(self, name))
                 for name in ("band_dtype", "projection_grad_dtype")}
 
-
-@dataclass
-class PersonLayers:
-    """One person's meshed layers and what happened to each garment."""
-
-    layers: dict[str, tuple[np.ndarray, np.ndarray]]
-    """layer -> (vertices (V, 3) float32 world metres, faces (F, 3) int32); body first."""
-    garments: list[dict[str, Any]]
-    """Per garment of the fit: class, cluster, z, and the mesh's size or why it is empty."""
-    empty_layers: list[str]
-    """Garment layers that gave no mesh."""
+    def dress(self) -> DressConfig:
+        """The meshing and layering settings of steps 1-4 (``smplicit.dressing``)."""
+        return DressConfig(self.resolution, self.clearance_mm, self.smooth_iterations,
+                           self.band_dtype, self.projection_grad_dtype)
 
 
-# -- the model, once per process ---------------------------------------------------------------
+def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, Any]],
+                cfg: MeshLayersConfig) -> PersonLayers:
+    """Steps 1-4 for one person (``smplicit.dressing.mesh_person``)."""
+    return dress_person(model, person, garments, cfg.dress())
+
+
 # -- validation ----------------------------------------------------------------------------------
 def _check_config(cfg: MeshLayersConfig) -> None:
     r = cfg.resolution
@@ -167,46 +150,6 @@ def _check_config(cfg: MeshLayersConfig) -> None:
         raise ValueError(f"mesh_layers.{exc}") from None
 
 
-def _vector(value: Any, length: int, what: str) -> torch.Tensor:
-    arr = np.asarray(value, dtype=np.float64) if value is not None else None
-    if arr is None or arr.shape != (length,) or not np.all(np.isfinite(arr)):
-        got = None if arr is None else arr.shape
-        raise ValueError(f"{what}: expected {length} finite numbers, got shape {got}")
-    return torch.tensor(arr, dtype=torch.float32)
-
-
-def _garment_code(garment: dict[str, Any], where: str) -> tuple[str, GarmentCode]:
-    """(layer, code) of one ``garment_fits`` garment, checked against its cluster's sizes."""
-    layer = garment.get("class")
-    if layer not in GARMENT_MODELS:
-        raise ValueError(f"{where}: unknown garment class {layer!r}; expected one of "
-                         f"{list(GARMENT_MODELS)}")
-    cluster = garment.get("cluster", GARMENT_MODELS[layer])
-    if cluster != GARMENT_MODELS[layer]:
-        raise ValueError(f"{where}: a {layer!r} is fitted with the {GARMENT_MODELS[layer]!r} "
-                         f"cluster, got cluster {cluster!r}")
-    sizes = DecoderConfig.preset(cluster)
-    z_style = _vector(garment.get("z_style"), sizes.n_z_style, f"{where} ({layer}) z_style")
-    z_cut = garment.get("z_cut")
-    if sizes.n_z_cut == 0:
-        if z_cut not in (None, []):
-            raise ValueError(f"{where} ({layer}): the {cluster} cluster has no z_cut; got "
-                             f"{z_cut!r}")
-        z_cut = None
-    else:
-        z_cut = _vector(z_cut, sizes.n_z_cut, f"{where} ({layer}) z_cut")
-    return layer, GarmentCode(cluster, z_cut, z_style, layer)
-
-
-def _offset(garment: dict[str, Any], where: str) -> np.ndarray | None:
-    """The garment's canonical-frame offset (3,) metres, or None (not fitted, or zero)."""
-    value = garment.get("offset")
-    if value is None:
-        return None
-    arr = _vector(value, 3, f"{where} offset").numpy()
-    return arr if np.any(arr != 0) else None
-
-
 def _fits_by_person(fits: dict[str, Any], ids: list[int]) -> dict[int, list[dict[str, Any]]]:
     if fits.get("format") != FITS_FORMAT:
         raise ValueError(f"garment_fits: expected format {FITS_FORMAT!r}, got "
@@ -221,139 +164,6 @@ def _fits_by_person(fits: dict[str, Any], ids: list[int]) -> dict[int, list[dict
     if unknown:
         raise ValueError(f"garment_fits: people {unknown} are not in bodies (ids {ids})")
     return out
-
-
-# -- meshing one person --------------------------------------------------------------------------
-def _mesh_canonical(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
-                    cfg: MeshLayersConfig) -> tuple[GarmentMesh | None, str]:
-    """The canonical mesh, or (None, why) when the field gives no surface."""
-    mesh = model.mesh_canonical(code, shape, cfg.resolution, band_dtype=cfg.band_dtype,
-                                projection_grad_dtype=cfg.projection_grad_dtype)
-    if len(mesh.faces) == 0:  # the field stays above, or below, the iso level in the whole box
-        return None, "field does not cross the iso level in the box (no surface)"
-    if cfg.smooth_iterations:
-        smoothed = laplacian_smooth(mesh.vertices, mesh.faces, cfg.smooth_iterations)
-        mesh = GarmentMesh(mesh.cluster, mesh.name, smoothed.astype(np.float32), mesh.faces)
-    return mesh, ""
-
-
-def _spread(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """``layer_offsets`` spread of a layer mesh: ``SPREAD_EDGES`` of its 90th-percentile edge."""
-    return SPREAD_EDGES * float(np.percentile(edge_lengths(vertices, faces), 90))
-
-
-def _merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    starts = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
-    return (np.concatenate([v for v, _ in parts]).astype(np.float32),
-            np.concatenate([f + s for (_, f), s in zip(parts, starts)]).astype(np.int32))
-
-
-def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, Any]],
-                cfg: MeshLayersConfig) -> PersonLayers:
-    """Mesh, resolve and pose one person's garments (see the module doc)."""
-    body = model.body
-    faces = body.faces.numpy().astype(np.int32)
-    layers = {"body": (person.posed.vertices[0].numpy().astype(np.float32), faces)}
-    where = f"garment_fits person {person.id}"
-    codes: dict[str, tuple[GarmentCode, dict[str, Any]]] = {}
-    for i, garment in enumerate(garments):
-        layer, code = _garment_code(garment, f"{where} garment {i}")
-        if layer in codes:
-            raise ValueError(f"{where}: two garments of class {layer!r}")
-        codes[layer] = (code, garment)
-    canonical: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # pose kind -> body (V,3), normals
-    resolved: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # layer -> canonical (V,3), (F,3)
-    clearance = cfg.clearance_mm / 1000.0
-    records, empty = [], []
-    for layer in [la for la in LAYERS if la in codes]:
-        code, garment = codes[layer]
-        spec = model.spec(code.cluster)
-        record = {"class": layer, "cluster": code.cluster,
-                  "z_cut": None if code.z_cut is None else [float(x) for x in garment["z_cut"]],
-                  "z_style": [float(x) for x in garment["z_style"]],
-                  "canonical_pose": spec.canonical_pose, "iso_mm": spec.iso_mm}
-        offset = _offset(garment, f"{where} ({layer})")
-        if offset is not None:
-            record["offset"] = [float(x) for x in offset]
-        records.append(record)
-        t0 = time.perf_counter()
-        mesh, why = _mesh_canonical(model, code, person.shape, cfg)
-        t_mesh = time.perf_counter() - t0
-        if mesh is None:
-            record.update(empty=True, reason=why)
-            empty.append(layer)
-            log.info("person %d %s: empty (%s), %.2f s", person.id, layer, why, t_mesh)
-            continue
-        if offset is not None:  # where the fit moved it (``FitConfig.offset_max``)
-            mesh = GarmentMesh(mesh.cluster, mesh.name,
-                               (mesh.vertices + offset).astype(np.float32), mesh.faces)
-        if spec.canonical_pose not in canonical:
-            with torch.no_grad():
-                verts = body.canonical(person.shape, spec.canonical_pose).vertices[0].numpy()
-            canonical[spec.canonical_pose] = (verts, vertex_normals(verts, faces))
-        body_v, body_n = canonical[spec.canonical_pose]
-        inner = [resolved[la] for la in INNER_LAYERS[layer] if la in resolved]
-        target = layer_clearance(body_v, body_n, [v for v, _ in inner], clearance,
-                                 [_spread(v, f) for v, f in inner])
-        verts = push_outside(mesh.vertices, body_v, body_n, target)
-        resolved[layer] = (verts, mesh.faces)
-        parts = [(verts, mesh.faces)]
-        if code.cluster == "shoes":  # the right shoe: the left one mirrored
-            right = mirror_x(MeshResult(verts, mesh.faces))
-            parts.append((push_outside(right.vertices, body_v, body_n, clearance), right.faces))
-        posed = [model.pose_mesh(GarmentMesh(code.cluster, layer, v, f), person.shape,
-                                 person.pose, person.transl) for v, f in parts]
-        layers[layer] = _merge([(p.vertices, p.faces) for p in posed])
-        moved = int(np.any(verts != mesh.vertices, axis=1).sum())
-        record.update(empty=False, reason=None, vertices=len(layers[layer][0]),
-                      faces=len(layers[layer][1]), pushed_vertices=moved)
-        log.info("person %d %s: %d vertices (%d pushed out), meshing %.2f s, total %.2f s",
-                 person.id, layer, len(verts), moved, t_mesh, time.perf_counter() - t0)
-    _tops_over_bottoms(body, layers, records, clearance)
-    return PersonLayers(layers, records, empty)
-
-
-def _tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
-                       records: list[dict[str, Any]], clearance: float) -> None:
-    """Step 4 of the module doc, in place on the posed ``layers``."""
-    tops = [la for la in OVER_LAYERS if la in layers]
-    if not tops or not any(la in layers for la in BOTTOM_LAYERS):
-        return
-    body_v, faces = layers["body"]
-    body_n = vertex_normals(body_v, faces)
-    region = body.region_mask(("torso", "legs")).numpy()
-    # First the bottoms in, under the tops: their waistband there is unseen, the tops' outline
-    # is fitted. Then the tops out over what could not go in (a skirt stays outside pants).
-    top_layers = [layers[la] for la in tops]
-    top_spreads = [_spread(*la) for la in top_layers]
-    for bottom in BOTTOM_LAYERS:
-        if bottom not in layers:
-            continue
-        under = [layers[la] for la in INNER_LAYERS[bottom] if la in layers]
-        floor = layer_clearance(body_v[region], body_n[region], [v for v, _ in under], clearance,
-                                [_spread(*la) for la in under])
-        verts, faces_b = layers[bottom]
-        pulled = pull_under_layers(verts, body_v, body_n, region, [v for v, _ in top_layers],
-                                   clearance, floor, top_spreads)
-        layers[bottom] = (pulled, faces_b)
-        count = int(np.any(pulled != verts, axis=1).sum())
-        next(r for r in records if r["class"] == bottom)["pulled_under_tops"] = count
-        log.info("posed %s: %d vertices pulled in under %s", bottom, count, tops)
-    shifted: dict[str, np.ndarray] = {}  # layer -> (V,) bool, vertices moved here
-    for layer in tops:  # upper before coat: the coat goes over the moved upper
-        inner = [la for la in OVER_LAYERS[layer] if la in layers]
-        spreads = [_spread(*layers[la]) for la in inner]
-        # A layer resolved against this one in the canonical pose counts only where it moved.
-        points = [layers[la][0][shifted.get(la, slice(0))] if la in INNER_LAYERS[layer]
-                  else layers[la][0] for la in inner]
-        verts, faces_l = layers[layer]
-        moved = push_over_layers(verts, body_v, body_n, region, points, clearance, spreads)
-        layers[layer] = (moved.astype(np.float32), faces_l)
-        shifted[layer] = np.any(moved != verts, axis=1)
-        count = int(shifted[layer].sum())
-        next(r for r in records if r["class"] == layer)["pushed_over_bottoms"] = count
-        log.info("posed %s: %d vertices moved over %s", layer, count,
-                 [la for la in OVER_LAYERS[layer] if la in layers])
 
 
 def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
@@ -404,21 +214,6 @@ def _outline_picture(masks: GarmentMasks, stats: list) -> np.ndarray:
     return picture
 
 
-def _body_inside_again(layers: dict[str, tuple[np.ndarray, np.ndarray]],
-                       records: list[dict[str, Any]], clearance: float) -> None:
-    """Step 6 of the module doc, in place on one person's posed ``layers``."""
-    body_v, faces = layers["body"]
-    body_n = vertex_normals(body_v, faces)
-    for layer, (verts, faces_l) in list(layers.items()):
-        if layer == "body":
-            continue
-        pushed = push_outside(verts, body_v, body_n, clearance)
-        layers[layer] = (pushed.astype(np.float32), faces_l)
-        record = next((r for r in records if r["class"] == layer), None)
-        if record is not None and "outline" in record:
-            record["outline"]["pushed_out_of_body"] = int(np.any(pushed != verts, axis=1).sum())
-
-
 # -- the stage -----------------------------------------------------------------------------------
 def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     """inputs: ``bodies``, ``garment_masks``, ``person_masks``, ``garment_fits``; see the
@@ -446,7 +241,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     if cfg.outline.rounds > 0:
         picture = _outlines(layered, people_out, inputs, masks, camera, cfg.outline)
         for person in people_out:
-            _body_inside_again(layered[person["id"]], person["garments"],
+            body_inside_again(layered[person["id"]], person["garments"],
                                cfg.clearance_mm / 1000.0)
     used = sorted({g["cluster"] for p in people_out for g in p["garments"]})
     parameters = {

@@ -19,6 +19,7 @@ import trimesh
 
 from pipeline import Graph, Item, Runner, StageStatus
 from pipeline.artifacts import read_artifact, write_artifact
+from smplicit.dressing import body_inside_again
 from smplicit.layers import (
     edge_lengths,
     layer_clearance,
@@ -559,7 +560,6 @@ def test_a_fitted_offset_moves_the_garment(stage_run, anny_body):
 
 
 def test_step_6_puts_the_body_back_inside_a_garment_an_outline_moved_into_it():
-    from stages import mesh_layers
 
     body = trimesh.creation.icosphere(subdivisions=3, radius=0.2)
     inner = trimesh.creation.icosphere(subdivisions=3, radius=0.18)  # moved into the body
@@ -567,7 +567,7 @@ def test_step_6_puts_the_body_back_inside_a_garment_an_outline_moved_into_it():
               "upper": ((inner.vertices + [0.03, 0.0, 0.0]).astype(np.float32),
                         inner.faces.astype(np.int32))}
     records = [{"class": "upper", "outline": {"outline_vertices": [5]}}]
-    mesh_layers._body_inside_again(layers, records, clearance=0.003)
+    body_inside_again(layers, records, clearance=0.003)
     radius = np.linalg.norm(layers["upper"][0], axis=1)
     assert radius.min() > 0.2  # outside the body sphere (its vertices are at 0.2)
     assert 0 < records[0]["outline"]["pushed_out_of_body"] <= len(inner.vertices)
