@@ -148,6 +148,7 @@ mesh_layers:
     cg_iterations: 80         # conjugate-gradient iterations of the displacement solve
   band_dtype: auto            # precision of the narrow-band evaluation and the projection's first step (auto, float32, bfloat16)
   projection_grad_dtype: auto # precision of the projection's backward pass (auto, float32, bfloat16)
+  skin_influences: 8          # joints per vertex in the skinned GLBs (8 exact in any pose, 4 within ~2-4.5 mm)
 
 render_check:
   iou_threshold: 0.5          # garments whose silhouette IoU is under this are flagged

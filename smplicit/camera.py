@@ -218,3 +218,24 @@ def project_points(points: torch.Tensor, camera: Camera) -> tuple[torch.Tensor, 
     u = camera.fx * cam[..., 0] / depth + camera.cx
     v = camera.fy * cam[..., 1] / depth + camera.cy
     return torch.stack([u, v], dim=-1), depth
+
+
+def image_camera(bodies: dict, frame: tuple[int, int] | None = None) -> Camera:
+    """The camera of a ``bodies`` artifact (FrankMocap inputs have none until registered),
+    resized to ``frame`` (width, height): the working resolution of the masks
+    (``cloth_segmentation.max_side``)."""
+    if bodies.get("registration_required") or bodies.get("camera") is None:
+        raise ValueError(
+            f"{bodies.get('image', '?')}: these body estimates (source "
+            f"{bodies.get('source', '?')!r}) have no metric camera; they must be registered "
+            "to the body model first"
+        )
+    camera = Camera.from_dict(bodies["camera"])
+    if frame is None or tuple(frame) == (camera.width, camera.height):
+        return camera
+    try:
+        return camera.resized(*frame)
+    except ValueError:
+        raise ValueError(f"{bodies.get('image', '?')}: the camera of the body estimates is "
+                         f"{camera.width}x{camera.height} pixels but the segmentation's working "
+                         f"frame is {frame[0]}x{frame[1]}, another aspect ratio") from None

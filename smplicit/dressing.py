@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -48,7 +48,8 @@ from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
 from smplicit.network import DecoderConfig
 
 __all__ = ["SPREAD_EDGES", "DressConfig", "PersonBody", "PersonLayers", "body_inside_again",
-           "garment_code", "garment_offset", "mesh_person", "tops_over_bottoms"]
+           "code_record", "garment_code", "garment_offset", "layer_spread", "mesh_person",
+           "tops_over_bottoms"]
 
 log = logging.getLogger("smplicit.dressing")
 
@@ -94,6 +95,10 @@ class PersonLayers:
     """Per garment of the fit: class, cluster, z, and the mesh's size or why it is empty."""
     empty_layers: list[str]
     """Garment layers that gave no mesh."""
+    canonical: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
+    """Garment layer -> (its vertices (V, 3) float32 before posing, in the same order as the
+    posed ones, canonical frame; the canonical pose ``"t"`` | ``"a"``): what a skinned export
+    binds to (``smplicit.gltf.skin_for_layers``)."""
 
 
 
@@ -152,7 +157,7 @@ def _mesh_canonical(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
     return mesh, ""
 
 
-def _spread(vertices: np.ndarray, faces: np.ndarray) -> float:
+def layer_spread(vertices: np.ndarray, faces: np.ndarray) -> float:
     """``layer_offsets`` spread of a layer mesh: ``SPREAD_EDGES`` of its 90th-percentile edge."""
     return SPREAD_EDGES * float(np.percentile(edge_lengths(vertices, faces), 90))
 
@@ -180,6 +185,7 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
     resolved: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # layer -> canonical (V,3), (F,3)
     clearance = cfg.clearance_mm / 1000.0
     records, empty = [], []
+    bind: dict[str, tuple[np.ndarray, str]] = {}
     for layer in [la for la in LAYERS if la in codes]:
         code, garment = codes[layer]
         spec = model.spec(code.cluster)
@@ -209,7 +215,7 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
         body_v, body_n = canonical[spec.canonical_pose]
         inner = [resolved[la] for la in INNER_LAYERS[layer] if la in resolved]
         target = layer_clearance(body_v, body_n, [v for v, _ in inner], clearance,
-                                 [_spread(v, f) for v, f in inner])
+                                 [layer_spread(v, f) for v, f in inner])
         verts = push_outside(mesh.vertices, body_v, body_n, target)
         resolved[layer] = (verts, mesh.faces)
         parts = [(verts, mesh.faces)]
@@ -219,13 +225,14 @@ def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, An
         posed = [model.pose_mesh(GarmentMesh(code.cluster, layer, v, f), person.shape,
                                  person.pose, person.transl) for v, f in parts]
         layers[layer] = _merge([(p.vertices, p.faces) for p in posed])
+        bind[layer] = (_merge(parts)[0], spec.canonical_pose)
         moved = int(np.any(verts != mesh.vertices, axis=1).sum())
         record.update(empty=False, reason=None, vertices=len(layers[layer][0]),
                       faces=len(layers[layer][1]), pushed_vertices=moved)
         log.info("person %d %s: %d vertices (%d pushed out), meshing %.2f s, total %.2f s",
                  person.id, layer, len(verts), moved, t_mesh, time.perf_counter() - t0)
     tops_over_bottoms(body, layers, records, clearance)
-    return PersonLayers(layers, records, empty)
+    return PersonLayers(layers, records, empty, bind)
 
 
 def tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
@@ -240,13 +247,13 @@ def tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
     # First the bottoms in, under the tops: their waistband there is unseen, the tops' outline
     # is fitted. Then the tops out over what could not go in (a skirt stays outside pants).
     top_layers = [layers[la] for la in tops]
-    top_spreads = [_spread(*la) for la in top_layers]
+    top_spreads = [layer_spread(*la) for la in top_layers]
     for bottom in BOTTOM_LAYERS:
         if bottom not in layers:
             continue
         under = [layers[la] for la in INNER_LAYERS[bottom] if la in layers]
         floor = layer_clearance(body_v[region], body_n[region], [v for v, _ in under], clearance,
-                                [_spread(*la) for la in under])
+                                [layer_spread(*la) for la in under])
         verts, faces_b = layers[bottom]
         pulled = pull_under_layers(verts, body_v, body_n, region, [v for v, _ in top_layers],
                                    clearance, floor, top_spreads)
@@ -257,7 +264,7 @@ def tops_over_bottoms(body, layers: dict[str, tuple[np.ndarray, np.ndarray]],
     shifted: dict[str, np.ndarray] = {}  # layer -> (V,) bool, vertices moved here
     for layer in tops:  # upper before coat: the coat goes over the moved upper
         inner = [la for la in OVER_LAYERS[layer] if la in layers]
-        spreads = [_spread(*layers[la]) for la in inner]
+        spreads = [layer_spread(*layers[la]) for la in inner]
         # A layer resolved against this one in the canonical pose counts only where it moved.
         points = [layers[la][0][shifted.get(la, slice(0))] if la in INNER_LAYERS[layer]
                   else layers[la][0] for la in inner]
@@ -288,3 +295,8 @@ def body_inside_again(layers: dict[str, tuple[np.ndarray, np.ndarray]],
             record["outline"]["pushed_out_of_body"] = int(np.any(pushed != verts, axis=1).sum())
 
 
+def code_record(code: GarmentCode, layer: str) -> dict[str, Any]:
+    """A garment record of ``layer`` for a code (no offset: that was fitted to one body)."""
+    return {"class": layer, "cluster": code.cluster,
+            "z_cut": None if code.z_cut is None else [float(x) for x in code.z_cut],
+            "z_style": [float(x) for x in code.z_style], "offset": None}

@@ -620,7 +620,7 @@ def _plain(obj):
 
 def write_json(path: Path, data) -> None:
     """Atomic JSON write (``name.tmp-XXXX`` in the same folder, then ``os.replace``)."""
-    from pipeline.artifacts import atomic_write_bytes
+    from smplicit.fileio import atomic_write_bytes
 
     atomic_write_bytes(path, json.dumps(_plain(data), indent=1).encode())
 

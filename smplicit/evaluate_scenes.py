@@ -244,8 +244,8 @@ def load_truth(data: Path, item: str, body) -> ItemTruth:
 
 def load_fitted(run: Path, item: str) -> dict:
     """The run's ``Layered`` meshes of ``item`` ({} when it has none)."""
-    from pipeline.artifacts import read_artifact
-    from stages.mesh_export import layered_from_npz
+    from smplicit.fileio import read_artifact
+    from smplicit.layered import layered_from_npz
 
     path = run / item / "mesh_layers" / "layered_meshes.npz"
     if not path.is_file():
@@ -255,7 +255,7 @@ def load_fitted(run: Path, item: str) -> dict:
 
 def run_camera(run: Path, item: str):
     """The camera the run posed ``item``'s people in (None when its bodies are missing)."""
-    from stages.common import image_camera
+    from smplicit.camera import image_camera
 
     path = run / item / "body_refinement" / "bodies.json"
     if not path.is_file():
@@ -422,8 +422,7 @@ def body_errors(data: Path, run: Path, body) -> dict:
     projected with the run's camera, the true bodies with the true camera."""
     import torch
 
-    from smplicit.camera import Camera, project_points
-    from stages.common import image_camera
+    from smplicit.camera import Camera, image_camera, project_points
 
     masks = {k: None if r is None else body.region_mask(r) for k, r in BODY_REGIONS.items()}
     errors: dict[str, dict[str, list[float]]] = {"estimate": {k: [] for k in masks},

@@ -3,7 +3,7 @@
     python -m smplicit.generate --garments t-shirt,long-pants --out outfit.glb \\
         [--shape gender=0.2,height=0.7] [--pose walk|t|a] [--seed S] [--resolution 128]
 
-The GLB (``stages.mesh_export.person_glb``) has one named node per layer: ``body`` and one
+The GLB (``smplicit.gltf``) has one named node per layer: ``body`` and one
 per garment, named after its layer (``upper``, ``pants``, ``skirt``, ``hair``, ``shoes``;
 a second upper-body garment, e.g. an open jacket over a T-shirt, is the ``coat`` layer).
 Garments are listed inner to outer. Both shoes are one ``shoes`` node. Vertices are in the
@@ -14,8 +14,6 @@ pelvis is at (0, -0.22, 0).
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +21,9 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel, canonical_pose
+from smplicit.dressing import DressConfig, PersonBody, code_record, mesh_person
+from smplicit.fileio import atomic_write_bytes
+from smplicit.gltf import SkinData, glb_bytes, skin_for_layers
 from smplicit.model import GarmentCode, Reconstruction, SMPLicit
 
 POSES = ("t", "a", "walk")
@@ -33,10 +34,12 @@ SECOND_LAYER = {"upper": "coat"}
 @dataclass(frozen=True)
 class Outfit:
     """A dressed body: layer -> (vertices (V, 3) float32 world metres, faces (F, 3) int32),
-    and which prototype went into which layer."""
+    which prototype went into which layer, and optionally the skin that makes its GLB
+    animation-ready (``smplicit.gltf``)."""
 
     layers: dict[str, tuple[np.ndarray, np.ndarray]]
     garment_layer: dict[str, str]
+    skin: SkinData | None = None
 
 
 def parse_shape(text: str | None, body: BodyModel) -> torch.Tensor:
@@ -148,23 +151,24 @@ def outfit_from(rec: Reconstruction, codes: list[GarmentCode], layers: list[str]
 
 def generate(model: SMPLicit, names: list[str], shape: torch.Tensor, pose: torch.Tensor,
              resolution: int = 128) -> Outfit:
-    """Dress the body of ``shape`` (1, S) in ``pose`` (1, 24, 3) with prototypes ``names``."""
+    """Dress the body of ``shape`` (1, S) in ``pose`` (1, 24, 3) with prototypes ``names``:
+    meshed, layered and posed as the pipeline does (``smplicit.dressing``), and skinned."""
     codes = resolve_garments(model, names)
     layers = assign_layers(codes)
-    rec = model.reconstruct(codes, shape, pose, resolution=resolution)
-    return outfit_from(rec, codes, layers)
+    transl = torch.zeros(1, 3)
+    with torch.no_grad():
+        posed = model.body(shape, pose, transl)
+    dressed = mesh_person(model, PersonBody(1, shape, pose, transl, posed),
+                          [code_record(c, la) for c, la in zip(codes, layers)],
+                          DressConfig(resolution=resolution))
+    skin = skin_for_layers(model.body, shape, pose, transl, dressed.canonical, influences=8,
+                           posed={la: v for la, (v, _) in dressed.layers.items()})
+    return Outfit(dressed.layers, {c.name: la for c, la in zip(codes, layers)}, skin)
 
 
 def write_glb(outfit: Outfit, path: Path) -> None:
-    """The outfit as a GLB (``person_glb``), written atomically."""
-    from stages.mesh_export import person_glb
-
-    data = person_glb(outfit.layers)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".tmp-", dir=path.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    """The outfit as a GLB (``smplicit.gltf``; skinned when it has a skin), atomically."""
+    atomic_write_bytes(Path(path), glb_bytes(outfit.layers, skin=outfit.skin))
 
 
 def main(argv: list[str] | None = None) -> int:

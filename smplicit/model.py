@@ -145,7 +145,7 @@ _SHA_CACHE: dict[tuple[str, int, int], str] = {}
 def _file_sha256(path: Path) -> str:
     """sha256 of a file, remembered per (path, size, mtime) within the process (the cache
     keys of every item ask again)."""
-    from pipeline.artifacts import sha256_file
+    from smplicit.fileio import sha256_file
 
     st = path.stat()
     key = (str(path), st.st_size, st.st_mtime_ns)

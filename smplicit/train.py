@@ -439,7 +439,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = {"cluster": cfg.cluster, "data_seconds": t_data, "train_seconds": t_train,
                "final": result["history"][-1] if result["history"] else None,
                "config": asdict(cfg)}
-    from pipeline.artifacts import atomic_write_bytes
+    from smplicit.fileio import atomic_write_bytes
 
     atomic_write_bytes(args.out / "train_summary.json", json.dumps(summary, indent=1).encode())
     print(json.dumps(summary["final"]), f"train {t_train:.0f} s", flush=True)

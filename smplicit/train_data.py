@@ -91,7 +91,7 @@ class GarmentSamples:
         return len(self.points)
 
     def save(self, path: Path) -> None:
-        from pipeline.artifacts import write_artifact
+        from smplicit.fileio import write_artifact
 
         arrays = {k: getattr(self, k) for k in
                   ("cluster_verts", "occlusion", "points", "udf", "shape", "box_min", "box_max")}

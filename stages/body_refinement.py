@@ -34,8 +34,9 @@ from pipeline import Stage
 from smplicit.body import BodyConfig
 from smplicit.body.joints import resolve_parts
 from smplicit.body.silhouette_fit import SilhouetteFitConfig, refine_to_silhouette
+from smplicit.camera import image_camera
 from smplicit.formats.label_maps import GARMENT_CLASSES, SKIN_PARTS, GarmentMasks
-from stages.common import image_camera, person_bodies
+from stages.common import person_bodies
 
 __all__ = ["STAGE", "BodyRefinementConfig", "run"]
 

@@ -8,7 +8,6 @@ from pathlib import Path
 import torch
 
 from smplicit.body import BodyConfig, BodyModel, build_body_model
-from smplicit.camera import Camera
 from smplicit.dressing import PersonBody
 from smplicit.model import GarmentModelConfig, SMPLicit, build_garment_model
 
@@ -43,27 +42,6 @@ def _sha256(paths: list[Path]) -> str:
             for block in iter(lambda f=f: f.read(1 << 20), b""):
                 digest.update(block)
     return digest.hexdigest()
-
-
-def image_camera(bodies: dict, frame: tuple[int, int] | None = None) -> Camera:
-    """The camera of a ``bodies`` artifact (FrankMocap inputs have none until registered),
-    resized to ``frame`` (width, height): the working resolution of the masks
-    (``cloth_segmentation.max_side``)."""
-    if bodies.get("registration_required") or bodies.get("camera") is None:
-        raise ValueError(
-            f"{bodies.get('image', '?')}: these body estimates (source "
-            f"{bodies.get('source', '?')!r}) have no metric camera; they must be registered "
-            "to the body model first"
-        )
-    camera = Camera.from_dict(bodies["camera"])
-    if frame is None or tuple(frame) == (camera.width, camera.height):
-        return camera
-    try:
-        return camera.resized(*frame)
-    except ValueError:
-        raise ValueError(f"{bodies.get('image', '?')}: the camera of the body estimates is "
-                         f"{camera.width}x{camera.height} pixels but the segmentation's working "
-                         f"frame is {frame[0]}x{frame[1]}, another aspect ratio") from None
 
 
 def working_size(width: int, height: int, max_side: int) -> tuple[int, int]:

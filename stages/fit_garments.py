@@ -36,10 +36,11 @@ import numpy as np
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
+from smplicit.camera import image_camera
 from smplicit.fitting import FitConfig, GarmentTarget, fit_person
 from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
 from smplicit.model import GarmentModelConfig
-from stages.common import garment_model, image_camera, person_bodies
+from stages.common import garment_model, person_bodies
 
 __all__ = ["STAGE", "FitGarmentsConfig", "garment_targets", "run"]
 

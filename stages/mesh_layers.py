@@ -63,6 +63,7 @@ import numpy as np
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
+from smplicit.camera import image_camera
 from smplicit.dressing import (
     SPREAD_EDGES,
     DressConfig,
@@ -71,10 +72,11 @@ from smplicit.dressing import (
 )
 from smplicit.dressing import mesh_person as dress_person
 from smplicit.formats.label_maps import GarmentMasks
+from smplicit.gltf import skin_for_layers
 from smplicit.model import GarmentModelConfig, SMPLicit
 from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
 from smplicit.precision import check_dtype_name, resolved_name
-from stages.common import PersonBody, garment_model, image_camera, person_bodies
+from stages.common import PersonBody, garment_model, person_bodies
 from stages.fit_garments import FITS_FORMAT
 from stages.mesh_export import LAYER_CLASS, export_bundle, layered_to_npz
 
@@ -110,6 +112,10 @@ class MeshLayersConfig:
     ``bfloat16``. The projection's last step is float32 whatever this says."""
     projection_grad_dtype: str = "auto"
     """Precision of the projection's backward pass (same choices)."""
+    skin_influences: int = 8
+    """Joints per vertex in the skinned GLBs (``smplicit.gltf``): 8 carries the project's
+    skinning exactly into any pose (JOINTS_0 and JOINTS_1); 4, the first set alone, is off by
+    up to ~2 mm on garments and ~4.5 mm on the body away from the fitted pose."""
 
     def __post_init__(self) -> None:
         for name in ("band_dtype", "projection_grad_dtype"):
@@ -141,6 +147,9 @@ def _check_config(cfg: MeshLayersConfig) -> None:
                          f"got {r!r}")
     if not (np.isfinite(cfg.clearance_mm) and cfg.clearance_mm >= 0):
         raise ValueError(f"mesh_layers.clearance_mm: expected >= 0, got {cfg.clearance_mm}")
+    if cfg.skin_influences not in (4, 8):
+        raise ValueError(f"mesh_layers.skin_influences: expected 4 or 8, got "
+                         f"{cfg.skin_influences!r}")
     if cfg.smooth_iterations < 0:
         raise ValueError(f"mesh_layers.smooth_iterations: expected >= 0, got "
                          f"{cfg.smooth_iterations}")
@@ -228,10 +237,11 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
     fits = _fits_by_person(inputs["garment_fits"], [p.id for p in people])
     model, hashes = garment_model(cfg.body, cfg.garments)
     entries = {int(p["id"]): p for p in bodies["people"]}
-    layered, people_out = {}, []
+    layered, people_out, bind = {}, [], {}
     for person in people:
         result = mesh_person(model, person, fits.get(person.id, []), cfg)
         layered[person.id] = result.layers
+        bind[person.id] = result.canonical
         entry = entries[person.id]
         people_out.append({
             "id": person.id, "body_model": body.name, "shape": entry["shape"],
@@ -257,15 +267,23 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
         "empty_layers": [{"person": p["id"], "layer": la} for p in people_out
                          for la in p["empty_layers"]],
     }
-    return {"layered_meshes": layered_to_npz(layered), "meshes": export_bundle(layered),
+    # Bound to the canonical meshes, posed to reproduce the final ones exactly (steps 4-6
+    # moved them after posing).
+    skins = {p.id: skin_for_layers(body, p.shape, p.pose, p.transl, bind[p.id],
+                                   cfg.skin_influences, posed={
+                                       la: v for la, (v, _) in layered[p.id].items()})
+             for p in people}
+    return {"layered_meshes": layered_to_npz(layered),
+            "meshes": export_bundle(layered, skins=skins),
             "parameters": parameters, "outline_steps": picture}
 
 
 STAGE = Stage(
     # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
     # 5: tops over bottoms; 6: outlines onto the pixels; 7: then the body inside again;
-    # 8: precision per machine (recorded in parameters); 9: tracked band, shell projection
-    name="mesh_layers", version="9",
+    # 8: precision per machine (recorded in parameters); 9: tracked band, shell projection;
+    # 10: skinned GLBs
+    name="mesh_layers", version="10",
     inputs=("bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     debug_outputs={"outline_steps": "png"},

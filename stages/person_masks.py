@@ -53,8 +53,9 @@ from scipy.optimize import linear_sum_assignment
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
+from smplicit.camera import image_camera
 from smplicit.formats.label_maps import GarmentMasks
-from stages.common import image_camera, person_bodies
+from stages.common import person_bodies
 
 __all__ = ["STAGE", "Ownership", "PersonMasksConfig", "assign_pixels", "find_repeats",
            "match_instances", "run"]

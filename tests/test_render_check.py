@@ -17,8 +17,8 @@ import pytest
 import trimesh
 
 from pipeline import ArtifactError, Graph, Item, Runner, RunOptions, Stage, StageStatus
-from pipeline import artifacts as artifacts_mod
 from pipeline.artifacts import read_artifact, sha256_file, write_artifact
+from smplicit import fileio as artifacts_mod
 from smplicit.camera import Camera
 from smplicit.render import RenderMesh, render_index
 from smplicit.render.shapes import box_mesh, sphere_mesh

@@ -50,7 +50,7 @@ def account_detections(input_dir: Path, run_dir: Path) -> dict[str, int]:
     ``person_masks``), merged (a FrankMocap repeat), left out (with a reason, by any stage).
     ``unaccounted`` counts the detections the run lists nowhere; ``fitted_twice`` the
     detections behind two fitted people."""
-    from pipeline.artifacts import read_artifact
+    from smplicit.fileio import read_artifact
     from smplicit.safe_pickle import load_pickle
 
     counts = {"detections": 0, "fitted": 0, "merged": 0, "left_out": 0, "unaccounted": 0,
@@ -177,7 +177,7 @@ def _parse(argv):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pipeline.artifacts import atomic_write_bytes
+    from smplicit.fileio import atomic_write_bytes
     from smplicit.body import build_body_model
 
     args = _parse(argv)

@@ -206,7 +206,7 @@ def write_original_layout(scenes: Path, out: Path, body: BodyModel | None = None
     """
     from PIL import Image
 
-    from pipeline.artifacts import atomic_write_bytes
+    from smplicit.fileio import atomic_write_bytes
     from smplicit.formats.label_maps import load_scheme
 
     body = body or build_body_model()

@@ -328,7 +328,7 @@ def write_scene(scene: Scene, root: Path, gt_meshes: bool = True) -> None:
     gt_meshes: also write the posed garment meshes as OBJ; without them the ground truth is
     the JSON index alone, from which :func:`rebuild_gt_meshes` remakes them exactly.
     """
-    from pipeline.artifacts import atomic_write_bytes, write_artifact
+    from smplicit.fileio import atomic_write_bytes, write_artifact
 
     n = scene.name
     write_artifact(root / "images" / f"{n}.png", "png", scene.image)
