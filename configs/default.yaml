@@ -148,11 +148,23 @@ mesh_layers:
     cg_iterations: 80         # conjugate-gradient iterations of the displacement solve
   band_dtype: auto            # precision of the narrow-band evaluation and the projection's first step (auto, float32, bfloat16)
   projection_grad_dtype: auto # precision of the projection's backward pass (auto, float32, bfloat16)
+  color_source: image         # vertex colours of the layers: image (sampled from the photo) or none (flat layer colours)
+  vertex_colors:              # how the colours are sampled (smplicit.render.vertex_colors)
+    visibility: zbuffer       # zbuffer (one index pass) or raycast (a ray per vertex)
+    footprint_px: 1           # median over (2r+1)^2 bilinear taps one pixel apart
+    edge_erosion_px: 2        # vertices this close to their layer's or class's region edge are not sampled
+    depth_tolerance_m: 0.002  # a surface this much in front of a vertex hides it (m)
+    min_facing_cos: 0.1       # vertices seen more grazing than this are not sampled
+    backface: auto            # cull, two_sided, or auto (cull on closed meshes)
+    smooth_iterations: 10     # neighbour-averaging rounds of the filled (hidden) vertices
+    min_visible_vertices: 10  # fewer visible vertices: coloured as if none were seen
+    default_color: [128, 128, 128]  # sRGB of a garment with nothing seen and no labelled pixels
   skin_influences: 8          # joints per vertex in the skinned GLBs (8 exact in any pose, 4 within ~2-4.5 mm)
 
 render_check:
   iou_threshold: 0.5          # garments whose silhouette IoU is under this are flagged
   side_view_angle_deg: 90.0   # the side view's rotation about the vertical axis
-  rgb_spp: 8                  # samples per pixel of the side-view render
+  rgb_spp: 8                  # samples per pixel of the side- and front-view renders
   overlay_alpha: 0.55         # opacity of the garment labels on the overlay
+  use_colors: true            # side and front views in the layers' vertex colours (false: clay)
   thumbnail_size: 256         # longer side of the report's thumbnail, pixels

@@ -148,32 +148,35 @@ def apply_edit(model: SMPLicit, scene: EditScene, kind: str, value: str) -> dict
 
 
 # -- outputs -------------------------------------------------------------------------------------
-def render_scene(scene: EditScene, spp: int = 16) -> np.ndarray:
-    """(H, W, 3) uint8: every person's layers through the image's camera, one flat colour per
-    layer (``LAYER_COLORS``), on white."""
-    from smplicit.render import RenderMesh, render_rgb
+def render_scene(scene: EditScene, spp: int = 16, clay: bool = False) -> np.ndarray:
+    """(H, W, 3) uint8: every person's layers through the image's camera, on white, in their
+    vertex colours where they have them (``clay``: never), else one flat colour per layer
+    (``LAYER_COLORS``)."""
+    from smplicit.render import render_rgb
+    from smplicit.render.colored import colored_scene_meshes
 
-    meshes = [RenderMesh(f"p{pid}_{layer}", v, f,
-                         tuple((np.asarray(LAYER_COLORS[layer]) / 255.0) ** 2.2))
-              for pid, person in sorted(scene.people.items())
-              for layer, (v, f) in person.layers.items() if len(f)]
+    layered = {pid: person.layers for pid, person in scene.people.items()}
+    colors = {} if clay else {pid: person.colors for pid, person in scene.people.items()}
+    meshes = colored_scene_meshes(layered, colors, LAYER_COLORS)
     return render_rgb(meshes, scene.camera, spp=spp, background=(1.0, 1.0, 1.0))
 
 
-def write_outputs(model: SMPLicit, scene: EditScene, out: Path, spp: int,
+def write_outputs(model: SMPLicit, scene: EditScene, out: Path, spp: int, clay: bool,
                   before: np.ndarray | None) -> dict[str, float]:
     """Everything the module doc lists; returns the seconds each part took."""
-    from smplicit.gltf import glb_bytes
+    from smplicit.gltf import glb_bytes, srgb_to_linear
 
     seconds = {}
     t0 = time.perf_counter()
     editing.save_reconstruction(scene, out)
     for pid, person in sorted(scene.people.items()):
+        colors = {la: srgb_to_linear(c) for la, c in person.colors.items()}
         atomic_write_bytes(out / f"person{pid}.glb",
-                           glb_bytes(person.layers, skin=editing.person_skin(model, person)))
+                           glb_bytes(person.layers, vertex_colors=colors or None,
+                                     skin=editing.person_skin(model, person)))
     seconds["write"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    write_artifact(out / "render.png", "png", render_scene(scene, spp))
+    write_artifact(out / "render.png", "png", render_scene(scene, spp, clay))
     if before is not None:
         write_artifact(out / "before.png", "png", before)
     seconds["render"] = time.perf_counter() - t0
@@ -190,6 +193,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.add_argument(f"--{kind}", dest=kind, action=_Append, metavar="SPEC", default=None)
     ap.add_argument("--before", action="store_true", help="also render the unedited scene")
     ap.add_argument("--spp", type=int, default=16, help="samples per pixel of the renders")
+    ap.add_argument("--clay", action="store_true",
+                    help="render one flat colour per layer, not the vertex colours")
     args = ap.parse_args(argv)
     edits = getattr(args, "edits", None) or []
     t_start = time.perf_counter()
@@ -199,21 +204,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     model = editing.scene_model(scene)
-    before = render_scene(scene, args.spp) if args.before else None
+    before = render_scene(scene, args.spp, args.clay) if args.before else None
     records = []
     for kind, value in edits:
         t0 = time.perf_counter()
         try:
             record = apply_edit(model, scene, kind, value)
         except (ValueError, KeyError) as exc:
-            print(f"error: --{kind} {value}: {str(exc).strip(chr(39))}", file=sys.stderr)
+            message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            print(f"error: --{kind} {value}: {message}", file=sys.stderr)
             return 2
         record["seconds"] = round(time.perf_counter() - t0, 3)
         records.append(record)
         scene.history.append({k: v for k, v in record.items() if k != "inside_body"})
         print(f"  --{kind} {value}: changed {', '.join(record['changed_layers'])} "
               f"({record['seconds']:.2f} s)")
-    seconds = write_outputs(model, scene, args.out, args.spp, before)
+    seconds = write_outputs(model, scene, args.out, args.spp, args.clay, before)
     report = {"format": "smplicit-edit/1", "source": str(args.recon), "edits": records,
               "seconds": {**{k: round(v, 3) for k, v in seconds.items()},
                           "total": round(time.perf_counter() - t_start, 3)}}

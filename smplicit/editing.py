@@ -48,7 +48,7 @@ from smplicit.dressing import (
 )
 from smplicit.fileio import write_artifact
 from smplicit.formats.label_maps import GARMENT_MODELS
-from smplicit.layered import layered_from_npz, layered_to_npz
+from smplicit.layered import colors_from_npz, layered_from_npz, layered_to_npz
 from smplicit.layers import (
     BOTTOM_LAYERS,
     INNER_LAYERS,
@@ -95,6 +95,9 @@ class EditPerson:
     layers: dict[str, tuple[np.ndarray, np.ndarray]]
     """layer -> posed (vertices (V, 3) float32 world metres, faces (F, 3) int32); ``body``
     included."""
+    colors: dict[str, np.ndarray] = field(default_factory=dict)
+    """layer -> (V, 3) uint8 sRGB vertex colours, where the reconstruction has them; a
+    garment that replaces another takes its colours (nearest vertex)."""
     bind: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
     """Garment layer -> (canonical vertices, pose kind) of the layers meshed in this session
     (``PersonLayers.canonical``); layers read back from disk are known posed only."""
@@ -150,7 +153,8 @@ def load_reconstruction(folder: str | Path) -> EditScene:
         raise ValueError(f"{path}: expected format {PARAMETERS_FORMAT!r}, got "
                          f"{params.get('format')!r}")
     with np.load(where / "layered_meshes.npz") as data:
-        layered = layered_from_npz({k: data[k] for k in data.files})
+        arrays = {k: data[k] for k in data.files}
+    layered, colors = layered_from_npz(arrays), colors_from_npz(arrays)
     meshing = params.get("meshing", {})
     precision = meshing.get("precision", {})
     dress = DressConfig(int(meshing.get("resolution", 128)),
@@ -172,7 +176,7 @@ def load_reconstruction(folder: str | Path) -> EditScene:
         people[pid] = EditPerson(pid, shape, _tensor(entry["pose"], (1, 24, 3), f"{at} pose"),
                                  _tensor(entry["transl"], (1, 3), f"{at} transl"),
                                  {la: g for la, g in garments.items() if la in layers},
-                                 in_layer_order(layers))
+                                 in_layer_order(layers), dict(colors.get(pid, {})))
     return EditScene(params, people, dress, BodyConfig(**params.get("body", {})),
                      GarmentModelConfig(**meshing.get("garments", {})),
                      list(params.get("edits", [])))
@@ -232,6 +236,7 @@ def remove_garment(scene: EditScene, pid: int, layer: str) -> list[str]:
     del person.layers[layer]
     person.garments.pop(layer, None)
     person.bind.pop(layer, None)
+    person.colors.pop(layer, None)
     return [layer]
 
 
@@ -261,6 +266,7 @@ def put_garment(model: SMPLicit, scene: EditScene, pid: int, layer: str,
     others = {la: mesh for la, mesh in person.layers.items() if la != layer}
     others[layer] = (_fit_among(model.body, layer, verts, others,
                                 scene.dress.clearance_mm / 1000.0), faces)
+    _carry_colors(person, {layer: others[layer][0]})
     person.layers = in_layer_order(others)
     person.garments[layer] = record
     person.bind[layer] = dressed.canonical[layer]
@@ -354,6 +360,23 @@ def move_garment(model: SMPLicit, scene: EditScene, pid: int, layer: str, name: 
 
 
 # -- the body ------------------------------------------------------------------------------------
+def _carry_colors(person: EditPerson, new: dict[str, np.ndarray]) -> None:
+    """Vertex colours of layers about to be replaced by ``new`` (layer -> (V, 3) vertices):
+    by index where the mesh kept its vertices (a re-posed garment meshes the same), else from
+    the nearest old vertex; a layer with no colours before has none after."""
+    from scipy.spatial import cKDTree
+
+    for layer, verts in new.items():
+        old = person.colors.pop(layer, None)
+        if old is None or layer not in person.layers:
+            continue
+        old_verts = person.layers[layer][0]
+        if len(old_verts) == len(verts):
+            person.colors[layer] = old
+        elif len(old_verts):
+            person.colors[layer] = old[cKDTree(old_verts).query(verts, workers=-1)[1]]
+
+
 def _redress(model: SMPLicit, scene: EditScene, person: EditPerson) -> list[str]:
     """Mesh and layer the person's garments again on their (new) body."""
     dressed = mesh_person(model, _posed_person(model.body, person),
@@ -364,6 +387,7 @@ def _redress(model: SMPLicit, scene: EditScene, person: EditPerson) -> list[str]
             log.warning("person %d %s: no surface on the new body (%s)", person.id,
                         record["class"], record.get("reason"))
             person.garments.pop(record["class"], None)
+    _carry_colors(person, {la: v for la, (v, _) in dressed.layers.items()})
     person.layers = dict(dressed.layers)
     person.bind = dict(dressed.canonical)
     return list(person.layers)
@@ -454,6 +478,7 @@ def save_reconstruction(scene: EditScene, folder: str | Path) -> list[Path]:
     where = Path(folder) / "mesh_layers"
     paths = [where / "layered_meshes.npz", where / "parameters.json"]
     write_artifact(paths[0], "npz",
-                   layered_to_npz({pid: p.layers for pid, p in scene.people.items()}))
+                   layered_to_npz({pid: p.layers for pid, p in scene.people.items()},
+                                  {pid: p.colors for pid, p in scene.people.items()}))
     write_artifact(paths[1], "json", scene_parameters(scene))
     return paths

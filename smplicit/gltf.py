@@ -44,6 +44,7 @@ import torch
 
 from smplicit.body.joints import NUM_JOINTS, SMPL_JOINT_NAMES, SMPL_PARENTS
 from smplicit.layered import LAYER_COLORS
+from smplicit.render.render import srgb_to_linear as linear_of_srgb
 
 __all__ = [
     "DEFAULT_COLOR",
@@ -370,7 +371,7 @@ def srgb_to_linear(colors: np.ndarray) -> np.ndarray:
         raise ValueError(f"srgb_to_linear: expected (V, 3) or (V, 4) colours, got {c.shape}")
     x = c.astype(np.float64) / 255.0 if c.dtype == np.uint8 else c.astype(np.float64)
     rgb = x[:, :3]
-    x[:, :3] = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    x[:, :3] = linear_of_srgb(rgb)
     return x.astype(np.float32)
 
 

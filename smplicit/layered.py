@@ -3,7 +3,8 @@
 In memory a ``Layered`` dict ``{person id: {layer: (vertices, faces)}}``: vertices (V, 3)
 float32 world frame (posed; the frame of the image's camera), metres, faces (F, 3) int32.
 On disk (npz, written by the meshing stage and by ``smplicit.edit``): ``p{P}__{L}__v`` and
-``p{P}__{L}__f`` for every person P and layer L of ``LAYERS`` that exists.
+``p{P}__{L}__f`` for every person P and layer L of ``LAYERS`` that exists, and optionally
+``p{P}__{L}__c``: (V, 3) uint8 sRGB vertex colours (``smplicit.render.vertex_colors``).
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ import numpy as np
 
 from smplicit.layers import LAYERS
 
-__all__ = ["LAYER_COLORS", "Layered", "check_layer", "check_mesh", "layered_from_npz", "layered_to_npz",
-           "normalise_layered"]
+__all__ = ["LAYER_COLORS", "LayerColors", "Layered", "check_layer", "check_mesh",
+           "colors_from_npz", "layered_from_npz", "layered_to_npz", "normalise_layered"]
 
 LAYER_COLORS: dict[str, tuple[int, int, int]] = {
     "body": (224, 172, 140), "upper": (40, 90, 220), "coat": (150, 60, 200),
@@ -28,7 +29,11 @@ LAYER_COLORS: dict[str, tuple[int, int, int]] = {
 Layered = dict[int, dict[str, tuple[np.ndarray, np.ndarray]]]
 """person id -> layer -> (vertices (V, 3) float32 world, faces (F, 3) int32)."""
 
+LayerColors = dict[int, dict[str, np.ndarray]]
+"""person id -> layer -> (V, 3) uint8 sRGB vertex colours."""
+
 _KEY_RE = re.compile(r"^p(\d+)__([A-Za-z0-9_]+?)__([vf])$")
+_COLOR_RE = re.compile(r"^p(\d+)__([A-Za-z0-9_]+?)__c$")
 
 
 def check_mesh(vertices: Any, faces: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -91,12 +96,45 @@ def normalise_layered(layered: Mapping[Any, Any]) -> Layered:
     return out
 
 
-def layered_to_npz(layered: Mapping[int, Mapping[str, tuple[np.ndarray, np.ndarray]]]
+def layered_to_npz(layered: Mapping[int, Mapping[str, tuple[np.ndarray, np.ndarray]]],
+                   colors: Mapping[int, Mapping[str, np.ndarray]] | None = None
                    ) -> dict[str, np.ndarray]:
-    """The ``layered_meshes`` npz dict of ``{person id: {layer: (vertices, faces)}}``."""
+    """The ``layered_meshes`` npz dict of ``{person id: {layer: (vertices, faces)}}`` and,
+    optionally, their vertex colours (``LayerColors``; each (V, 3) uint8 of its layer)."""
     out = {}
-    for person, layers in normalise_layered(layered).items():
+    checked = normalise_layered(layered)
+    for person, layers in checked.items():
         for layer, (v, f) in layers.items():
             out[f"p{person}__{layer}__v"] = v
             out[f"p{person}__{layer}__f"] = f
+    for person, layers in (colors or {}).items():
+        for layer, c in layers.items():
+            where = f"layered colours of person {person} layer {layer!r}"
+            if layer not in checked.get(person, {}):
+                raise ValueError(f"{where}: no such mesh")
+            c = np.asarray(c)
+            if c.dtype != np.uint8 or c.shape != checked[person][layer][0].shape:
+                raise ValueError(f"{where}: expected uint8 {checked[person][layer][0].shape}, "
+                                 f"got {c.dtype} {c.shape}")
+            out[f"p{person}__{layer}__c"] = c
+    return out
+
+
+def colors_from_npz(data: Mapping[str, np.ndarray]) -> LayerColors:
+    """The vertex colours of a ``layered_meshes`` npz dict (``{}`` when it has none); one
+    whose shape is not its mesh's (V, 3) uint8 is a ValueError naming the key."""
+    out: LayerColors = {}
+    for key, array in data.items():
+        match = _COLOR_RE.match(key)
+        if match is None:
+            continue
+        person, layer = int(match.group(1)), match.group(2)
+        check_layer(layer, f"layered_meshes key {key!r}")
+        verts = data.get(f"p{person}__{layer}__v")
+        c = np.asarray(array)
+        if verts is None or c.dtype != np.uint8 or c.shape != np.shape(verts):
+            raise ValueError(f"layered_meshes key {key!r}: expected uint8 colours shaped like "
+                             f"its vertices {None if verts is None else np.shape(verts)}, got "
+                             f"{c.dtype} {c.shape}")
+        out.setdefault(person, {})[layer] = c
     return out

@@ -111,7 +111,7 @@ def vertex_normals(vertices, faces) -> np.ndarray:
     face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # (F, 3), |.| = 2 area
     corner = f.ravel()  # each face's normal goes to its three corners (bincount: no add.at)
     out = np.stack([np.bincount(corner, np.repeat(face_n[:, c], 3), minlength=len(verts))
-                    for c in range(3)], 1)
+                    for c in range(3)], 1).astype(np.float64)  # no face: bincount gives ints
     norm = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, norm, out=np.zeros_like(out), where=norm > 0)
 

@@ -1,6 +1,7 @@
 """Stage ``mesh_layers``: mesh every fitted garment, resolve the layers, pose them.
 
-Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers come first):
+Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers come first);
+steps 1-4 are ``smplicit.dressing`` (the editor uses them too):
 
 1. ``SMPLicit.mesh_canonical``: the garment's iso-shell in its cluster's canonical pose on
    this person's body, projected onto the learned surface, small components and the
@@ -25,26 +26,34 @@ Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers
 6. The body inside again: where an outline moved a garment into its (posed) body, the
    vertices are pushed back out to ``clearance_mm`` (``smplicit.layers.push_outside``). A body
    a few pixels off would otherwise show through the garment that now sits on its pixels.
+7. Vertex colours (``color_source: image``, ``smplicit.render.vertex_colors``): each vertex
+   seen in the photo (depth test against every person's layers, on its class's parse
+   pixels, away from edges) takes the image's colour there; hidden ones are filled from the
+   nearest seen ones and smoothed.
 
 Shoes: the cluster models the left shoe; the right one is its mirror image (``mirror_x`` in
 the canonical T-pose, resolved against the body again), both posed and merged into one
 ``shoes`` layer. A garment whose field never reaches the iso level (or lies below it in the
 whole box) gives no mesh: it is skipped and listed under the person's ``empty_layers``.
 
-Inputs: ``bodies`` (json, ``stages.body_refinement``), ``garment_masks`` (npz,
+Inputs: ``image`` (step 7), ``bodies`` (json, ``stages.body_refinement``), ``garment_masks`` (npz,
 ``stages.cloth_segmentation``) and ``person_masks`` (npz, ``stages.person_masks``): step 5's
 pixels, ``garment_fits`` (json, ``smplicit-garment-fits/1``: per person ``id`` and
 ``garments``, each with ``class``, ``cluster``, ``z_cut`` (list or null), ``z_style``,
 ``loss``, ``iterations``, optionally ``offset``: 3 metres the canonical mesh is moved by
 before step 2, ``FitConfig.offset_max``).
 Outputs: ``layered_meshes`` (npz, ``stages.mesh_export``: ``p{P}__{L}__v`` float32 world
-vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshed),
-``meshes`` (bundle: ``person{P}.glb`` with one named node per layer, ``person{P}_{L}.obj``),
+vertices, ``p{P}__{L}__f`` int32 faces; ``body`` always, the garments that meshed; step 7's
+``p{P}__{L}__c`` uint8 sRGB colours), ``meshes`` (bundle: ``person{P}.glb`` with one named node
+per layer, skinned to the body's joints and coloured (``smplicit.gltf``: a skin-aware viewer
+shows the fitted pose, one that ignores skins the canonical bind pose), ``person{P}_{L}.obj``
+posed),
 ``parameters`` (json, ``smplicit-mesh-parameters/1``: ``camera``, the image's own, and
 ``working_camera``, the masks' (``cloth_segmentation.max_side``), body model, per person shape,
 pose, transl and every garment's z (and offset), meshing settings and weight hashes: what
 rebuilds the meshes up to step 5, which needs the masks too; per garment ``outline``:
-``smplicit.outline_refine.OutlineStats``; ``empty_layers``); debug ``outline_steps`` (png:
+``smplicit.outline_refine.OutlineStats``; ``empty_layers``; ``vertex_colors``: per person and
+layer what step 7 saw and how it filled the rest); debug ``outline_steps`` (png:
 step 5's first round, each outline vertex at its pixel, green stepping out, red in).
 
 The garment weights are files, not inputs; the cache key sees them through their content
@@ -72,10 +81,15 @@ from smplicit.dressing import (
 )
 from smplicit.dressing import mesh_person as dress_person
 from smplicit.formats.label_maps import GarmentMasks
-from smplicit.gltf import skin_for_layers
+from smplicit.gltf import skin_for_layers, srgb_to_linear
 from smplicit.model import GarmentModelConfig, SMPLicit
 from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
 from smplicit.precision import check_dtype_name, resolved_name
+from smplicit.render.vertex_colors import (
+    VertexColorConfig,
+    layer_label_ids,
+    sample_vertex_colors,
+)
 from stages.common import PersonBody, garment_model, person_bodies
 from stages.fit_garments import FITS_FORMAT
 from stages.mesh_export import LAYER_CLASS, export_bundle, layered_to_npz
@@ -112,6 +126,12 @@ class MeshLayersConfig:
     ``bfloat16``. The projection's last step is float32 whatever this says."""
     projection_grad_dtype: str = "auto"
     """Precision of the projection's backward pass (same choices)."""
+    color_source: str = "image"
+    """Step 7, the layers' vertex colours: ``image`` (sampled from the photo where each vertex
+    is seen, the rest filled from what is seen; ``smplicit.render.vertex_colors``) or
+    ``none`` (the GLBs and renders use one flat colour per layer)."""
+    vertex_colors: VertexColorConfig = field(default_factory=VertexColorConfig)
+    """How step 7 samples and fills the colours."""
     skin_influences: int = 8
     """Joints per vertex in the skinned GLBs (``smplicit.gltf``): 8 carries the project's
     skinning exactly into any pose (JOINTS_0 and JOINTS_1); 4, the first set alone, is off by
@@ -147,6 +167,9 @@ def _check_config(cfg: MeshLayersConfig) -> None:
                          f"got {r!r}")
     if not (np.isfinite(cfg.clearance_mm) and cfg.clearance_mm >= 0):
         raise ValueError(f"mesh_layers.clearance_mm: expected >= 0, got {cfg.clearance_mm}")
+    if cfg.color_source not in ("image", "none"):
+        raise ValueError(f"mesh_layers.color_source: expected image or none, got "
+                         f"{cfg.color_source!r}")
     if cfg.skin_influences not in (4, 8):
         raise ValueError(f"mesh_layers.skin_influences: expected 4 or 8, got "
                          f"{cfg.skin_influences!r}")
@@ -225,8 +248,8 @@ def _outline_picture(masks: GarmentMasks, stats: list) -> np.ndarray:
 
 # -- the stage -----------------------------------------------------------------------------------
 def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
-    """inputs: ``bodies``, ``garment_masks``, ``person_masks``, ``garment_fits``; see the
-    module doc."""
+    """inputs: ``image``, ``bodies``, ``garment_masks``, ``person_masks``, ``garment_fits``;
+    see the module doc."""
     _check_config(cfg)
     bodies = inputs["bodies"]
     # Meshes are posed in this camera's world frame; the outline step works in the masks'.
@@ -267,24 +290,60 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
         "empty_layers": [{"person": p["id"], "layer": la} for p in people_out
                          for la in p["empty_layers"]],
     }
-    # Bound to the canonical meshes, posed to reproduce the final ones exactly (steps 4-6
-    # moved them after posing).
-    skins = {p.id: skin_for_layers(body, p.shape, p.pose, p.transl, bind[p.id],
-                                   cfg.skin_influences, posed={
-                                       la: v for la, (v, _) in layered[p.id].items()})
-             for p in people}
-    return {"layered_meshes": layered_to_npz(layered),
-            "meshes": export_bundle(layered, skins=skins),
+    colors = _vertex_colors(layered, inputs, masks, camera, cfg, parameters)
+    return {"layered_meshes": layered_to_npz(layered, colors),
+            "meshes": export_bundle(layered, skins=_skins(body, people, bind, layered, cfg),
+                                    vertex_colors=_glb_colors(colors)),
             "parameters": parameters, "outline_steps": picture}
+
+
+def _skins(body, people: list[PersonBody], bind, layered, cfg: MeshLayersConfig) -> dict:
+    """Per person the ``SkinData`` of the GLB: bound to the canonical meshes, posed to
+    reproduce the final ones exactly (steps 4-6 moved them after posing)."""
+    return {p.id: skin_for_layers(body, p.shape, p.pose, p.transl, bind[p.id],
+                                  cfg.skin_influences,
+                                  posed={la: v for la, (v, _) in layered[p.id].items()})
+            for p in people}
+
+
+def _vertex_colors(layered, inputs: dict[str, Any], masks: GarmentMasks, camera,
+                   cfg: MeshLayersConfig, parameters: dict[str, Any]) -> dict | None:
+    """Step 7: every layer's vertex colours from the photo (``color_source: image``), seen
+    through the working camera, restricted to the parse's pixels of its class; what was seen
+    and filled goes into ``parameters["vertex_colors"]``."""
+    if cfg.color_source == "none" or not layered:
+        return None
+    pm = inputs["person_masks"]
+    regions = {int(pid): np.asarray(pm["owned"][k], bool)
+               for k, pid in enumerate(np.asarray(pm["ids"]))}
+    try:
+        labels = layer_label_ids(masks.scheme)
+    except (OSError, ValueError, KeyError) as exc:  # a scheme without skin/garment names
+        log.warning("vertex colours without the parse (%s): %s", masks.scheme, exc)
+        labels = None
+    coloring = sample_vertex_colors(layered, np.asarray(inputs["image"]), camera,
+                                    cfg.vertex_colors,
+                                    label_map=None if labels is None else masks.label_map,
+                                    layer_labels=labels, person_regions=regions)
+    parameters["vertex_colors"] = coloring.records_json()
+    return coloring.colors
+
+
+def _glb_colors(colors: dict | None) -> dict | None:
+    """sRGB uint8 vertex colours -> the linear COLOR_0 glTF holds."""
+    if colors is None:
+        return None
+    return {pid: {la: srgb_to_linear(c) for la, c in layers.items()}
+            for pid, layers in colors.items()}
 
 
 STAGE = Stage(
     # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
     # 5: tops over bottoms; 6: outlines onto the pixels; 7: then the body inside again;
     # 8: precision per machine (recorded in parameters); 9: tracked band, shell projection;
-    # 10: skinned GLBs
-    name="mesh_layers", version="10",
-    inputs=("bodies", "garment_masks", "person_masks", "garment_fits"),
+    # 10: skinned GLBs; 11: vertex colours from the image
+    name="mesh_layers", version="11",
+    inputs=("image", "bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     debug_outputs={"outline_steps": "png"},
     config_cls=MeshLayersConfig, run=run,

@@ -22,7 +22,7 @@ Outputs:
 - ``render_check`` (json, format ``smplicit-render-check/1``): per person its layers, per
   garment ``iou``, ``flagged``, ``reason``, pixel counts, the person's ``mean_iou``; the
   image's ``mean_iou`` (over all scored garments), ``num_garments``, ``num_flagged``,
-  ``flags``, and ``side_view`` (``rendered``, ``error``).
+  ``flags``, ``side_view`` and ``front_view`` (``rendered``, ``error``).
 - ``overlay`` (png): the image with the re-rendered layers blended in, one colour per garment
   class (``stages.mesh_export.LAYER_COLORS``; the body in skin colour), and a dark line along
   each person's re-rendered outline.
@@ -31,6 +31,9 @@ Outputs:
   the error goes into the json and a placeholder of the image's size is written instead; the
   stage does not fail for it. No people or no layers: empty results, the image as overlay, a
   placeholder side view.
+- ``front_view`` (png): the same render through the image's camera, on white: the fit as the
+  photo saw it. Both views use the layers' vertex colours where ``layered_meshes`` has them
+  (``mesh_layers.color_source``, ``use_colors``), else one flat colour per layer (clay).
 - ``thumbnail`` (jpeg): the overlay shrunk (area average) so that its longer side is
   ``thumbnail_size`` pixels, never enlarged: what the run report shows per image, so that a
   page of 50 images does not load 50 full-size PNGs.
@@ -48,7 +51,16 @@ import torch
 from pipeline import Stage
 from smplicit.camera import Camera
 from smplicit.formats.label_maps import GARMENT_CLASSES, GarmentMasks
-from smplicit.render import GroundPlane, RenderMesh, render_index, render_overlay, render_side_view
+from smplicit.layered import LayerColors, colors_from_npz
+from smplicit.render import (
+    GroundPlane,
+    RenderMesh,
+    render_index,
+    render_overlay,
+    render_rgb,
+    render_side_view,
+)
+from smplicit.render.render import srgb_to_linear
 from stages.mesh_export import LAYER_CLASS, LAYER_COLORS, LAYERS, Layered, layered_from_npz
 
 __all__ = ["RENDER_CHECK_FORMAT", "STAGE", "FitLabels", "RenderCheckConfig", "check_fit",
@@ -70,9 +82,12 @@ class RenderCheckConfig:
     side_view_angle_deg: float = 90.0
     """Side-view camera: the image's camera turned this much about the vertical, degrees."""
     rgb_spp: int = 8
-    """Samples per pixel of the Mitsuba side-view render."""
+    """Samples per pixel of the Mitsuba side- and front-view renders."""
     overlay_alpha: float = 0.55
     """Weight in [0, 1] of the layer colours blended over the image in the overlay."""
+    use_colors: bool = True
+    """Render the side and front views in the layers' vertex colours where the meshes have
+    them (``mesh_layers.color_source``); False: clay, one flat colour per layer."""
     thumbnail_size: int = 256
     """Longer side of the ``thumbnail``, pixels: a report card shows it at this size, small
     enough that a page of 50 loads fast, large enough to see which garment went wrong."""
@@ -90,10 +105,13 @@ class FitLabels:
     """The ray caster, or "none" when there was nothing to render."""
 
 
-def scene_meshes(layered: Layered) -> tuple[list[RenderMesh], list[tuple[int, str]]]:
+def scene_meshes(layered: Layered, colors: LayerColors | None = None
+                 ) -> tuple[list[RenderMesh], list[tuple[int, str]]]:
     """One ``RenderMesh`` per non-empty layer (people by id, layers in ``LAYERS`` order),
-    coloured by layer (linear RGB), and the (person id, layer) each comes from."""
+    coloured by layer (linear RGB) or by its vertex colours where ``colors`` has them (sRGB
+    uint8, ``smplicit.layered.colors_from_npz``), and the (person id, layer) each comes from."""
     meshes, owners = [], []
+    colors = colors or {}
     for person in sorted(layered):
         for layer in LAYERS:
             if layer not in layered[person]:
@@ -101,9 +119,11 @@ def scene_meshes(layered: Layered) -> tuple[list[RenderMesh], list[tuple[int, st
             vertices, faces = layered[person][layer]
             if len(vertices) < 3 or len(faces) == 0:
                 continue  # nothing to see; reported as an empty layer
-            srgb = np.asarray(LAYER_COLORS[layer], np.float64) / 255.0
-            linear = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
-            meshes.append(RenderMesh(f"p{person}/{layer}", vertices, faces, tuple(linear)))
+            flat = srgb_to_linear(np.asarray(LAYER_COLORS[layer], np.float64) / 255.0)
+            given = colors.get(person, {}).get(layer)
+            per_vertex = None if given is None else srgb_to_linear(given / 255.0)
+            meshes.append(RenderMesh(f"p{person}/{layer}", vertices, faces, tuple(flat),
+                                     vertex_colors=per_vertex))
             owners.append((person, layer))
     return meshes, owners
 
@@ -294,6 +314,24 @@ def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
     return picture, info
 
 
+def _front_view(meshes: list[RenderMesh], camera: Camera,
+                cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    """Mitsuba RGB render of all layers through the image's camera, on white (a failed render
+    gives a placeholder and its error, as the side view does)."""
+    info: dict[str, Any] = {"spp": cfg.rgb_spp}
+    if not meshes:
+        info.update(rendered=False, error=None)
+        return placeholder_image(camera.height, camera.width, "no layers"), info
+    try:
+        picture = render_rgb(meshes, camera, spp=cfg.rgb_spp, background=(1.0, 1.0, 1.0))
+    except Exception as exc:  # noqa: BLE001 -- a failed picture must not fail the check
+        log.warning("front view render failed: %s: %s", type(exc).__name__, exc)
+        info.update(rendered=False, error=f"{type(exc).__name__}: {exc}")
+        return placeholder_image(camera.height, camera.width, "front view failed"), info
+    info.update(rendered=True, error=None)
+    return picture, info
+
+
 def _check_config(cfg: RenderCheckConfig) -> None:
     if not 0.0 <= cfg.iou_threshold <= 1.0:
         raise ValueError(f"render_check.iou_threshold: expected [0, 1], got {cfg.iou_threshold}")
@@ -344,25 +382,28 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     regions = {pid: np.asarray(pm["owned"][k], bool) for k, pid in enumerate(ids)}
     matched = {pid: int(pm["matched_instance"][k]) for k, pid in enumerate(ids)}
     layered = layered_from_npz(inputs["layered_meshes"])
+    colors = colors_from_npz(inputs["layered_meshes"]) if cfg.use_colors else None
     people = sorted({int(p["id"]) for p in inputs["bodies"].get("people", [])} | set(layered))
-    meshes, owners = scene_meshes(layered)
+    meshes, owners = scene_meshes(layered, colors)
     labels = label_fit(meshes, owners, camera)
     report = check_fit(labels, masks, regions, people, layered, cfg.iou_threshold, matched,
                        instance_ids)
     side, side_info = _side_view(meshes, camera, cfg, scene_up(inputs["bodies"]))
     report["side_view"] = side_info
+    front, report["front_view"] = _front_view(meshes, camera, cfg)
+    report["front_view"]["vertex_colors"] = bool(colors)
     overlay = overlay_image(image, labels, cfg.overlay_alpha)
-    return {"render_check": report, "overlay": overlay, "side_view": side,
+    return {"render_check": report, "overlay": overlay, "side_view": side, "front_view": front,
             "thumbnail": thumbnail_image(overlay, int(cfg.thumbnail_size))}
 
 
 STAGE = Stage(
     # 2: small dropped regions left out of the IoU; 3: people's pixels from person_masks;
-    # 4: thumbnail
-    name="render_check", version="4",
+    # 4: thumbnail; 5: vertex colours, front view
+    name="render_check", version="5",
     inputs=("image", "bodies", "garment_masks", "instances", "person_masks", "layered_meshes"),
     outputs={"render_check": "json", "overlay": "png", "side_view": "png",
-             "thumbnail": "jpeg"},
+             "front_view": "png", "thumbnail": "jpeg"},
     config_cls=RenderCheckConfig, run=run,
     description="re-render the fitted layers; IoU per person and garment vs the input masks",
 )

@@ -162,3 +162,21 @@ def test_the_cli_writes_an_editable_reconstruction_and_refuses_bad_edits(recon, 
     assert "no garment layer 'skirt'" in capsys.readouterr().err
     assert main([str(tmp_path), "--out", str(tmp_path / "bad")]) == 2
     assert "not a reconstruction" in capsys.readouterr().err
+
+
+def test_a_garment_swapped_in_takes_the_colours_of_the_one_it_replaces(model, recon, tmp_path):
+    scene = editing.load_reconstruction(recon)
+    upper = scene.people[1].layers["upper"][0]
+    scene.people[1].colors["upper"] = np.tile(np.array([[200, 20, 20]], np.uint8),
+                                              (len(upper), 1))
+    editing.save_reconstruction(scene, tmp_path)
+    scene = editing.load_reconstruction(tmp_path)  # the colours round-trip through the npz
+    assert (scene.people[1].colors["upper"] == [200, 20, 20]).all()
+    editing.put_garment(model, scene, 1, "upper",
+                        editing.code_record(model.prototype("long-sleeves"), "upper"))
+    colors = scene.people[1].colors["upper"]
+    assert colors.shape == scene.people[1].layers["upper"][0].shape
+    assert (colors == [200, 20, 20]).all()
+    assert "coat" not in scene.people[1].colors  # it had none, and gets none
+    editing.remove_garment(scene, 1, "upper")
+    assert "upper" not in scene.people[1].colors

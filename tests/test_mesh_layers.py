@@ -316,7 +316,8 @@ def blank_pixels(width: int = 128, height: int = 96) -> dict:
     masks = garment_masks(np.zeros((height, width), np.uint8), load_scheme("cihp"))
     return {"garment_masks": masks.to_npz(),
             "person_masks": {"ids": np.array([3], np.int32),
-                             "owned": np.zeros((1, height, width), bool)}}
+                             "owned": np.zeros((1, height, width), bool)},
+            "image": np.full((height, width, 3), (90, 120, 150), np.uint8)}
 
 
 @pytest.fixture(scope="module")
@@ -332,14 +333,15 @@ def stage_run(anny_body, tmp_path_factory):
     (root / "in").mkdir()
     inputs = {"bodies": root / "in" / "bodies.json", "garment_fits": root / "in" / "fits.json",
               "garment_masks": root / "in" / "masks.npz",
-              "person_masks": root / "in" / "people.npz"}
+              "person_masks": root / "in" / "people.npz", "image": root / "in" / "one.png"}
     write_artifact(inputs["bodies"], "json", bodies)
     write_artifact(inputs["garment_fits"], "json", garment_fits())
     for name, value in blank_pixels().items():
-        write_artifact(inputs[name], "npz", value)
+        write_artifact(inputs[name], "png" if name == "image" else "npz", value)
     graph = Graph([mesh_layers.STAGE], item_inputs={"bodies": "json", "garment_fits": "json",
                                                     "garment_masks": "npz",
-                                                    "person_masks": "npz"})
+                                                    "person_masks": "npz",
+                                                    "image": "image_rgb"})
     cfg = mesh_layers.MeshLayersConfig(garments=GarmentModelConfig(weights_dir=str(weights)),
                                        resolution=RESOLUTION)
     item = Item("one", inputs)
@@ -356,10 +358,18 @@ def stage_run(anny_body, tmp_path_factory):
 def test_layered_meshes_follow_the_contract(stage_run):
     npz = stage_run["npz"]
     layers = ("body", "upper", "coat", "shoes")
-    assert set(npz) == {f"p3__{la}__{x}" for la in layers for x in "vf"}
+    garments = layers[1:]
+    assert set(npz) == ({f"p3__{la}__{x}" for la in layers for x in "vf"}
+                        | {f"p3__{la}__c" for la in garments})
     for la in layers:
         assert npz[f"p3__{la}__v"].dtype == np.float32 and npz[f"p3__{la}__f"].dtype == np.int32
         assert len(npz[f"p3__{la}__f"]) > 0
+    # The parse labels no pixel: no garment is seen as its class, so each takes the default
+    # colour (and the body, with no skin pixels, none), and the record says so.
+    records = stage_run["parameters"]["vertex_colors"]["3"]
+    for la in garments:
+        assert npz[f"p3__{la}__c"].shape == npz[f"p3__{la}__v"].shape
+        assert (npz[f"p3__{la}__c"] == 128).all() and records[la]["fill"] == "default", la
     assert set(layered_from_npz(npz)[3]) == set(layers)  # parses as render_check reads it
     assert stage_run["again"].status("one", "mesh_layers") is StageStatus.CACHED
 

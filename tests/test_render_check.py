@@ -371,9 +371,13 @@ def test_stage_runs_in_the_runner_and_caches(tmp_path):
     assert summary.status("scene", "render_check") is StageStatus.RAN, summary.table()
     folder = out / "scene" / "render_check"
     assert {p.name for p in folder.iterdir()} == {"render_check.json", "overlay.png",
-                                                 "side_view.png", "thumbnail.jpg"}
+                                                 "side_view.png", "front_view.png",
+                                                 "thumbnail.jpg"}
     report = read_artifact(folder / "render_check.json", "json")
     assert report["mean_iou"] >= 0.99
+    assert report["front_view"]["rendered"] and not report["front_view"]["vertex_colors"]
+    front = read_artifact(folder / "front_view.png", "png")
+    assert front.shape == (120, 160, 3) and (front < 200).any(axis=2).mean() > 0.01
     thumb = read_artifact(folder / "thumbnail.jpg", "jpeg")
     overlay = read_artifact(folder / "overlay.png", "png")
     assert thumb.shape == overlay.shape  # 160 x 120 is under the default thumbnail_size
@@ -571,3 +575,21 @@ def test_the_floor_of_people_standing_in_a_y_frame_is_that_axis_exactly():
     np.testing.assert_allclose(scene_up({"people": leaning["people"][1:]}), [0, -1, 0])
     lying = {"people": [{"pose": [[np.pi / 2, 0.0, 0.0]] + [[0.0] * 3] * 23}]}
     np.testing.assert_allclose(scene_up(lying), [0, 0, 1], atol=1e-9)
+
+
+def test_the_front_view_shows_the_vertex_colours_and_clay_without_them():
+    from stages.render_check import RenderCheckConfig, _front_view, scene_meshes
+
+    sphere = sphere_mesh("s", center=(0.0, 0.0, 0.0), radius=0.3)
+    layered = {1: {"upper": (sphere.vertices, sphere.faces.astype(np.int32))}}
+    red = np.tile(np.array([[200, 30, 30]], np.uint8), (len(sphere.vertices), 1))
+    camera = Camera.look_at((0.0, 0.0, 2.0), (0.0, 0.0, 0.0), fov_y_deg=40, width=64,
+                            height=48)
+    cfg = RenderCheckConfig(rgb_spp=4)
+    for colors, expect_red in (({1: {"upper": red}}, True), (None, False)):
+        meshes, _ = scene_meshes(layered, colors)
+        picture, info = _front_view(meshes, camera, cfg)
+        assert info["rendered"], info
+        centre = picture[20:28, 28:36].reshape(-1, 3).astype(int).mean(0)
+        is_red = centre[0] > 2 * centre[1] and centre[0] > 2 * centre[2]
+        assert is_red == expect_red, centre  # clay upper is blue

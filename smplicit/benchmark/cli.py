@@ -177,8 +177,8 @@ def _parse(argv):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from smplicit.fileio import atomic_write_bytes
     from smplicit.body import build_body_model
+    from smplicit.fileio import atomic_write_bytes
 
     args = _parse(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")

@@ -47,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=512)
     args = ap.parse_args(argv)
 
-    from smplicit.fileio import atomic_write_bytes, write_artifact
     from smplicit.camera import Camera
+    from smplicit.fileio import atomic_write_bytes, write_artifact
     from smplicit.render.render import render_rgb
     from smplicit.render.scene import RenderMesh
     from smplicit.render.variant import select_variant

@@ -168,7 +168,8 @@ def render_index(meshes: list[RenderMesh], camera: Camera, backend: str = "auto"
     return _index_mitsuba(meshes, camera, variant, window)
 
 
-def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """sRGB values in [0, 1] (any shape) -> linear, the same shape."""
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
@@ -214,7 +215,7 @@ def render_rgb(
     rgba = np.asarray(mi.render(scene, spp=int(spp), seed=int(seed)), np.float64)  # (H, W, 4)
     rgb = rgba[..., :3]
     if bg is not None:  # emitters hidden: rgb is premultiplied by coverage alpha
-        rgb = rgb + (1.0 - np.clip(rgba[..., 3:], 0, 1)) * _srgb_to_linear(bg)
+        rgb = rgb + (1.0 - np.clip(rgba[..., 3:], 0, 1)) * srgb_to_linear(bg)
     return _linear_to_srgb8(rgb)
 
 

@@ -41,6 +41,9 @@ class RenderMesh:
     smooth: bool = True
     """Shade with interpolated vertex normals (curved surfaces: garments, bodies); False for
     faceted solids such as boxes, where averaged corner normals would shade wrongly."""
+    vertex_colors: np.ndarray | None = None
+    """(V, 3) float32 diffuse reflectance per vertex, linear RGB in [0, 1], interpolated over
+    each triangle (then ``color`` is unused); None: the flat ``color``."""
 
     def __post_init__(self) -> None:
         verts = np.ascontiguousarray(self.vertices, dtype=np.float32)
@@ -63,6 +66,13 @@ class RenderMesh:
         object.__setattr__(self, "faces", np.ascontiguousarray(faces, dtype=np.uint32))
         object.__setattr__(self, "color", _vec3(f"RenderMesh '{self.name}' color",
                                                 self.color, 0.0, 1.0))
+        if self.vertex_colors is not None:
+            colors = np.ascontiguousarray(self.vertex_colors, dtype=np.float32)
+            if colors.shape != verts.shape or not np.all(np.isfinite(colors)) or (
+                    colors.size and (colors.min() < 0 or colors.max() > 1)):
+                raise ValueError(f"RenderMesh '{self.name}': vertex_colors must be {verts.shape}"
+                                 f" linear RGB in [0, 1], got {colors.shape}")
+            object.__setattr__(self, "vertex_colors", colors)
 
 
 @dataclass(frozen=True)
@@ -225,20 +235,31 @@ def sensor_dict(camera: Camera, spp: int, seed: int = 0, near_clip: float = 1e-3
 
 
 # -- Mitsuba objects --------------------------------------------------------------------------
+_COLOR_ATTRIBUTE = "vertex_color"  # Mitsuba mesh attributes must be named vertex_* or face_*
+
+
 def _rgb(value: tuple) -> dict:
     return {"type": "rgb", "value": list(value)}
 
 
 def mitsuba_mesh(mi: ModuleType, mesh: RenderMesh, key: str, shade: bool = True) -> Any:
-    """`mi.Mesh` from numpy buffers; with `shade`, a two-sided diffuse BSDF (and vertex
-    normals if `mesh.smooth`), else bare geometry for ray casting."""
+    """`mi.Mesh` from numpy buffers; with `shade`, a two-sided diffuse BSDF of the mesh's
+    colour or its interpolated vertex colours (and vertex normals if `mesh.smooth`), else
+    bare geometry for ray casting."""
     props = mi.Properties()
+    colored = shade and mesh.vertex_colors is not None
     if shade:
+        reflectance = ({"type": "mesh_attribute", "name": _COLOR_ATTRIBUTE} if colored
+                       else _rgb(mesh.color))
         props["bsdf"] = mi.load_dict({"type": "twosided", "material": {
-            "type": "diffuse", "reflectance": _rgb(mesh.color)}})
+            "type": "diffuse", "reflectance": reflectance}})
     out = mi.Mesh(key, len(mesh.vertices), len(mesh.faces), props=props,
                   has_vertex_normals=shade and mesh.smooth)
     params = mi.traverse(out)
+    if colored:  # attributes are added before the geometry is set, then traversed again
+        out.add_attribute(_COLOR_ATTRIBUTE, 3,
+                          type(params["vertex_positions"])(mesh.vertex_colors.ravel()))
+        params = mi.traverse(out)
     params["vertex_positions"] = type(params["vertex_positions"])(mesh.vertices.ravel())
     params["faces"] = type(params["faces"])(mesh.faces.ravel())
     params.update()  # recomputes the bounding box and vertex normals
