@@ -1,6 +1,6 @@
 """Edit a reconstruction the pipeline (or an earlier edit) wrote, without refitting.
 
-    python -m smplicit.edit RECON_DIR --out DIR EDIT [EDIT ...] [--before] [--spp 16]
+    python -m smplicit.edit RECON_DIR --out DIR EDIT [EDIT ...] [--before] [--spp 8]
 
 RECON_DIR is one image's output folder (``OUT/<image>``, which holds ``mesh_layers/``) or an
 earlier edit's ``--out``. Edits are applied in the order given; P is a person id:
@@ -148,7 +148,7 @@ def apply_edit(model: SMPLicit, scene: EditScene, kind: str, value: str) -> dict
 
 
 # -- outputs -------------------------------------------------------------------------------------
-def render_scene(scene: EditScene, spp: int = 16, clay: bool = False) -> np.ndarray:
+def render_scene(scene: EditScene, spp: int = 8, clay: bool = False) -> np.ndarray:
     """(H, W, 3) uint8: every person's layers through the image's camera, on white, in their
     vertex colours where they have them (``clay``: never), else one flat colour per layer
     (``LAYER_COLORS``)."""
@@ -161,15 +161,29 @@ def render_scene(scene: EditScene, spp: int = 16, clay: bool = False) -> np.ndar
     return render_rgb(meshes, scene.camera, spp=spp, background=(1.0, 1.0, 1.0))
 
 
+def _unedited_glb(recon: Path, pid: int) -> bytes | None:
+    """The GLB the reconstruction already has for a person no edit touched."""
+    for path in (recon / "mesh_layers" / "meshes.bundle" / f"person{pid}.glb",
+                 recon / "meshes.bundle" / f"person{pid}.glb", recon / f"person{pid}.glb"):
+        if path.is_file():
+            return path.read_bytes()
+    return None
+
+
 def write_outputs(model: SMPLicit, scene: EditScene, out: Path, spp: int, clay: bool,
-                  before: np.ndarray | None) -> dict[str, float]:
-    """Everything the module doc lists; returns the seconds each part took."""
+                  before: np.ndarray | None, recon: Path, touched: set[int]) -> dict[str, float]:
+    """Everything the module doc lists (a person no edit touched keeps the reconstruction's
+    own GLB); returns the seconds each part took."""
     from smplicit.gltf import glb_bytes, srgb_to_linear
 
     seconds = {}
     t0 = time.perf_counter()
     editing.save_reconstruction(scene, out)
     for pid, person in sorted(scene.people.items()):
+        kept = None if pid in touched else _unedited_glb(recon, pid)
+        if kept is not None:
+            atomic_write_bytes(out / f"person{pid}.glb", kept)
+            continue
         colors = {la: srgb_to_linear(c) for la, c in person.colors.items()}
         atomic_write_bytes(out / f"person{pid}.glb",
                            glb_bytes(person.layers, vertex_colors=colors or None,
@@ -192,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     for kind in EDIT_KINDS:
         ap.add_argument(f"--{kind}", dest=kind, action=_Append, metavar="SPEC", default=None)
     ap.add_argument("--before", action="store_true", help="also render the unedited scene")
-    ap.add_argument("--spp", type=int, default=16, help="samples per pixel of the renders")
+    ap.add_argument("--spp", type=int, default=8, help="samples per pixel of the renders")
     ap.add_argument("--clay", action="store_true",
                     help="render one flat colour per layer, not the vertex colours")
     args = ap.parse_args(argv)
@@ -219,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         scene.history.append({k: v for k, v in record.items() if k != "inside_body"})
         print(f"  --{kind} {value}: changed {', '.join(record['changed_layers'])} "
               f"({record['seconds']:.2f} s)")
-    seconds = write_outputs(model, scene, args.out, args.spp, args.clay, before)
+    seconds = write_outputs(model, scene, args.out, args.spp, args.clay, before, args.recon,
+                            {r["person"] for r in records})
     report = {"format": "smplicit-edit/1", "source": str(args.recon), "edits": records,
               "seconds": {**{k: round(v, 3) for k, v in seconds.items()},
                           "total": round(time.perf_counter() - t_start, 3)}}

@@ -13,10 +13,13 @@ what they name:
   layers, over the bottoms if it is a top, pulled in under the layers that lie over it. The
   other layers are not touched.
 - ``move_garment``: a new code along a named direction (``latent_direction``), then as a swap.
-- ``reshape_person`` / ``repose_person``: the person's garments are meshed again from their
-  codes on the new body (SMPLicit's garments are conditioned on the body, so they follow
-  it) and layered as the pipeline does, then every garment is pushed out of the posed body.
-  The pipeline's outline step fitted the input view's pixels; it is not carried over.
+- ``reshape_person``: the person's garments are meshed again from their codes on the new
+  body (SMPLicit's garments are conditioned on the body shape, so they follow it) and layered
+  as the pipeline does, then pushed out of the body. The pipeline's outline step fitted the
+  input view's pixels; it is not carried over.
+- ``repose_person``: no meshing; every layer is skinned from its bind pose as the GLB skins
+  it, keeping its shape, vertices and colours, then laid among the others, inner to outer,
+  and out of the new body.
 
 Named directions come from the cut encoder (``smplicit.cut_encoder``), the paper's map from
 the body occlusion image U to z_cut: ``E(U(f = max)) - E(U(f = min))`` for the garment
@@ -404,12 +407,30 @@ def reshape_person(model: SMPLicit, scene: EditScene, pid: int,
 def repose_person(model: SMPLicit, scene: EditScene, pid: int,
                   pose: torch.Tensor) -> list[str]:
     """New pose for person ``pid``: joints 1-23 of ``pose`` (1, 24, 3); the person keeps their
-    own global orientation and translation (where they stand and face in the image)."""
+    own global orientation and translation (where they stand and face in the image).
+
+    The garments are not meshed again: each layer is skinned from its bind pose as the GLB
+    skins it (``smplicit.gltf.skinned_vertices``), so it keeps its fitted shape, vertices and
+    colours, then laid among the others inner to outer and out of the new body."""
+    from smplicit.gltf import joint_globals, skinned_vertices
+
     person = scene.person(pid)
     pose = pose.reshape(1, 24, 3).float().clone()
     pose[:, 0] = person.pose[:, 0]
-    person.pose = pose
-    return _redress(model, scene, person)
+    skin = person_skin(model, person)
+    with torch.no_grad():
+        rest = model.body(person.shape)
+        target = model.body(person.shape, pose, person.transl)
+    placed = joint_globals(target.transforms[0], rest.joints[0])
+    layers = {"body": (target.vertices[0].numpy().astype(np.float32),
+                       model.body.faces.numpy().astype(np.int32))}
+    clearance = scene.dress.clearance_mm / 1000.0
+    for layer in [la for la in LAYERS if la in person.layers and la != "body"]:
+        verts = skinned_vertices(skin, layer, placed)
+        layers[layer] = (_fit_among(model.body, layer, verts, layers, clearance),
+                         person.layers[layer][1])
+    person.pose, person.layers = pose, layers
+    return list(layers)
 
 
 def person_skin(model: SMPLicit, person: EditPerson, influences: int = 8):

@@ -55,6 +55,7 @@ __all__ = [
     "joint_globals",
     "rgba",
     "skin_for_layers",
+    "skinned_vertices",
     "srgb_to_linear",
     "top_weights",
 ]
@@ -270,6 +271,21 @@ def _pull_back(posed: np.ndarray, joints: np.ndarray, weights: np.ndarray,
     blend = np.einsum("vk,vkij->vij", weights.astype(np.float64), joint_matrices[joints])
     local = np.linalg.solve(blend[:, :3, :3], (posed - blend[:, :3, 3])[..., None])[..., 0]
     return local.astype(np.float32)
+
+
+def skinned_vertices(skin: SkinData, layer: str,
+                     joint_globals_: np.ndarray | None = None) -> np.ndarray:
+    """glTF's skinning of one layer: sum_k w_k G_jk inv(G_jk^c) v, for the joints placed at
+    ``joint_globals_`` (24, 4, 4) (default the skin's own pose, which gives the layer's
+    posed vertices back). Returns (V, 3) float32 world metres: how a viewer, or the editor
+    re-posing a reconstruction, moves the layer."""
+    bound = skin.layers[layer]
+    g = skin.joint_globals if joint_globals_ is None else np.asarray(joint_globals_, np.float64)
+    joint_matrices = g @ skin.inverse_bind[bound.canonical_pose]
+    blend = np.einsum("vk,vkij->vij", bound.weights.astype(np.float64),
+                      joint_matrices[bound.joints.astype(np.int64)])
+    v = bound.vertices.astype(np.float64)
+    return (np.einsum("vij,vj->vi", blend[:, :3, :3], v) + blend[:, :3, 3]).astype(np.float32)
 
 
 # -- writing -----------------------------------------------------------------------------------
