@@ -11,7 +11,8 @@ earlier edit's ``--out``. Edits are applied in the order given; P is a person id
     --swap P:LAYER=Q[:LAYER2]        ... by person Q's garment (on Q's LAYER2, default LAYER)
     --move P:LAYER:DIRECTION=AMOUNT  along a named direction: sleeve-length, length, ...
     --shape P:NAME=VALUE[,...]       body shape (Anny: gender, age, muscle, weight, height,
-                                     proportions, in [0, 1]); the garments follow
+                                     proportions, in [0, 1]); the garments follow the body's
+                                     surface (--remesh: meshed again from their codes)
     --pose P:POSE                    t, a, walk, or a file (.json with "pose", .npy/.npz):
                                      (24, 3) axis-angle; the person keeps their orientation
 
@@ -94,8 +95,10 @@ def _shape(model: SMPLicit, person, text: str) -> torch.Tensor:
     return shape
 
 
-def apply_edit(model: SMPLicit, scene: EditScene, kind: str, value: str) -> dict[str, Any]:
-    """Apply one CLI edit; returns its record (what, whom, layers changed)."""
+def apply_edit(model: SMPLicit, scene: EditScene, kind: str, value: str,
+               remesh: bool = False) -> dict[str, Any]:
+    """Apply one CLI edit; returns its record (what, whom, layers changed). ``remesh``: a
+    shape edit meshes the garments again from their codes."""
     pid, rest = _person(value, kind)
     record: dict[str, Any] = {"edit": kind, "value": value, "person": pid}
     if kind == "remove":
@@ -136,7 +139,7 @@ def apply_edit(model: SMPLicit, scene: EditScene, kind: str, value: str) -> dict
         changed = editing.move_garment(model, scene, pid, layer, name, step)
     elif kind == "shape":
         changed = editing.reshape_person(model, scene, pid,
-                                         _shape(model, scene.person(pid), rest))
+                                         _shape(model, scene.person(pid), rest), remesh)
     elif kind == "pose":
         changed = editing.repose_person(model, scene, pid, load_pose(rest))
     else:
@@ -206,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     for kind in EDIT_KINDS:
         ap.add_argument(f"--{kind}", dest=kind, action=_Append, metavar="SPEC", default=None)
     ap.add_argument("--before", action="store_true", help="also render the unedited scene")
+    ap.add_argument("--remesh", action="store_true",
+                    help="--shape meshes the garments again from their codes on the new body "
+                         "(default: they follow the body's surface, keeping their fitted shape)")
     ap.add_argument("--spp", type=int, default=8, help="samples per pixel of the renders")
     ap.add_argument("--clay", action="store_true",
                     help="render one flat colour per layer, not the vertex colours")
@@ -223,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     for kind, value in edits:
         t0 = time.perf_counter()
         try:
-            record = apply_edit(model, scene, kind, value)
+            record = apply_edit(model, scene, kind, value, args.remesh)
         except (ValueError, KeyError) as exc:
             message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
             print(f"error: --{kind} {value}: {message}", file=sys.stderr)

@@ -13,10 +13,10 @@ what they name:
   layers, over the bottoms if it is a top, pulled in under the layers that lie over it. The
   other layers are not touched.
 - ``move_garment``: a new code along a named direction (``latent_direction``), then as a swap.
-- ``reshape_person``: the person's garments are meshed again from their codes on the new
-  body (SMPLicit's garments are conditioned on the body shape, so they follow it) and layered
-  as the pipeline does, then pushed out of the body. The pipeline's outline step fitted the
-  input view's pixels; it is not carried over.
+- ``reshape_person``: each garment vertex moves with the body surface under it, then the
+  layers are laid inner to outer and out of the new body (shape, vertices and colours
+  kept); or, with ``remesh``, the garments are meshed again from their codes on the new body
+  (SMPLicit's garments are conditioned on the body shape) and layered as the pipeline does.
 - ``repose_person``: no meshing; every layer is skinned from its bind pose as the GLB skins
   it, keeping its shape, vertices and colours, then laid among the others, inner to outer,
   and out of the new body.
@@ -71,6 +71,8 @@ __all__ = ["NAMED_DIRECTIONS", "EditPerson", "EditScene", "latent_direction", "l
 log = logging.getLogger("smplicit.editing")
 
 PARAMETERS_FORMAT = "smplicit-mesh-parameters/1"
+SURFACE_NEIGHBOURS = 8
+"""Body vertices whose displacement a garment vertex follows when the body changes shape."""
 NAMED_DIRECTIONS: dict[str, dict[str, str]] = {
     "upper": {"sleeve-length": "sleeve_length", "length": "torso_length",
               "neckline": "neckline_depth", "looseness": "looseness"},
@@ -396,12 +398,39 @@ def _redress(model: SMPLicit, scene: EditScene, person: EditPerson) -> list[str]
     return list(person.layers)
 
 
-def reshape_person(model: SMPLicit, scene: EditScene, pid: int,
-                   shape: torch.Tensor) -> list[str]:
-    """New body shape (1, S) for person ``pid``; the garments follow. Returns the layers."""
+def reshape_person(model: SMPLicit, scene: EditScene, pid: int, shape: torch.Tensor,
+                   remesh: bool = False) -> list[str]:
+    """New body shape (1, S) for person ``pid``; the garments follow. Returns the layers.
+
+    Default: each garment vertex moves with the body surface under it (the inverse-distance
+    blend of its ``SURFACE_NEIGHBOURS`` nearest body vertices' displacements), keeping the
+    fitted shape, vertices and colours, then is laid among the others and out of the body.
+    ``remesh``: the garments are meshed again from their codes on the new body instead
+    (SMPLicit's own conditioning on the body; the outline step's detail is not kept)."""
+    from scipy.spatial import cKDTree
+
     person = scene.person(pid)
-    person.shape = model.body.check_shape(shape.reshape(1, -1).float())
-    return _redress(model, scene, person)
+    shape = model.body.check_shape(shape.reshape(1, -1).float())
+    if remesh:
+        person.shape = shape
+        return _redress(model, scene, person)
+    old_body = person.layers["body"][0]
+    with torch.no_grad():
+        new_body = model.body(shape, person.pose, person.transl).vertices[0].numpy()
+    moved = (new_body - old_body).astype(np.float64)  # (M, 3)
+    tree = cKDTree(old_body)
+    layers = {"body": (new_body.astype(np.float32), person.layers["body"][1])}
+    clearance = scene.dress.clearance_mm / 1000.0
+    for layer in [la for la in LAYERS if la in person.layers and la != "body"]:
+        verts, faces = person.layers[layer]
+        dist, index = tree.query(verts, k=SURFACE_NEIGHBOURS, workers=-1)
+        weight = 1.0 / np.maximum(dist, 1e-6)
+        weight /= weight.sum(1, keepdims=True)
+        follow = verts + np.einsum("vk,vkc->vc", weight, moved[index])
+        layers[layer] = (_fit_among(model.body, layer, follow.astype(np.float32), layers,
+                                    clearance), faces)
+    person.shape, person.layers = shape, layers
+    return list(layers)
 
 
 def repose_person(model: SMPLicit, scene: EditScene, pid: int,

@@ -128,17 +128,20 @@ def test_a_reposed_outfit_stays_outside_the_body(model, recon):
                    ["people"][1]["pose"][0], np.float32)))
 
 
-def test_a_taller_body_takes_its_garments_with_it(model, recon):
+@pytest.mark.parametrize("remesh", [False, True])
+def test_a_taller_body_takes_its_garments_with_it(model, recon, remesh):
     scene = editing.load_reconstruction(recon)
     names = list(model.body.phenotype_names)
     shape = scene.people[2].shape.clone()
     top_before = float(scene.people[2].layers["upper"][0][:, 1].max())
     shape[0, names.index("height")] = 0.9
-    editing.reshape_person(model, scene, 2, shape)
+    editing.reshape_person(model, scene, 2, shape, remesh=remesh)
     body_v = scene.people[2].layers["body"][0]
     assert float(body_v[:, 1].max()) > float(_vertices(editing.load_reconstruction(recon))
                                              [(2, "body")][:, 1].max()) + 0.05
     assert float(scene.people[2].layers["upper"][0][:, 1].max()) > top_before + 0.04
+    for layer, stats in editing.penetration(scene.people[2]).items():
+        assert stats["p99_mm"] <= 2.0, (layer, stats)
 
 
 def test_the_cli_writes_an_editable_reconstruction_and_refuses_bad_edits(recon, tmp_path,
