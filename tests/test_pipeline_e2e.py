@@ -187,8 +187,19 @@ def test_a_large_image_is_fitted_at_the_working_resolution(tiny_dataset, tmp_pat
     code, _ = run(big, tmp_path / "large", f"cloth_segmentation.max_side={camera.width}")
     assert code == 0
     small, large = tmp_path / "small" / "tiny_0", tmp_path / "large" / "tiny_0"
-    for rel in ("fit_garments/garment_fits.json", "mesh_layers/layered_meshes.npz"):
-        assert (small / rel).read_bytes() == (large / rel).read_bytes(), rel
+    rel = "fit_garments/garment_fits.json"
+    assert (small / rel).read_bytes() == (large / rel).read_bytes(), rel
+    # The meshes are the same; the colours are sampled from the 2x image, so they may differ
+    # where a bilinear tap straddles a pixel edge of the upscaled copy.
+    meshes = [np.load(run_dir / "mesh_layers" / "layered_meshes.npz") for run_dir in (small, large)]
+    assert sorted(meshes[0].files) == sorted(meshes[1].files)
+    for key in meshes[0].files:
+        a, b = meshes[0][key], meshes[1][key]
+        if key.endswith("__c"):
+            diff = np.abs(a.astype(int) - b.astype(int))
+            assert np.median(diff) <= 2 and np.percentile(diff, 95) <= 12, key
+        else:
+            assert np.array_equal(a, b), key
     parameters = json.loads((large / "mesh_layers" / "parameters.json").read_text())
     assert parameters["camera"] == estimates["camera"]
     assert parameters["working_camera"] == camera.to_dict()
