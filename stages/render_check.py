@@ -296,40 +296,38 @@ def scene_up(bodies: dict[str, Any]) -> np.ndarray:
     return up
 
 
-def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
-               up: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-    info: dict[str, Any] = {"angle_deg": cfg.side_view_angle_deg, "spp": cfg.rgb_spp}
+def _picture(meshes: list[RenderMesh], camera: Camera, what: str, info: dict[str, Any],
+             render) -> tuple[np.ndarray, dict[str, Any]]:
+    """``render()`` of the layers, or a placeholder of the image's size (no layers, or the
+    render raised: its error goes into ``info``, the check does not fail for it)."""
     if not meshes:
         info.update(rendered=False, error=None)
         return placeholder_image(camera.height, camera.width, "no layers"), info
     try:
-        picture = render_side_view(meshes, camera, cfg.side_view_angle_deg, spp=cfg.rgb_spp,
-                                   background=(1.0, 1.0, 1.0),
-                                   ground=GroundPlane(up=tuple(up)))
+        picture = render()
     except Exception as exc:  # noqa: BLE001 -- a failed picture must not fail the check
-        log.warning("side view render failed: %s: %s", type(exc).__name__, exc)
+        log.warning("%s render failed: %s: %s", what, type(exc).__name__, exc)
         info.update(rendered=False, error=f"{type(exc).__name__}: {exc}")
-        return placeholder_image(camera.height, camera.width, "side view failed"), info
+        return placeholder_image(camera.height, camera.width, f"{what} failed"), info
     info.update(rendered=True, error=None)
     return picture, info
+
+
+def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
+               up: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    return _picture(meshes, camera, "side view",
+                    {"angle_deg": cfg.side_view_angle_deg, "spp": cfg.rgb_spp},
+                    lambda: render_side_view(meshes, camera, cfg.side_view_angle_deg,
+                                             spp=cfg.rgb_spp, background=(1.0, 1.0, 1.0),
+                                             ground=GroundPlane(up=tuple(up))))
 
 
 def _front_view(meshes: list[RenderMesh], camera: Camera,
                 cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
-    """Mitsuba RGB render of all layers through the image's camera, on white (a failed render
-    gives a placeholder and its error, as the side view does)."""
-    info: dict[str, Any] = {"spp": cfg.rgb_spp}
-    if not meshes:
-        info.update(rendered=False, error=None)
-        return placeholder_image(camera.height, camera.width, "no layers"), info
-    try:
-        picture = render_rgb(meshes, camera, spp=cfg.rgb_spp, background=(1.0, 1.0, 1.0))
-    except Exception as exc:  # noqa: BLE001 -- a failed picture must not fail the check
-        log.warning("front view render failed: %s: %s", type(exc).__name__, exc)
-        info.update(rendered=False, error=f"{type(exc).__name__}: {exc}")
-        return placeholder_image(camera.height, camera.width, "front view failed"), info
-    info.update(rendered=True, error=None)
-    return picture, info
+    """Mitsuba RGB render of all layers through the image's camera, on white."""
+    return _picture(meshes, camera, "front view", {"spp": cfg.rgb_spp},
+                    lambda: render_rgb(meshes, camera, spp=cfg.rgb_spp,
+                                       background=(1.0, 1.0, 1.0)))
 
 
 def _check_config(cfg: RenderCheckConfig) -> None:
