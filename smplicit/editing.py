@@ -104,7 +104,7 @@ class EditPerson:
     """layer -> (V, 3) uint8 sRGB vertex colours, where the reconstruction has them; a
     garment that replaces another takes its colours (nearest vertex)."""
     bind: dict[str, tuple[np.ndarray, str]] = field(default_factory=dict)
-    """Garment layer -> (canonical vertices, pose kind) of the layers meshed in this session
+    """Garment layer -> (canonical vertices, pose kind) of the layers meshed since loading
     (``PersonLayers.canonical``); layers read back from disk are known posed only."""
 
 
@@ -464,7 +464,7 @@ def repose_person(model: SMPLicit, scene: EditScene, pid: int,
 
 def person_skin(model: SMPLicit, person: EditPerson, influences: int = 8):
     """``smplicit.gltf.SkinData`` of a person's layers as they are now (posed meshes carried
-    exactly; the layers meshed in this session bound to their canonical meshes)."""
+    exactly; the layers meshed since loading bound to their canonical meshes)."""
     from smplicit.gltf import skin_for_layers
 
     bind = {la: person.bind.get(la, (None, model.spec(GARMENT_MODELS[la]).canonical_pose))
