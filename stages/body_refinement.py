@@ -128,7 +128,7 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_refinement", version="3",  # 2: body parts; 3: only the people kept
+    name="body_refinement", version="4",  # 2: parts; 3: only people kept; 4: beyond the frame unseen
     inputs=("estimated_bodies", "garment_masks", "person_masks"),
     outputs={"bodies": "json"},
     config_cls=BodyRefinementConfig, run=run,

@@ -17,10 +17,10 @@ CAMERA = Camera.look_at(np.array([0.0, 1.0, 3.0]), (0.0, 0.9, 0.0), fov_y_deg=50
                         width=200, height=160)
 
 
-def _silhouette(body, shape, pose, transl) -> np.ndarray:
+def _silhouette(body, shape, pose, transl, camera=CAMERA) -> np.ndarray:
     with torch.no_grad():
         v = body(shape, pose, transl).vertices[0].numpy()
-    return render_index([RenderMesh("b", v, body.faces.numpy())], CAMERA).mesh_index >= 0
+    return render_index([RenderMesh("b", v, body.faces.numpy())], camera).mesh_index >= 0
 
 
 def _iou(a, b) -> float:
@@ -64,6 +64,33 @@ def test_refinement_off_or_without_pixels_keeps_the_estimate(anny_body, scene):
                                  np.zeros_like(mask))
     for r in (off, empty):
         assert torch.equal(r.pose, noisy) and torch.equal(r.transl, transl)
+
+
+def test_what_leaves_the_frame_is_not_pulled_back_into_it(anny_body, one_thread):
+    """Arms raised and the frame's top edge at the chest: what lies above the frame is unseen,
+    not background. Started at the true body, the refinement keeps the arms where they are
+    (measured 22 mm mean drift, hands 41 mm; when beyond the frame counted as background, the
+    arms were pulled down into the image: 196 mm, hands 471 mm)."""
+    import dataclasses
+
+    camera = dataclasses.replace(CAMERA, cy=CAMERA.cy - 40.0)
+    rng = np.random.default_rng(4)
+    shape = torch.full((1, 6), 0.5)
+    shape[0, 1] = 0.7
+    pose = sample_pose(rng, arm_style="raised", leg_style="walk", turn=0.2)
+    with torch.no_grad():
+        lowest = float(anny_body(shape, pose).vertices[0, :, 1].min())
+        transl = torch.tensor([[0.0, -lowest, 0.0]])
+        truth = anny_body(shape, pose, transl).vertices[0]
+    above = project_points(truth[None], camera)[0][0][:, 1] < 0
+    assert above.float().mean() > 0.3  # the arms and head are beyond the frame
+    mask = _silhouette(anny_body, shape, pose, transl, camera)
+    result = refine_to_silhouette(anny_body, shape, pose, transl, camera, ~mask, mask)
+    with torch.no_grad():
+        moved = (anny_body(shape, result.pose, result.transl).vertices[0] - truth).norm(dim=1)
+    hands = anny_body.region_mask("hands")
+    assert float(moved.mean()) < 0.04 and float(moved[hands].mean()) < 0.08, (
+        float(moved.mean()), float(moved[hands].mean()))
 
 
 def _part_pixels(body, shape, pose, transl) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -95,11 +95,12 @@ class SilhouetteFitResult:
 
 def _sample(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     """Bilinear samples of an (H, W) image at pixel positions uv (N, 2) (x, y; centres at
-    +0.5), zero outside."""
+    +0.5), zero outside the image: what lies beyond the frame is unseen, not background."""
     H, W = image.shape
     grid = torch.stack([uv[:, 0] / W * 2 - 1, uv[:, 1] / H * 2 - 1], -1)[None, None]
+    inside = ((uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)).float()
     return F.grid_sample(image[None, None], grid, align_corners=False, padding_mode="border")[
-        0, 0, 0]
+        0, 0, 0] * inside
 
 
 def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tensor,
