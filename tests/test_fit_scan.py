@@ -14,8 +14,8 @@ import trimesh
 from conftest import assert_close
 
 from smplicit.model import WEIGHTS_DIR, SMPLicit
-from smplicit.scan_fit_io import load_joints, load_labels, load_scan
-from smplicit.scan_fit_targets import (
+from smplicit.scan.io import load_joints, load_labels, load_scan
+from smplicit.scan.targets import (
     TargetConfig,
     disc_distance,
     garment_points,
@@ -143,7 +143,7 @@ def test_a_query_under_a_covering_layer_is_dropped():
 
 @needs_weights
 def test_the_trunk_gives_the_decoders_distance_and_z_gradient(model, anny_body):
-    from smplicit.scan_fit_garment import frozen, point_features, trunk_constants, trunk_udf
+    from smplicit.scan.garment import frozen, point_features, trunk_constants, trunk_udf
 
     shape = anny_body.default_shape(1)
     code = model.prototype("t-shirt")
@@ -171,9 +171,9 @@ def test_the_trunk_gives_the_decoders_distance_and_z_gradient(model, anny_body):
 
 
 def _small_config(**changes):
-    from smplicit.scan_fit import ScanFitConfig
-    from smplicit.scan_fit_garment import GarmentFitConfig
-    from smplicit.scan_fit_joint import JointFitConfig
+    from smplicit.scan.fit import ScanFitConfig
+    from smplicit.scan.garment import GarmentFitConfig
+    from smplicit.scan.joint import JointFitConfig
 
     cfg = ScanFitConfig(mesh_resolution=64, joint=JointFitConfig(iterations=0),
                         garment=GarmentFitConfig(iterations=60, centres=3000, draws=8,
@@ -187,8 +187,8 @@ def test_a_garment_is_recovered_from_a_scan_of_its_own_mesh(model, anny_body, on
     """A code that is no prototype (halfway between the T-shirt and the long sleeves),
     meshed by the model on a known posed body: its scan gives back its surface."""
     from smplicit.metrics import chamfer_mm
-    from smplicit.scan_fit_body import BodyFit
-    from smplicit.scan_fit_outfit import fit_outfit, mesh_posed
+    from smplicit.scan.body import BodyFit
+    from smplicit.scan.outfit import fit_outfit, mesh_posed
 
     shape = anny_body.default_shape(1)
     pose = torch.zeros(1, 24, 3)
@@ -218,7 +218,7 @@ def test_a_garment_is_recovered_from_a_scan_of_its_own_mesh(model, anny_body, on
 
 @pytest.mark.parametrize("seed,lower", [(11, "long"), (12, "skirt")])
 def test_missing_labels_are_assigned_to_the_right_garments(anny_body, seed, lower):
-    from smplicit.scan_fit_assign import AssignConfig, assign_labels
+    from smplicit.scan.assign import AssignConfig, assign_labels
 
     scan = make_scan(anny_body, seed, "short", lower, ScanConfig(surface_points=30000))
     with torch.no_grad():
@@ -238,7 +238,7 @@ def test_missing_labels_are_assigned_to_the_right_garments(anny_body, seed, lowe
 
 
 def test_the_surface_step_moves_a_mesh_onto_its_points_holes_included():
-    from smplicit.scan_fit_surface import SurfaceStepConfig, scan_to_mesh_mm, surface_step
+    from smplicit.scan.surface import SurfaceStepConfig, scan_to_mesh_mm, surface_step
 
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
     rng = np.random.default_rng(0)
@@ -260,7 +260,7 @@ def test_the_surface_step_moves_a_mesh_onto_its_points_holes_included():
 @pytest.mark.slow
 @needs_weights
 def test_the_body_fit_finds_the_pose_of_a_scan(anny_body, one_thread):
-    from smplicit.scan_fit_body import fit_body
+    from smplicit.scan.body import fit_body
 
     scan = make_scan(anny_body, 13, "short", "short", ScanConfig(surface_points=40000))
     fit = fit_body(anny_body, scan.points.astype(np.float64), scan.labels)

@@ -26,7 +26,7 @@ from smplicit.formats.label_maps import GARMENT_CLASSES
 
 SCAN_LABELS: tuple[str, ...] = ("skin", *GARMENT_CLASSES)
 """Scan point labels by id: 0 skin (any bare body), 1 upper, 2 coat, 3 pants, 4 skirt,
-5 hair, 6 shoes. -1 is an unlabelled point (``scan_fit`` assigns it)."""
+5 hair, 6 shoes. -1 is an unlabelled point (``smplicit.scan.fit`` assigns it)."""
 UPPER_KINDS = ("short", "long")
 """Upper garments of the benchmark: short sleeves (T-shirts, tops) or long sleeves."""
 LOWER_KINDS = ("short", "long", "skirt")

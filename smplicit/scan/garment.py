@@ -6,7 +6,7 @@ under a hem) pulled back through the body (``unskin_points``), each moved by Gau
 offsets of ``offsets`` metres; and points of the box posed forward that land near the
 garment (``forward_candidates``: pulling back is ambiguous far from the body). Each query
 is posed (``skin_points``, the rule that poses the meshes) and asked its distance to the
-garment's scan points there (``scan_fit_targets``). Adam then fits z so that the decoder's distance at the canonical
+garment's scan points there (``scan.targets``). Adam then fits z so that the decoder's distance at the canonical
 query, C(P_beta(q), z), equals that target (L1, network units), plus ``lambda_z`` |z|^2.
 
 As in the held-out evaluation (``train.SurfaceQuery``): fixed queries hardly see spurious
@@ -14,7 +14,7 @@ surface far from the scan (a hem hanging too low, sleeves too long), so every
 ``ask_every`` iterations the current code is meshed coarsely and its vertices are asked
 too: surface where the scan has none then costs what it costs. The same mesh gives the
 reverse, surface the scan has and the code lacks, a gradient the clipped distances cannot:
-a linear surrogate of the scan-to-mesh Chamfer distance (``scan_fit_pull.SurfacePull``).
+a linear surrogate of the scan-to-mesh Chamfer distance (``scan.pull.SurfacePull``).
 
 Starts (as ``fitting.py`` does for images): the mean, the cluster's prototypes and
 ``draws`` codes from the latent statistics are scored on a share of the queries; the
@@ -35,7 +35,7 @@ import torch
 
 from smplicit.model import GarmentCode, SMPLicit
 from smplicit.network import UDF_UNITS_PER_METRE
-from smplicit.scan_fit_targets import GarmentPoints, SceneIndex, TargetConfig, garment_targets
+from smplicit.scan.targets import GarmentPoints, SceneIndex, TargetConfig, garment_targets
 from smplicit.udf_eval import FoldedDecoder
 
 
@@ -77,7 +77,7 @@ class GarmentFitConfig:
     ask_batch: int = 1000
     """Asked queries per iteration."""
     chamfer_weight: float = 3.0
-    """Weight of the Chamfer pull (``scan_fit_pull``) that each meshing also gives: the
+    """Weight of the Chamfer pull (``scan.pull``) that each meshing also gives: the
     clipped L1 has no gradient where the field is saturated, so surface the code lacks
     (a hem too short) is only reached through it. On the tuning scans 3 took long pants
     from 4.6 to 2.8 mm and skirts from 126 to 15 mm, upper garments from 2.3 to 2.5 mm;
@@ -94,7 +94,7 @@ class GarmentFitConfig:
     """Iterations of the race; then the best start goes on alone."""
     always_race: tuple[str, ...] = ("coverage",)
     """Starts that race whatever their score: the one read off the scan's coverage
-    (``scan_fit_cut``; the score, an L1 clipped at 1 cm, cannot tell a hem 10 cm off from
+    (``scan.cut``; the score, an L1 clipped at 1 cm, cannot tell a hem 10 cm off from
     one 40 cm off)."""
     coverage_draws: int = 8
     """Codes drawn around the coverage start (half a latent std) and scored too."""
@@ -205,7 +205,7 @@ class QuerySet:
     """(M, 3) the queries in the posed (world) frame, metres: what the targets measure."""
     skin_weights: torch.Tensor
     """(M, 24) the skinning weights that posed them (their nearest canonical body vertex's),
-    so that a changed body can pull the same posed queries back (``scan_fit_joint``)."""
+    so that a changed body can pull the same posed queries back (``scan.joint``)."""
 
 
 def make_queries(canonical: np.ndarray, model: SMPLicit, cluster: str, garment_class: str,
@@ -324,7 +324,7 @@ def fit_code(model: SMPLicit, cluster: str, garment_class: str, shape: torch.Ten
         scores = (trunk_udf(net, const, z_cut, z_style, fixed.features[pick])
                   - fixed.target[pick]).abs().mean(1)
     order = torch.argsort(scores)[:cfg.race_starts].tolist()
-    # A start read off the scan's coverage races whatever its score (``scan_fit_cut``).
+    # A start read off the scan's coverage races whatever its score (``scan.cut``).
     for k, (name, _) in enumerate(starts):
         if name in cfg.always_race and k not in order:
             order[-1] = k
@@ -333,7 +333,7 @@ def fit_code(model: SMPLicit, cluster: str, garment_class: str, shape: torch.Ten
     params = [z_style.requires_grad_(True)] + ([] if z_cut is None else [z_cut.requires_grad_(True)])
     opt = torch.optim.Adam(params, lr=cfg.lr)
     asked: QuerySet | None = None
-    pull = None  # the latest SurfacePull (scan_fit_pull), refreshed at each meshing
+    pull = None  # the latest SurfacePull (scan.pull), refreshed at each meshing
     n_iter = max(cfg.iterations, cfg.race_iterations)
     with frozen(net):
         for it in range(n_iter):

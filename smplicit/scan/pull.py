@@ -1,4 +1,4 @@
-"""The Chamfer pull of ``scan_fit_garment``: surface the code lacks, reached through its mesh.
+"""The Chamfer pull of ``scan.garment``: surface the code lacks, reached through its mesh.
 
 The clipped L1 of the code fit has no gradient where the decoder's field is saturated
 (beyond its 1 cm truncation), so a hem too short never grows. Each meshing of the current
@@ -14,7 +14,7 @@ import torch
 
 from smplicit.model import GarmentCode
 from smplicit.network import UDF_UNITS_PER_METRE
-from smplicit.scan_fit_garment import TrunkConstants, point_features
+from smplicit.scan.garment import TrunkConstants, point_features
 from smplicit.udf_eval import FoldedDecoder
 
 

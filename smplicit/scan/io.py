@@ -1,4 +1,4 @@
-"""Reading scans for ``scan_fit``: PLY, OBJ or NPZ points, per-point labels, 3D joints.
+"""Reading scans for ``scan.fit``: PLY, OBJ or NPZ points, per-point labels, 3D joints.
 
 Formats:
 - ``.npz``: ``points`` (N, 3) metres, optionally ``labels`` (N,) ints and ``normals`` (N, 3);

@@ -10,7 +10,7 @@ points near them, in holes or never seen, follow their neighbours), clipped to
 Moving along the normals only keeps the vertices' spacing.
 
 Distances are always reported both ways, from the codes' mesh and after the step, so that
-one is never taken for the other (``scan_fit.GarmentResult``).
+one is never taken for the other (``scan.fit.GarmentResult``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from scipy import sparse
 from smplicit.layers import vertex_normals
 from smplicit.meshing import vertex_adjacency
 from smplicit.metrics import point_to_surface_mm, sample_surface
-from smplicit.scan_fit_targets import GarmentPoints
+from smplicit.scan.targets import GarmentPoints
 
 
 @dataclass(frozen=True)

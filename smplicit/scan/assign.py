@@ -1,4 +1,4 @@
-"""Labels for scan points that have none: the rule ``scan_fit`` applies after the body fit.
+"""Labels for scan points that have none: the rule ``scan.fit`` applies after the body fit.
 
 Each point is measured against the fitted posed body: its nearest body vertex (and that
 vertex's part, ``BodyModel.part_labels``, and rest-pose height) and its offset along that
@@ -18,7 +18,7 @@ vertex's normal. Then, in order:
 6. each label is replaced by the most common one among the point's ``vote_neighbours``
    nearest points (labels are smooth; a single stray skin point on a shirt is noise).
 
-A top long enough to cover the hips is first split at the waist by rule 3; ``scan_fit``
+A top long enough to cover the hips is first split at the waist by rule 3; ``scan.fit``
 then reassigns the points of the torso and legs to whichever fitted garment's surface is
 nearer and fits again (``ScanFitConfig.reassign``).
 """

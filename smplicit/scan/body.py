@@ -1,9 +1,9 @@
-"""Fitting the body model to a clothed scan: the first step of ``scan_fit``.
+"""Fitting the body model to a clothed scan: the first step of ``scan.fit``.
 
 Two steps, both Adam on the body's parameters with nearest-point correspondences recomputed
 every iteration (KD-trees; indices carry no gradient, distances do):
 
-1. **Search** (``scan_fit_search``): turns, arm and leg starts fitted side by side on a
+1. **Search** (``scan.search``): turns, arm and leg starts fitted side by side on a
    vertex subset with a truncated Chamfer distance to the scan.
 2. **Refinement** of the ``search_keep`` best (raced for ``race_iterations``, the best goes
    on), with the shape free, on the whole body (``BodyObjective``)::
@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from smplicit.body import BodyModel
 from smplicit.body.base import farthest_point_sampling
 from smplicit.layers import vertex_normals
-from smplicit.scan_fit_search import ARM_STARTS, search_body
+from smplicit.scan.search import ARM_STARTS, search_body
 
 
 @dataclass(frozen=True)

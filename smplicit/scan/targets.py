@@ -1,4 +1,4 @@
-"""What a scan says about one garment's distance field: targets for ``scan_fit_garment``.
+"""What a scan says about one garment's distance field: targets for ``scan.garment``.
 
 The paper's scan term asks the decoder's distance at a query q (pulled back to the
 cluster's canonical pose) to equal the unsigned distance from q to that garment's scan

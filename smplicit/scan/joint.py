@@ -1,8 +1,8 @@
-"""The joint stage of ``scan_fit``: body and codes refined together (optional).
+"""The joint stage of ``scan.fit``: body and codes refined together (optional).
 
 After the codes are fitted on the fixed body, the body's shape, pose and translation and
 every garment's z move together: the body objective of the refinement
-(``scan_fit_body.BodyObjective``) plus, per garment, the mean |C(P_beta(q_c), z) - d(q)|
+(``scan.body.BodyObjective``) plus, per garment, the mean |C(P_beta(q_c), z) - d(q)|
 over its fixed queries, where the posed query q is pulled back to the canonical pose by the
 *current* body (the same skinning weights, the current transforms:
 ``q_c = T(theta, beta)^-1 q``) and d(q) is its distance to the garment's scan points, which
@@ -23,8 +23,8 @@ from smplicit.body.lbs import apply_transforms, blend_transforms
 from smplicit.body.skinning import relative_transforms
 from smplicit.model import GarmentCode, SMPLicit
 from smplicit.network import UDF_UNITS_PER_METRE
-from smplicit.scan_fit_body import BodyFit, BodyObjective, shape_maps
-from smplicit.scan_fit_garment import QuerySet, frozen, mirror_left
+from smplicit.scan.body import BodyFit, BodyObjective, shape_maps
+from smplicit.scan.garment import QuerySet, frozen, mirror_left
 from smplicit.udf_eval import FoldedDecoder
 
 

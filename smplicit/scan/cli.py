@@ -3,17 +3,19 @@
     python -m smplicit.fit_scan SCAN [--labels LABELS] [--joints JOINTS] --out DIR
         [--no-surface-step] [--resolution 128] [--joint-iterations N] [--threads N]
 
+(``python -m smplicit.scan`` takes the same arguments.)
+
 SCAN: ``.ply`` / ``.obj`` (a point cloud or a mesh; its vertices are the points) or
 ``.npz`` with ``points`` (N, 3) metres and optionally ``labels`` (N,) and ``normals``
 (N, 3). LABELS: ``.npy`` / ``.txt`` (N,) ints (``synth.scans.SCAN_LABELS``: 0 skin,
 1 upper, 2 coat, 3 pants, 4 skirt, 5 hair, 6 shoes, -1 unlabelled); without labels they are
-assigned by the fitted body (``scan_fit_assign``). JOINTS: (24, 3) metres, SMPL order.
+assigned by the fitted body (``scan.assign``). JOINTS: (24, 3) metres, SMPL order.
 Points are in the world frame of ``docs/conventions.md`` (Y up).
 
 Writes DIR/scan_fit.glb (body and garment layers), DIR/scan_fit_model.glb (the codes'
 meshes before the surface step), DIR/scan_fit.json (body, codes, losses and the
 scan-to-garment distances both before and after the surface step) and DIR/labels.npy.
-See ``smplicit.scan_fit`` and ``docs/scan_fitting.md``.
+See ``smplicit.scan.fit`` and ``docs/scan_fitting.md``.
 """
 
 from __future__ import annotations
@@ -42,8 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from smplicit.model import SMPLicit
-    from smplicit.scan_fit import ScanFitConfig, fit_scan, write_scan_fit
-    from smplicit.scan_fit_io import load_joints, load_scan
+    from smplicit.scan.fit import ScanFitConfig, fit_scan, write_scan_fit
+    from smplicit.scan.io import load_joints, load_scan
 
     if args.threads:
         torch.set_num_threads(args.threads)

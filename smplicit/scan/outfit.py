@@ -1,9 +1,9 @@
-"""Steps 3-4 of ``scan_fit``: every garment's code fitted on a fitted body, and meshed.
+"""Steps 3-4 of ``scan.fit``: every garment's code fitted on a fitted body, and meshed.
 
 ``fit_outfit`` takes the scan points with their labels and the body, fits each garment's
-code (``scan_fit_garment``), optionally redraws assigned labels between upper and lower
+code (``scan.garment``), optionally redraws assigned labels between upper and lower
 garments by the fitted surfaces and refits those (``reassign``), optionally refines body
-and codes together (``scan_fit_joint``), and meshes the result posed.
+and codes together (``scan.joint``), and meshes the result posed.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import torch
 from smplicit.formats.label_maps import GARMENT_CLASSES, GARMENT_MODELS
 from smplicit.layers import vertex_normals
 from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
-from smplicit.scan_fit_body import BodyFit, BodyObjective
-from smplicit.scan_fit_cut import cut_start
-from smplicit.scan_fit_garment import (
+from smplicit.scan.body import BodyFit, BodyObjective
+from smplicit.scan.cut import cut_start
+from smplicit.scan.garment import (
     GarmentCodeFit,
     QuerySet,
     fit_code,
@@ -32,13 +32,13 @@ from smplicit.scan_fit_garment import (
     start_codes,
     trunk_constants,
 )
-from smplicit.scan_fit_joint import joint_fit
-from smplicit.scan_fit_pull import SurfacePull, surface_pull
-from smplicit.scan_fit_targets import GarmentPoints, garment_points, scene_index
+from smplicit.scan.joint import joint_fit
+from smplicit.scan.pull import SurfacePull, surface_pull
+from smplicit.scan.targets import GarmentPoints, garment_points, scene_index
 from smplicit.synth.scans import SCAN_LABELS
 
 if TYPE_CHECKING:
-    from smplicit.scan_fit import ScanFitConfig
+    from smplicit.scan.fit import ScanFitConfig
 
 
 @dataclass

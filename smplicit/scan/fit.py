@@ -6,23 +6,23 @@
 
 Steps (each in its own module):
 
-1. **Body** (``scan_fit_body``): a search over turns, arm and leg starts, then the body's
+1. **Body** (``scan.body``): a search over turns, arm and leg starts, then the body's
    shape and pose fitted to the scan: skin points on the body's surface, clothed points
    outside it, the body close under them, optional 3D joints, priors.
-2. **Labels** (``scan_fit_assign``), only for points without one: by the fitted body (the
+2. **Labels** (``scan.assign``), only for points without one: by the fitted body (the
    part of the nearest body vertex, the distance off it); the body is then refitted
    briefly with them.
-3. **Codes** (``scan_fit_outfit``, ``scan_fit_garment``, ``scan_fit_targets``): per
+3. **Codes** (``scan.outfit``, ``scan.garment``, ``scan.targets``): per
    garment, z fitted with
    the body fixed so that the decoder's distance at scan points and around them, pulled
    back to the cluster's canonical pose, equals their distance to the garment's scan points.
    Assigned labels are then redrawn between upper and lower garments by the fitted
    surfaces, and those codes fitted again (``reassign``).
 4. **Meshes**: ``SMPLicit.mesh_canonical`` then ``pose_mesh``, as ``SMPLicit.reconstruct``.
-5. **Surface step** (``scan_fit_surface``, optional, on by default): the posed vertices
+5. **Surface step** (``scan.surface``, optional, on by default): the posed vertices
    pulled onto the scan. Distances are reported from the codes' meshes and after the step.
 
-Between steps 3 and 4 a joint stage (``scan_fit_joint``) refines body and codes together,
+Between steps 3 and 4 a joint stage (``scan.joint``) refines body and codes together,
 the paper's "then everything jointly"; ``docs/scan_fitting.md`` has what it gains.
 """
 
@@ -40,20 +40,20 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
-from smplicit.scan_fit_assign import UNLABELLED, AssignConfig, assign_labels
-from smplicit.scan_fit_body import BodyFit, BodyFitConfig, fit_body, refine_body
-from smplicit.scan_fit_cut import CoverageConfig
-from smplicit.scan_fit_garment import GarmentFitConfig
-from smplicit.scan_fit_io import Scan
-from smplicit.scan_fit_joint import JointFitConfig
-from smplicit.scan_fit_outfit import OutfitFit, fit_outfit, posed_body
-from smplicit.scan_fit_surface import (
+from smplicit.scan.assign import UNLABELLED, AssignConfig, assign_labels
+from smplicit.scan.body import BodyFit, BodyFitConfig, fit_body, refine_body
+from smplicit.scan.cut import CoverageConfig
+from smplicit.scan.garment import GarmentFitConfig
+from smplicit.scan.io import Scan
+from smplicit.scan.joint import JointFitConfig
+from smplicit.scan.outfit import OutfitFit, fit_outfit, posed_body
+from smplicit.scan.surface import (
     SurfaceStepConfig,
     mesh_to_scan_mm,
     scan_to_mesh_mm,
     surface_step,
 )
-from smplicit.scan_fit_targets import TargetConfig
+from smplicit.scan.targets import TargetConfig
 from smplicit.synth.scans import SCAN_LABELS
 
 RESULT_FORMAT = "smplicit-scan-fit/1"

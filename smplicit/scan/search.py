@@ -1,4 +1,4 @@
-"""The search step of the body fit (``scan_fit_body``): where does the person face, how
+"""The search step of the body fit (``scan.body``): where does the person face, how
 do the arms hang, which leg is forward?
 
 A scan says nothing about that, and nearest-point fitting only refines a start. So starts
@@ -24,7 +24,7 @@ from smplicit.body.joints import JOINT
 from smplicit.body.lbs import axis_angle_to_matrix, linear_blend_skinning
 
 if TYPE_CHECKING:
-    from smplicit.scan_fit_body import BodyFitConfig
+    from smplicit.scan.body import BodyFitConfig
 
 
 ARM_STARTS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
@@ -124,7 +124,7 @@ def search_body(body: BodyModel, points: np.ndarray, cfg: BodyFitConfig,
     scan = torch.from_numpy(points[rng.choice(len(points), min(cfg.search_points, len(points)),
                                               replace=False)].astype(np.float32))
     tree = cKDTree(scan.numpy())
-    from smplicit.scan_fit_body import limit_penalty, spread_vertices
+    from smplicit.scan.body import limit_penalty, spread_vertices
 
     with torch.no_grad():
         rest = body.rest(shape)
