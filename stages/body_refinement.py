@@ -33,7 +33,11 @@ import numpy as np
 from pipeline import Stage
 from smplicit.body import BodyConfig
 from smplicit.body.joints import resolve_parts
-from smplicit.body.silhouette_fit import SilhouetteFitConfig, refine_to_silhouette
+from smplicit.body.silhouette_fit import (
+    SilhouetteFitConfig,
+    SilhouetteTargets,
+    refine_to_silhouette,
+)
 from smplicit.camera import image_camera
 from smplicit.formats.label_maps import GARMENT_CLASSES, SKIN_PARTS, GarmentMasks
 from stages.common import person_bodies
@@ -114,9 +118,10 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
         entry = entries[person.id]
         own = owned[ids.index(person.id)]
         cover = own & cover_any
+        targets = SilhouetteTargets(masks.background, cover,
+                                    [(own & pixels, vertices) for pixels, vertices in parts])
         result = refine_to_silhouette(body, person.shape, person.pose, person.transl, camera,
-                                      masks.background, cover, cfg.fit,
-                                      [(own & pixels, vertices) for pixels, vertices in parts])
+                                      targets, cfg.fit)
         entry["estimate"] = {"pose": entry["pose"], "transl": entry["transl"]}
         entry["pose"] = result.pose[0].double().tolist()
         entry["transl"] = result.transl[0].double().tolist()
@@ -128,7 +133,7 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_refinement", version="4",  # 2: parts; 3: only people kept; 4: beyond the frame unseen
+    name="body_refinement", version="4",  # 2: parts; 3: only the people kept; 4: off-frame unseen
     inputs=("estimated_bodies", "garment_masks", "person_masks"),
     outputs={"bodies": "json"},
     config_cls=BodyRefinementConfig, run=run,

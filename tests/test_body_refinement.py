@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from smplicit.body.silhouette_fit import SilhouetteFitConfig, refine_to_silhouette
+from smplicit.body.silhouette_fit import (
+    SilhouetteFitConfig,
+    SilhouetteTargets,
+    refine_to_silhouette,
+)
 from smplicit.camera import Camera, project_points
 from smplicit.render.render import render_index
 from smplicit.render.scene import RenderMesh
@@ -42,7 +46,8 @@ def scene(anny_body):
 
 def test_refinement_moves_a_noisy_pose_onto_the_silhouette(anny_body, one_thread, scene):
     shape, pose, transl, noisy, mask = scene
-    result = refine_to_silhouette(anny_body, shape, noisy, transl, CAMERA, ~mask, mask)
+    result = refine_to_silhouette(anny_body, shape, noisy, transl, CAMERA,
+                                  SilhouetteTargets(~mask, mask))
     before = _iou(_silhouette(anny_body, shape, noisy, transl), mask)
     after = _iou(_silhouette(anny_body, shape, result.pose, result.transl), mask)
     with torch.no_grad():
@@ -58,10 +63,10 @@ def test_refinement_moves_a_noisy_pose_onto_the_silhouette(anny_body, one_thread
 
 def test_refinement_off_or_without_pixels_keeps_the_estimate(anny_body, scene):
     shape, _, transl, noisy, mask = scene
-    off = refine_to_silhouette(anny_body, shape, noisy, transl, CAMERA, ~mask, mask,
-                               SilhouetteFitConfig(iterations=0))
-    empty = refine_to_silhouette(anny_body, shape, noisy, transl, CAMERA, ~mask,
-                                 np.zeros_like(mask))
+    off = refine_to_silhouette(anny_body, shape, noisy, transl, CAMERA,
+                               SilhouetteTargets(~mask, mask), SilhouetteFitConfig(iterations=0))
+    empty = refine_to_silhouette(anny_body, shape, noisy, transl, CAMERA,
+                                 SilhouetteTargets(~mask, np.zeros_like(mask)))
     for r in (off, empty):
         assert torch.equal(r.pose, noisy) and torch.equal(r.transl, transl)
 
@@ -85,7 +90,8 @@ def test_what_leaves_the_frame_is_not_pulled_back_into_it(anny_body, one_thread)
     above = project_points(truth[None], camera)[0][0][:, 1] < 0
     assert above.float().mean() > 0.3  # the arms and head are beyond the frame
     mask = _silhouette(anny_body, shape, pose, transl, camera)
-    result = refine_to_silhouette(anny_body, shape, pose, transl, camera, ~mask, mask)
+    result = refine_to_silhouette(anny_body, shape, pose, transl, camera,
+                                  SilhouetteTargets(~mask, mask))
     with torch.no_grad():
         moved = (anny_body(shape, result.pose, result.transl).vertices[0] - truth).norm(dim=1)
     hands = anny_body.region_mask("hands")
@@ -136,16 +142,18 @@ def test_body_parts_pull_a_hand_held_in_front_of_the_body(anny_body, one_thread)
             true = project_points(anny_body(shape, pose, transl).vertices[:, hands], CAMERA)[0]
         return float((uv - true).norm(dim=-1).mean())
 
-    plain = refine_to_silhouette(anny_body, shape, off, transl, CAMERA, ~mask, mask)
-    with_parts = refine_to_silhouette(anny_body, shape, off, transl, CAMERA, ~mask, mask,
-                                      parts=parts)
+    plain = refine_to_silhouette(anny_body, shape, off, transl, CAMERA,
+                                 SilhouetteTargets(~mask, mask))
+    with_parts = refine_to_silhouette(anny_body, shape, off, transl, CAMERA,
+                                      SilhouetteTargets(~mask, mask, parts))
     assert with_parts.parts_refined >= 1 and plain.parts_refined == 0
     assert with_parts.parts_px[1] < with_parts.parts_px[0]
     # measured: 8.9 px at the start, 5.2 px without the parts, 4.4 px with them
     assert error(with_parts.pose, with_parts.transl) < 0.9 * error(plain.pose, plain.transl)
-    at_truth = refine_to_silhouette(anny_body, shape, pose, transl, CAMERA, ~mask, mask,
-                                    parts=parts)
-    alone = refine_to_silhouette(anny_body, shape, pose, transl, CAMERA, ~mask, mask)
+    at_truth = refine_to_silhouette(anny_body, shape, pose, transl, CAMERA,
+                                    SilhouetteTargets(~mask, mask, parts))
+    alone = refine_to_silhouette(anny_body, shape, pose, transl, CAMERA,
+                                 SilhouetteTargets(~mask, mask))
     assert at_truth.parts_refined == 0
     assert torch.equal(at_truth.pose, alone.pose) and torch.equal(at_truth.transl, alone.transl)
 

@@ -25,7 +25,7 @@ barely observable in one image, so the translation is held more firmly along the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -36,7 +36,8 @@ from scipy.spatial import cKDTree
 from smplicit.body.base import BodyModel
 from smplicit.camera import Camera, project_points
 
-__all__ = ["SilhouetteFitConfig", "SilhouetteFitResult", "refine_to_silhouette"]
+__all__ = ["SilhouetteFitConfig", "SilhouetteFitResult", "SilhouetteTargets",
+           "refine_to_silhouette"]
 
 _MIN_PART_PIXELS = 10  # a body part seen on fewer pixels says too little to pull on
 
@@ -103,43 +104,27 @@ def _sample(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
         0, 0, 0] * inside
 
 
-def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tensor,
-                         transl: torch.Tensor, camera: Camera, background: np.ndarray,
-                         cover: np.ndarray, cfg: SilhouetteFitConfig | None = None,
-                         parts: list[tuple[np.ndarray, np.ndarray]] | None = None,
-                         ) -> SilhouetteFitResult:
-    """Refine one person's pose and translation against the image (see the module doc).
+@dataclass
+class SilhouetteTargets:
+    """What one person's body should agree with in the image."""
 
-    Args:
-        body: the body model; shape (1, S), pose (1, 24, 3), transl (1, 3): the estimate.
-        camera: the image's camera.
-        background: (H, W) bool, pixels where no body may project.
-        cover: (H, W) bool, pixels the body should reach.
-        cfg: settings.
-        parts: [(pixels (H, W) bool, vertices (V,) bool)]: pixels that those vertices (a
-            body region) should reach, e.g. the face and the head, shoes and the feet; a part
-            on fewer than 10 pixels, or already in place (``cfg.part_gate``), is skipped.
-    Returns:
-        The refined parameters (the estimate itself when there is nothing to fit).
-    """
-    cfg = cfg or SilhouetteFitConfig()
-    pose0, transl0 = pose.detach().clone(), transl.detach().clone()
-    ys, xs = np.nonzero(cover)
-    if cfg.iterations <= 0 or len(xs) < 20:
-        return SilhouetteFitResult(pose0, transl0, (0.0, 0.0), (0.0, 0.0))
-    outside = torch.from_numpy(distance_transform_edt(background).astype(np.float32))
-    rng = np.random.default_rng(cfg.seed)
-    pick = rng.choice(len(xs), size=min(cfg.cover_pixels, len(xs)), replace=False)
-    cover_uv = torch.from_numpy(np.stack([xs[pick] + 0.5, ys[pick] + 0.5], 1).astype(
-        np.float32))
-    axis = torch.tensor(camera.R_array[2], dtype=torch.float32)  # the camera's depth axis
-    per_cent = max(float(ys.max() - ys.min() + 1), 1.0) / 100.0  # pixels per % of the height
+    background: np.ndarray
+    """(H, W) bool: pixels where no body may project."""
+    cover: np.ndarray
+    """(H, W) bool: pixels the body should reach."""
+    parts: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    """[(pixels (H, W) bool, vertices (V,) bool)]: pixels that those vertices (a body region)
+    should reach, e.g. the face and the head, shoes and the feet; a part on fewer than 10
+    pixels, or already in place (``SilhouetteFitConfig.part_gate``), is skipped."""
 
-    part_terms = []  # (pixel positions (n, 2), vertex indices (m,)) of the parts refined
-    if parts:
-        with torch.no_grad():
-            uv0 = project_points(body(shape.detach(), pose0, transl0).vertices, camera)[0][0]
-    for pixels, vertices in parts or []:
+
+def _gated_parts(parts: list[tuple[np.ndarray, np.ndarray]], uv0: torch.Tensor,
+                 per_cent: float, cfg: SilhouetteFitConfig, rng: np.random.Generator,
+                 ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """(pixel positions (n, 2), vertex indices (m,)) of the parts out of place at the start
+    (``uv0`` (V, 2): the estimate's projected vertices)."""
+    terms = []
+    for pixels, vertices in parts:
         py, px = np.nonzero(pixels)
         index = np.flatnonzero(vertices)
         if len(px) < _MIN_PART_PIXELS or len(index) == 0:
@@ -152,27 +137,59 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
         if np.percentile(reach, 90) < cfg.part_gate * per_cent:
             continue
         take = rng.choice(len(px), size=min(cfg.part_pixels, len(px)), replace=False)
-        part_terms.append((torch.from_numpy(part_uv[take]), torch.from_numpy(index)))
+        terms.append((torch.from_numpy(part_uv[take]), torch.from_numpy(index)))
+    return terms
+
+
+def _reach(pixels_uv: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Mean smoothed distance (pixels) from each of ``pixels_uv`` (n, 2) to the nearest of
+    ``uv`` (m, 2); the nearest is found without gradient, the distance carries it."""
+    _, nn = cKDTree(uv.detach().numpy()).query(pixels_uv.numpy(), workers=-1)
+    d = (pixels_uv - uv[torch.from_numpy(nn)]).norm(dim=-1)
+    return torch.sqrt(d**2 + 1.0).mean() - 1.0
+
+
+def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tensor,
+                         transl: torch.Tensor, camera: Camera, targets: SilhouetteTargets,
+                         cfg: SilhouetteFitConfig | None = None) -> SilhouetteFitResult:
+    """Refine one person's pose and translation against the image (see the module doc).
+
+    Args:
+        body: the body model; shape (1, S), pose (1, 24, 3), transl (1, 3): the estimate.
+        camera: the image's camera.
+        targets: the person's background, cover pixels and body parts.
+        cfg: settings.
+    Returns:
+        The refined parameters (the estimate itself when there is nothing to fit).
+    """
+    cfg = cfg or SilhouetteFitConfig()
+    pose0, transl0 = pose.detach().clone(), transl.detach().clone()
+    ys, xs = np.nonzero(targets.cover)
+    if cfg.iterations <= 0 or len(xs) < 20:
+        return SilhouetteFitResult(pose0, transl0, (0.0, 0.0), (0.0, 0.0))
+    outside = torch.from_numpy(distance_transform_edt(targets.background).astype(np.float32))
+    rng = np.random.default_rng(cfg.seed)
+    pick = rng.choice(len(xs), size=min(cfg.cover_pixels, len(xs)), replace=False)
+    cover_uv = torch.from_numpy(np.stack([xs[pick] + 0.5, ys[pick] + 0.5], 1).astype(
+        np.float32))
+    axis = torch.tensor(camera.R_array[2], dtype=torch.float32)  # the camera's depth axis
+    per_cent = max(float(ys.max() - ys.min() + 1), 1.0) / 100.0  # pixels per % of the height
+    part_terms = []
+    if targets.parts:
+        with torch.no_grad():
+            uv0 = project_points(body(shape.detach(), pose0, transl0).vertices, camera)[0][0]
+        part_terms = _gated_parts(targets.parts, uv0, per_cent, cfg, rng)
     pose_p = pose0.clone().requires_grad_(True)
     transl_p = transl0.clone().requires_grad_(True)
     opt = torch.optim.Adam([pose_p, transl_p], lr=cfg.lr)
     shape = shape.detach()  # the shape is not refined
     history = []
     for it in range(cfg.iterations + 1):
-        out = body(shape, pose_p, transl_p)
-        uv, _ = project_points(out.vertices, camera)
-        uv = uv[0]
-        d_out = _sample(outside, uv)
-        tree = cKDTree(uv.detach().numpy())
-        _, nn = tree.query(cover_uv.numpy(), workers=-1)
-        d_cov = (cover_uv - uv[torch.from_numpy(nn)]).norm(dim=-1)
-        out_px, cov_px = d_out.mean(), torch.sqrt(d_cov**2 + 1.0).mean() - 1.0
+        uv = project_points(body(shape, pose_p, transl_p).vertices, camera)[0][0]
+        out_px, cov_px = _sample(outside, uv).mean(), _reach(cover_uv, uv)
         part_px = torch.zeros(())
         for part_uv, index in part_terms:
-            mine = uv[index]
-            _, nn = cKDTree(mine.detach().numpy()).query(part_uv.numpy(), workers=-1)
-            d = (part_uv - mine[torch.from_numpy(nn)]).norm(dim=-1)
-            part_px = part_px + torch.sqrt(d**2 + 1.0).mean() - 1.0
+            part_px = part_px + _reach(part_uv, uv[index])
         history.append((float(out_px.detach()), float(cov_px.detach()),
                         float(part_px.detach())))
         if it == cfg.iterations:
