@@ -31,15 +31,22 @@ def _iou(a, b) -> float:
     return float((a & b).sum() / (a | b).sum())
 
 
-@pytest.fixture(scope="module")
-def scene(anny_body):
-    rng = np.random.default_rng(4)
+def _standing(body, seed: int, **style):
+    """An adult's shape, a pose (``sample_pose`` styles) and the translation that puts the
+    lowest vertex on the floor; and the seeded generator, for what the test draws next."""
+    rng = np.random.default_rng(seed)
     shape = torch.full((1, 6), 0.5)
     shape[0, 1] = 0.7  # an adult
-    pose = sample_pose(rng, arm_style="down", leg_style="walk", turn=0.2)
+    pose = sample_pose(rng, **style)
     with torch.no_grad():
-        lowest = float(anny_body(shape, pose).vertices[0, :, 1].min())
-    transl = torch.tensor([[0.0, -lowest, 0.0]])
+        lowest = float(body(shape, pose).vertices[0, :, 1].min())
+    return shape, pose, torch.tensor([[0.0, -lowest, 0.0]]), rng
+
+
+@pytest.fixture(scope="module")
+def scene(anny_body):
+    shape, pose, transl, rng = _standing(anny_body, 4, arm_style="down", leg_style="walk",
+                                         turn=0.2)
     noisy = pose + torch.from_numpy(rng.normal(0, np.radians(4), pose.shape)).float()
     return shape, pose, transl, noisy, _silhouette(anny_body, shape, pose, transl)
 
@@ -79,13 +86,9 @@ def test_what_leaves_the_frame_is_not_pulled_back_into_it(anny_body, one_thread)
     import dataclasses
 
     camera = dataclasses.replace(CAMERA, cy=CAMERA.cy - 40.0)
-    rng = np.random.default_rng(4)
-    shape = torch.full((1, 6), 0.5)
-    shape[0, 1] = 0.7
-    pose = sample_pose(rng, arm_style="raised", leg_style="walk", turn=0.2)
+    shape, pose, transl, _ = _standing(anny_body, 4, arm_style="raised", leg_style="walk",
+                                       turn=0.2)
     with torch.no_grad():
-        lowest = float(anny_body(shape, pose).vertices[0, :, 1].min())
-        transl = torch.tensor([[0.0, -lowest, 0.0]])
         truth = anny_body(shape, pose, transl).vertices[0]
     above = project_points(truth[None], camera)[0][0][:, 1] < 0
     assert above.float().mean() > 0.3  # the arms and head are beyond the frame
@@ -122,13 +125,8 @@ def test_body_parts_pull_a_hand_held_in_front_of_the_body(anny_body, one_thread)
     place, gated off, and the result is the one without parts."""
     from smplicit.body.joints import JOINT
 
-    rng = np.random.default_rng(7)
-    shape = torch.full((1, 6), 0.5)
-    shape[0, 1] = 0.7
-    pose = sample_pose(rng, arm_style="bent", leg_style="stand", turn=0.0)
-    with torch.no_grad():
-        lowest = float(anny_body(shape, pose).vertices[0, :, 1].min())
-    transl = torch.tensor([[0.0, -lowest, 0.0]])
+    shape, pose, transl, _ = _standing(anny_body, 7, arm_style="bent", leg_style="stand",
+                                       turn=0.0)
     off = pose.clone()
     for side, sign in (("left", 1.0), ("right", -1.0)):
         off[0, JOINT[f"{side}_shoulder"], 1] += sign * 0.35
