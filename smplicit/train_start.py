@@ -104,7 +104,7 @@ def random_view(model, cluster: str, rng: np.random.Generator,
                 samples_per_ray: int = 16) -> _View:
     """A random adult body in a random pose, framed as ``synth.scenes`` frames a person, and
     the fit's rays (``fitting.build_problem``) through every pixel a probe lands on."""
-    from smplicit.fitting import FitConfig, GarmentTarget, build_problem
+    from smplicit.fitting import BodyDepth, FitConfig, GarmentTarget, build_problem
     from smplicit.render.render import render_index
     from smplicit.render.scene import RenderMesh
     from smplicit.synth.poses import sample_pose
@@ -127,8 +127,8 @@ def random_view(model, cluster: str, rng: np.random.Generator,
     fit = FitConfig(positive_rays=int(pixels.sum()), negative_rays=0,
                     samples_per_ray=samples_per_ray)
     target = GarmentTarget(cluster, cluster, pixels, np.zeros_like(pixels))
-    problem = build_problem(model, shape, posed, target, camera, index.depth,
-                            index.mesh_index == 0, fit, rng)
+    problem = build_problem(model, shape, posed, target, camera,
+                            BodyDepth(index.depth, index.mesh_index == 0), fit, rng)
     n_rays = int(problem.pixel.max()) + 1
     ray_pixel = np.zeros((n_rays, 2), np.int64)
     ray_pixel[problem.pixel.numpy()] = np.floor(problem.uv[:, ::-1]).astype(np.int64)

@@ -69,7 +69,7 @@ def test_person_fraction_sends_negative_rays_through_the_persons_other_pixels(an
     """``FitConfig.person_fraction`` of the negative rays go through
     ``GarmentTarget.person_negative`` (here the visible skin: where a wrong sleeve would be);
     without it they fall there only as often as the skin's share of the negative pixels."""
-    from smplicit.fitting import build_problem
+    from smplicit.fitting import BodyDepth, build_problem
 
     model = SMPLicit(anny_body)
     shape = anny_body.default_shape(1)
@@ -84,8 +84,8 @@ def test_person_fraction_sends_negative_rays_through_the_persons_other_pixels(an
 
     def rays_on_skin(fraction: float) -> tuple[int, int]:
         cfg = FitConfig(negative_rays=200, person_fraction=fraction)
-        problem = build_problem(model, shape, posed, target, camera, depth, body_visible,
-                                cfg, np.random.default_rng(0))
+        problem = build_problem(model, shape, posed, target, camera,
+                                BodyDepth(depth, body_visible), cfg, np.random.default_rng(0))
         neg = ~problem.is_positive.numpy()
         ray = problem.pixel.numpy()[neg]
         _, first = np.unique(ray, return_index=True)
@@ -112,10 +112,10 @@ def _upper_case(model, anny_body, truth):
 
 def _upper_problem(model, anny_body, truth, cfg):
     """The fitting problem (rays and their canonical points) of ``_upper_case``."""
-    from smplicit.fitting import build_problem
+    from smplicit.fitting import BodyDepth, build_problem
 
     shape, _, camera, _, visible, depth, posed, target = _upper_case(model, anny_body, truth)
-    return build_problem(model, shape, posed, target, camera, depth, visible, cfg,
+    return build_problem(model, shape, posed, target, camera, BodyDepth(depth, visible), cfg,
                          np.random.default_rng(0))
 
 

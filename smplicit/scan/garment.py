@@ -16,7 +16,7 @@ too: surface where the scan has none then costs what it costs. The same mesh giv
 reverse, surface the scan has and the code lacks, a gradient the clipped distances cannot:
 a linear surrogate of the scan-to-mesh Chamfer distance (``scan.pull.SurfacePull``).
 
-Starts (as ``fitting.py`` does for images): the mean, the cluster's prototypes and
+Starts (as ``smplicit.fitting`` does for images): the mean, the cluster's prototypes and
 ``draws`` codes from the latent statistics are scored on a share of the queries; the
 ``race_starts`` best run Adam side by side for ``race_iterations``, the best goes on.
 
