@@ -426,19 +426,7 @@ def glb_bytes(layers: Mapping[str, tuple[np.ndarray, np.ndarray]],
         ``SkinnedLayer.vertices`` (the bind pose; same count as ``layers``' vertices).
     """
     colors, vertex_colors = colors or {}, vertex_colors or {}
-    written = [name for name, (_, f) in layers.items() if len(f)]
-    if not written:
-        raise ValueError(f"glb_bytes: no layer has a face (layers: {list(layers)}); a glTF "
-                         "scene needs a mesh")
-    for name in vertex_colors:
-        if name not in layers:
-            raise ValueError(f"glb_bytes: vertex colours for {name!r}, which is not a layer "
-                             f"(layers: {list(layers)})")
-    if skin is not None:
-        missing = [name for name in written if name not in skin.layers]
-        if missing:
-            raise ValueError(f"glb_bytes: the skin has no data for layers {missing} (it has "
-                             f"{list(skin.layers)}); a partly skinned person would show two poses")
+    written = _check_layers(layers, vertex_colors, skin)
     buf = _Buffer()
     nodes: list[dict[str, Any]] = []
     meshes: list[dict[str, Any]] = []
@@ -446,37 +434,9 @@ def glb_bytes(layers: Mapping[str, tuple[np.ndarray, np.ndarray]],
     # One skin per canonical pose used, in the order the layers first use it.
     skin_of: dict[str, int] = {}
     for name in written:
-        vertices, faces = layers[name]
-        v = np.asarray(vertices, np.float32)
-        f = np.asarray(faces)
-        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
-            raise ValueError(f"glb_bytes layer {name!r}: expected vertices (V, 3) and faces "
-                             f"(F, 3), got {v.shape} and {f.shape}")
-        if f.min() < 0 or f.max() >= len(v):
-            raise ValueError(f"glb_bytes layer {name!r}: face indices must lie in [0, {len(v)})"
-                             f", got [{f.min()}, {f.max()}]")
-        attributes: dict[str, int] = {}
         bound = skin.layers[name] if skin is not None else None
-        if bound is not None:
-            if len(bound.vertices) != len(v):
-                raise ValueError(f"glb_bytes layer {name!r}: the skin has {len(bound.vertices)}"
-                                 f" bind-pose vertices, the mesh {len(v)}")
-            v = bound.vertices
-        indices = buf.add(f.astype(np.uint32).reshape(-1), _UINT32, "SCALAR",
-                          _ELEMENT_ARRAY_BUFFER, bounds=True)
-        attributes["POSITION"] = buf.add(v, _FLOAT, "VEC3", _ARRAY_BUFFER, bounds=True)
-        if name in vertex_colors:
-            data, component, normalized = _vertex_colors(vertex_colors[name], len(v),
-                                                         f"glb_bytes layer {name!r}")
-            kind = "VEC4" if data.shape[1] == 4 else "VEC3"
-            attributes["COLOR_0"] = buf.add(data, component, kind, _ARRAY_BUFFER, normalized)
-        if bound is not None:
-            for s in range(bound.joints.shape[1] // 4):
-                cols = slice(4 * s, 4 * s + 4)
-                attributes[f"JOINTS_{s}"] = buf.add(bound.joints[:, cols], _UINT8, "VEC4",
-                                                    _ARRAY_BUFFER)
-                attributes[f"WEIGHTS_{s}"] = buf.add(bound.weights[:, cols], _FLOAT, "VEC4",
-                                                     _ARRAY_BUFFER)
+        attributes, indices = _layer_primitive(buf, name, layers[name], vertex_colors.get(name),
+                                               bound)
         default = (255, 255, 255) if name in vertex_colors else LAYER_COLORS.get(name,
                                                                                  DEFAULT_COLOR)
         base = rgba(colors.get(name, default), f"glb_bytes colour of {name!r}")
@@ -496,24 +456,86 @@ def glb_bytes(layers: Mapping[str, tuple[np.ndarray, np.ndarray]],
     if skin is not None:
         first = len(nodes)
         nodes += _joint_nodes(skin.joint_globals, first)
-        joints = list(range(first, first + NUM_JOINTS))
-        root = first + SMPL_PARENTS.index(-1)
-        scene_nodes.append(root)
-        skins = []
-        for pose in skin_of:
-            ibm = skin.inverse_bind[pose].copy()
-            ibm[:, 3] = (0.0, 0.0, 0.0, 1.0)  # glTF: the last row must be exactly this
-            # glTF matrices are column-major: store each transposed.
-            acc = buf.add(ibm.transpose(0, 2, 1).astype(np.float32).reshape(NUM_JOINTS, 16),
-                          _FLOAT, "MAT4")
-            skins.append({"name": f"bind_{pose}", "inverseBindMatrices": acc,
-                          "joints": joints, "skeleton": root,
-                          "extras": {"canonical_pose": pose}})
-        gltf["skins"] = skins
+        scene_nodes.append(first + SMPL_PARENTS.index(-1))
+        gltf["skins"] = _skins(buf, skin, list(skin_of), first)
     gltf.update(scenes=[{"nodes": scene_nodes}], nodes=nodes, meshes=meshes,
                 materials=materials, accessors=buf.accessors, bufferViews=buf.views,
                 buffers=[{"byteLength": buf.size}])
     return _glb(gltf, b"".join(buf.chunks))
+
+
+def _check_layers(layers: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                  vertex_colors: Mapping[str, np.ndarray], skin: SkinData | None) -> list[str]:
+    """The layers ``glb_bytes`` writes (those with a face); raises on colours for an unknown
+    layer or a skin that misses a written one."""
+    written = [name for name, (_, f) in layers.items() if len(f)]
+    if not written:
+        raise ValueError(f"glb_bytes: no layer has a face (layers: {list(layers)}); a glTF "
+                         "scene needs a mesh")
+    for name in vertex_colors:
+        if name not in layers:
+            raise ValueError(f"glb_bytes: vertex colours for {name!r}, which is not a layer "
+                             f"(layers: {list(layers)})")
+    if skin is not None:
+        missing = [name for name in written if name not in skin.layers]
+        if missing:
+            raise ValueError(f"glb_bytes: the skin has no data for layers {missing} (it has "
+                             f"{list(skin.layers)}); a partly skinned person would show two poses")
+    return written
+
+
+def _layer_primitive(buf: _Buffer, name: str, mesh: tuple[np.ndarray, np.ndarray],
+                     vertex_colors: np.ndarray | None, bound: SkinnedLayer | None,
+                     ) -> tuple[dict[str, int], int]:
+    """One layer's accessors in ``buf``: (attributes, index accessor). ``mesh``: vertices
+    (V, 3), faces (F, 3); with ``bound``, POSITION is its bind pose and JOINTS_n / WEIGHTS_n
+    are written, 4 joints each."""
+    v = np.asarray(mesh[0], np.float32)
+    f = np.asarray(mesh[1])
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"glb_bytes layer {name!r}: expected vertices (V, 3) and faces "
+                         f"(F, 3), got {v.shape} and {f.shape}")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"glb_bytes layer {name!r}: face indices must lie in [0, {len(v)})"
+                         f", got [{f.min()}, {f.max()}]")
+    if bound is not None:
+        if len(bound.vertices) != len(v):
+            raise ValueError(f"glb_bytes layer {name!r}: the skin has {len(bound.vertices)}"
+                             f" bind-pose vertices, the mesh {len(v)}")
+        v = bound.vertices
+    indices = buf.add(f.astype(np.uint32).reshape(-1), _UINT32, "SCALAR",
+                      _ELEMENT_ARRAY_BUFFER, bounds=True)
+    attributes = {"POSITION": buf.add(v, _FLOAT, "VEC3", _ARRAY_BUFFER, bounds=True)}
+    if vertex_colors is not None:
+        data, component, normalized = _vertex_colors(vertex_colors, len(v),
+                                                     f"glb_bytes layer {name!r}")
+        kind = "VEC4" if data.shape[1] == 4 else "VEC3"
+        attributes["COLOR_0"] = buf.add(data, component, kind, _ARRAY_BUFFER, normalized)
+    if bound is not None:
+        for s in range(bound.joints.shape[1] // 4):
+            cols = slice(4 * s, 4 * s + 4)
+            attributes[f"JOINTS_{s}"] = buf.add(bound.joints[:, cols], _UINT8, "VEC4",
+                                                _ARRAY_BUFFER)
+            attributes[f"WEIGHTS_{s}"] = buf.add(bound.weights[:, cols], _FLOAT, "VEC4",
+                                                 _ARRAY_BUFFER)
+    return attributes, indices
+
+
+def _skins(buf: _Buffer, skin: SkinData, poses: list[str], first: int) -> list[dict[str, Any]]:
+    """One glTF skin per canonical pose in ``poses``, over the joint nodes from ``first``."""
+    joints = list(range(first, first + NUM_JOINTS))
+    root = first + SMPL_PARENTS.index(-1)
+    skins = []
+    for pose in poses:
+        ibm = skin.inverse_bind[pose].copy()
+        ibm[:, 3] = (0.0, 0.0, 0.0, 1.0)  # glTF: the last row must be exactly this
+        # glTF matrices are column-major: store each transposed.
+        acc = buf.add(ibm.transpose(0, 2, 1).astype(np.float32).reshape(NUM_JOINTS, 16),
+                      _FLOAT, "MAT4")
+        skins.append({"name": f"bind_{pose}", "inverseBindMatrices": acc,
+                      "joints": joints, "skeleton": root,
+                      "extras": {"canonical_pose": pose}})
+    return skins
 
 
 def _glb(gltf: dict[str, Any], binary: bytes) -> bytes:
