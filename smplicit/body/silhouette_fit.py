@@ -7,7 +7,8 @@ differentiable through the projection of the body's vertices:
 
 - outside: every vertex projected onto a background pixel pays that pixel's distance to the
   nearest non-background pixel (a distance transform, sampled bilinearly). Pixels of other
-  people and unowned labelled pixels are not background: the body may be hidden there.
+  people and unowned labelled pixels are not background: the body may be hidden there; nor
+  is what lies beyond the frame, which is unseen.
 - cover: every "cover" pixel (the person's skin and body-hugging garments: loose ones, a
   skirt, a coat, hair, may stand off the body) pays its distance to the nearest projected
   vertex (KD-tree in 2D; the index carries no gradient, the distance does).
