@@ -24,6 +24,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from smplicit.body import build_body_model
+from smplicit.body.silhouette_fit import SilhouetteFitConfig
 from smplicit.camera import Camera
 from smplicit.fileio import read_artifact
 from stages import body_refinement
@@ -35,7 +36,7 @@ REGIONS = ("head", "hands", "feet")
 
 
 def _config(overrides: list[str]) -> body_refinement.BodyRefinementConfig:
-    fit = body_refinement.SilhouetteFitConfig()
+    fit = SilhouetteFitConfig()
     types = {f.name: type(getattr(fit, f.name)) for f in fields(fit)}
     values = {}
     for item in overrides:
