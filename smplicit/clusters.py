@@ -17,6 +17,12 @@ from smplicit.network import DecoderConfig
 
 CLUSTERS = ("upper", "pants", "skirt", "hair", "shoes")
 
+GARMENT_CLASSES: tuple[str, ...] = ("upper", "coat", "pants", "skirt", "hair", "shoes")
+"""Garment classes of a cloth segmentation, in the order of ``GarmentMasks.masks``."""
+GARMENT_MODELS: dict[str, str] = {"upper": "upper", "coat": "upper", "pants": "pants",
+                                  "skirt": "skirt", "hair": "hair", "shoes": "shoes"}
+"""Garment class -> the SMPLicit model that fits it (a coat: upper body, from the open jacket)."""
+
 
 @dataclass(frozen=True)
 class ClusterSpec:

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyOutput
-from smplicit.formats.label_maps import GARMENT_MODELS
+from smplicit.clusters import GARMENT_MODELS
 from smplicit.layers import (
     BOTTOM_LAYERS,
     INNER_LAYERS,

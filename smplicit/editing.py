@@ -40,6 +40,7 @@ import torch
 
 from smplicit.body import BodyConfig, BodyModel, build_body_model
 from smplicit.camera import Camera
+from smplicit.clusters import GARMENT_MODELS
 from smplicit.dressing import (
     DressConfig,
     PersonBody,
@@ -50,7 +51,6 @@ from smplicit.dressing import (
     mesh_person,
 )
 from smplicit.fileio import write_artifact
-from smplicit.formats.label_maps import GARMENT_MODELS
 from smplicit.layered import colors_from_npz, layered_from_npz, layered_to_npz
 from smplicit.layers import (
     BOTTOM_LAYERS,

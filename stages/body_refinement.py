@@ -39,7 +39,8 @@ from smplicit.body.silhouette_fit import (
     refine_to_silhouette,
 )
 from smplicit.camera import image_camera
-from smplicit.formats.label_maps import GARMENT_CLASSES, SKIN_PARTS, GarmentMasks
+from smplicit.clusters import GARMENT_CLASSES
+from smplicit.formats.label_maps import SKIN_PARTS, GarmentMasks
 from stages.common import person_bodies
 
 __all__ = ["STAGE", "BodyRefinementConfig", "run"]

@@ -37,8 +37,9 @@ import numpy as np
 from pipeline import Stage
 from smplicit.body import BodyConfig
 from smplicit.camera import image_camera
+from smplicit.clusters import GARMENT_MODELS
 from smplicit.fitting import FitConfig, GarmentTarget, fit_person
-from smplicit.formats.label_maps import GARMENT_MODELS, GarmentMasks
+from smplicit.formats.label_maps import GarmentMasks
 from smplicit.model import GarmentModelConfig
 from stages.common import garment_model, person_bodies
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.formats.label_maps import GARMENT_CLASSES
+from smplicit.clusters import GARMENT_CLASSES
 from smplicit.gltf import SkinData, glb_bytes
 from smplicit.layered import (
     LAYER_COLORS,

@@ -50,7 +50,8 @@ import torch
 
 from pipeline import Stage
 from smplicit.camera import Camera
-from smplicit.formats.label_maps import GARMENT_CLASSES, GarmentMasks
+from smplicit.clusters import GARMENT_CLASSES
+from smplicit.formats.label_maps import GarmentMasks
 from smplicit.layered import LayerColors, colors_from_npz
 from smplicit.render import (
     GroundPlane,

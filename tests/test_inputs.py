@@ -23,6 +23,7 @@ from PIL import Image
 from pipeline import Graph, Item, Runner, RunOptions, Stage, StageStatus, read_artifact
 from pipeline.cache import ABSENT_INPUT, Manifest
 from smplicit.camera import Camera, project_points
+from smplicit.clusters import GARMENT_CLASSES
 from smplicit.formats.body_estimates import BodyEstimateError, BodyEstimates
 from smplicit.formats.frankmocap import (
     FrankMocapError,
@@ -31,7 +32,6 @@ from smplicit.formats.frankmocap import (
     weak_perspective_to_image,
 )
 from smplicit.formats.label_maps import (
-    GARMENT_CLASSES,
     GarmentMasks,
     LabelMapError,
     LabelScheme,

@@ -1,6 +1,6 @@
 # Label scheme of CIHP and LIP (20 labels), also what RP-R-CNN and SCHP's LIP/CIHP models output.
 # This is the default scheme of the cloth_segmentation stage. The file format is documented in
-# smplicit/formats/label_maps.py and, with every key commented, in example_custom.yaml.
+# smplicit/formats/label_schemes.py and, with every key commented, in example_custom.yaml.
 format: smplicit-label-scheme/1
 name: cihp
 aliases: [lip, rp-r-cnn, rprcnn, schp-lip, schp-cihp]

@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from smplicit.formats.label_maps import GARMENT_CLASSES
+from smplicit.clusters import GARMENT_CLASSES
 from smplicit.precision import check_dtype_name, resolved_name
 
 

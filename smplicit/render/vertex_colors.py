@@ -49,7 +49,8 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import dijkstra
 
 from smplicit.camera import Camera
-from smplicit.formats.label_maps import GARMENT_CLASSES, LabelScheme, load_scheme
+from smplicit.clusters import GARMENT_CLASSES
+from smplicit.formats.label_maps import LabelScheme, load_scheme
 from smplicit.layers import vertex_normals
 from smplicit.meshing import vertex_adjacency
 from smplicit.render.render import render_index

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from smplicit.formats.label_maps import GARMENT_CLASSES, GARMENT_MODELS
+from smplicit.clusters import GARMENT_CLASSES, GARMENT_MODELS
 from smplicit.layers import vertex_normals
 from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
 from smplicit.scan.body import BodyFit, BodyObjective

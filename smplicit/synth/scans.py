@@ -5,7 +5,7 @@ A scan is what a multi-view scanner would see of a posed body wearing procedural
 where a ring of virtual cameras sees them (so skin under a garment and the waistband under a
 top are gone, as in a real scan), moved by Gaussian noise, with a few holes (every point in
 a few random balls dropped). Each point carries a label (``SCAN_LABELS``: 0 skin, then the
-garment classes of ``formats.label_maps.GARMENT_CLASSES``, 1 upper ... 6 shoes).
+garment classes of ``smplicit.clusters.GARMENT_CLASSES``, 1 upper ... 6 shoes).
 
     scan = make_scan(body, seed=20000, upper="long", lower="skirt")
     scan.points, scan.labels            # what the fit may see
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel
-from smplicit.formats.label_maps import GARMENT_CLASSES
+from smplicit.clusters import GARMENT_CLASSES
 
 SCAN_LABELS: tuple[str, ...] = ("skin", *GARMENT_CLASSES)
 """Scan point labels by id: 0 skin (any bare body), 1 upper, 2 coat, 3 pants, 4 skirt,
