@@ -13,7 +13,7 @@ import statistics
 import time
 
 from smplicit.render.render import render_index, render_rgb
-from smplicit.render.scene import GroundPlane
+from smplicit.render.scene import GroundPlane, RenderSettings
 from smplicit.render.shapes import demo_scene
 from smplicit.render.variant import select_variant
 
@@ -47,8 +47,9 @@ def main() -> None:
 
     variants = [variant] + (["scalar_rgb"] if args.scalar and variant != "scalar_rgb" else [])
     for v in variants:
-        cold, warm = _timed(lambda v=v: render_rgb(meshes, camera, spp=args.spp, variant=v,
-                                                   ground=GroundPlane()), args.repeats)
+        cold, warm = _timed(lambda v=v: render_rgb(
+            meshes, camera, RenderSettings(spp=args.spp, variant=v), ground=GroundPlane()),
+            args.repeats)
         print(f"render_rgb   [{v}] spp {args.spp}: first {cold:.3f} s, then {warm:.3f} s")
     for backend, v in [("open3d", None), ("mitsuba", variant)] + (
             [("mitsuba", "scalar_rgb")] if args.scalar else []):

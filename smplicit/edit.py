@@ -155,13 +155,13 @@ def render_scene(scene: EditScene, spp: int = 8, clay: bool = False) -> np.ndarr
     """(H, W, 3) uint8: every person's layers through the image's camera, on white, in their
     vertex colours where they have them (``clay``: never), else one flat colour per layer
     (``LAYER_COLORS``)."""
-    from smplicit.render import render_rgb
+    from smplicit.render import RenderSettings, render_rgb
     from smplicit.render.colored import colored_scene_meshes
 
     layered = {pid: person.layers for pid, person in scene.people.items()}
     colors = {} if clay else {pid: person.colors for pid, person in scene.people.items()}
     meshes = colored_scene_meshes(layered, colors, LAYER_COLORS)
-    return render_rgb(meshes, scene.camera, spp=spp, background=(1.0, 1.0, 1.0))
+    return render_rgb(meshes, scene.camera, RenderSettings(spp=spp, background=(1.0, 1.0, 1.0)))
 
 
 def _unedited_glb(recon: Path, pid: int) -> bytes | None:

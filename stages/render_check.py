@@ -56,6 +56,7 @@ from smplicit.layered import LayerColors, colors_from_npz
 from smplicit.render import (
     GroundPlane,
     RenderMesh,
+    RenderSettings,
     render_index,
     render_overlay,
     render_rgb,
@@ -319,7 +320,8 @@ def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
     return _picture(meshes, camera, "side view",
                     {"angle_deg": cfg.side_view_angle_deg, "spp": cfg.rgb_spp},
                     lambda: render_side_view(meshes, camera, cfg.side_view_angle_deg,
-                                             spp=cfg.rgb_spp, background=(1.0, 1.0, 1.0),
+                                             RenderSettings(spp=cfg.rgb_spp,
+                                                            background=(1.0, 1.0, 1.0)),
                                              ground=GroundPlane(up=tuple(up))))
 
 
@@ -327,8 +329,8 @@ def _front_view(meshes: list[RenderMesh], camera: Camera,
                 cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
     """Mitsuba RGB render of all layers through the image's camera, on white."""
     return _picture(meshes, camera, "front view", {"spp": cfg.rgb_spp},
-                    lambda: render_rgb(meshes, camera, spp=cfg.rgb_spp,
-                                       background=(1.0, 1.0, 1.0)))
+                    lambda: render_rgb(meshes, camera, RenderSettings(
+                        spp=cfg.rgb_spp, background=(1.0, 1.0, 1.0))))
 
 
 def _check_config(cfg: RenderCheckConfig) -> None:

@@ -25,7 +25,14 @@ from smplicit.render.render import (
     render_side_view,
     side_camera,
 )
-from smplicit.render.scene import GroundPlane, LightRig, RenderMesh, mesh_bounds, random_light_rig
+from smplicit.render.scene import (
+    GroundPlane,
+    LightRig,
+    RenderMesh,
+    RenderSettings,
+    mesh_bounds,
+    random_light_rig,
+)
 from smplicit.render.shapes import box_mesh
 
 W, H = 128, 96
@@ -68,7 +75,7 @@ def test_selected_variant_renders_in_this_process(variant):
     if variant.startswith("llvm_"):  # the libLLVM this process loaded is the verified one
         lib = variant_mod._loaded_llvm()
         assert lib and (variant_mod.llvm_version(lib) or 99) >= variant_mod.MIN_LLVM_VERSION
-    img = render_rgb([box_mesh("cube")], _oblique_camera(), spp=2, variant=variant)
+    img = render_rgb([box_mesh("cube")], _oblique_camera(), RenderSettings(spp=2, variant=variant))
     assert img.shape == (H, W, 3) and img.dtype == np.uint8
 
 
@@ -93,12 +100,13 @@ def test_fresh_process_pointed_at_a_bad_llvm_still_renders(tmp_path):
     if bad != llvm15:
         (tmp_path / "libLLVM-15.so").write_bytes(b"junk")
     code = ("from smplicit.render.render import render_rgb; "
+            "from smplicit.render.scene import RenderSettings; "
             "from smplicit.render.shapes import box_mesh; "
             "from smplicit.render.variant import select_variant; "
             "from smplicit.camera import Camera; "
             "v = select_variant(); "
             "img = render_rgb([box_mesh('c')], Camera.look_at((1, 1, 3), (0, 0, 0), "
-            "width=16, height=12), spp=2); print('VARIANT', v, img.shape)")
+            "width=16, height=12), RenderSettings(spp=2)); print('VARIANT', v, img.shape)")
     env = {k: v for k, v in os.environ.items() if k != variant_mod.FORCE_ENV}
     env.update({variant_mod.LLVM_ENV: bad, "XDG_CACHE_HOME": str(tmp_path / "cache")})
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
@@ -239,8 +247,8 @@ def test_rgb_covers_exactly_the_index_pass(rgb_variant):
               box_mesh("b", (0.5, 0.3, 0.4), (0.3, 0.3, 0.3), (0.3, 0.8, 0.4), -35.0)]
     cam = _oblique_camera(cx=72.6, cy=41.3)  # principal point well off centre
     sky_only = LightRig(env_radiance=(1.0, 1.0, 1.0))  # every camera path that hits gets light
-    img = render_rgb(meshes, cam, spp=8, background=(0.0, 0.0, 0.0), lights=sky_only,
-                     variant=rgb_variant)
+    img = render_rgb(meshes, cam, RenderSettings(spp=8, background=(0.0, 0.0, 0.0),
+                                                 variant=rgb_variant), lights=sky_only)
     assert img.shape == (H, W, 3) and img.dtype == np.uint8
     idx = render_index(meshes, cam)
     hit = idx.mesh_index >= 0
@@ -257,7 +265,8 @@ def test_mitsuba_draws_a_point_where_project_points_puts_it(rgb_variant):
                  t=(0.0, 0.0, 0.0))
     for target in ([0.25, -0.15, 2.0], [-0.2, 0.1, 1.5]):
         square = box_mesh("dot", target, (0.04, 0.04, 0.001), (1.0, 1.0, 1.0))
-        img = render_rgb([square], cam, spp=64, background=(0.0, 0.0, 0.0), variant=rgb_variant)
+        img = render_rgb([square], cam, RenderSettings(spp=64, background=(0.0, 0.0, 0.0),
+                                                       variant=rgb_variant))
         weight = img.astype(np.float64).sum(-1)
         centroid = (_pixel_centres() * weight[..., None]).sum((0, 1)) / weight.sum()
         uv, _ = project_points(torch.tensor([[target]], dtype=torch.float64), cam)
@@ -269,11 +278,11 @@ def test_rgb_with_ground_lights_and_side_view(variant):
     cam = Camera.look_at((0.0, 0.9, 2.5), (0.0, 0.5, 0.0), width=W, height=H)
     lights = random_light_rig(7, mesh_bounds([mesh]), cam)
     assert lights == random_light_rig(7, mesh_bounds([mesh]), cam)  # seeded
-    img = render_rgb([mesh], cam, spp=4, seed=3, lights=lights, ground=GroundPlane())
+    img = render_rgb([mesh], cam, RenderSettings(spp=4, seed=3), lights, GroundPlane())
     assert img[-1].mean() > 10  # the floor is lit
-    again = render_rgb([mesh], cam, spp=4, seed=3, lights=lights, ground=GroundPlane())
+    again = render_rgb([mesh], cam, RenderSettings(spp=4, seed=3), lights, GroundPlane())
     assert (img == again).all()  # the sampler seed makes renders reproducible
-    side = render_side_view([mesh], cam, spp=2, background=(1.0, 1.0, 1.0))
+    side = render_side_view([mesh], cam, settings=RenderSettings(spp=2, background=(1.0, 1.0, 1.0)))
     assert side.shape == (H, W, 3)
     front_px = (render_index([mesh], cam).mesh_index == 0).sum()
     side_px = (render_index([mesh], side_camera([mesh], cam)).mesh_index == 0).sum()
@@ -299,8 +308,10 @@ def test_bad_inputs_raise_clear_errors(variant):
         RenderMesh("bad", np.zeros((3, 3)), np.array([[0, 1, 2]]), (2.0, 0.0, 0.0))
     cube = box_mesh("cube")
     with pytest.raises(ValueError, match="square pixels"):
-        render_rgb([cube], _oblique_camera(fy=100.0), spp=1)
+        render_rgb([cube], _oblique_camera(fy=100.0), RenderSettings(spp=1))
     with pytest.raises(ValueError, match="background"):
-        render_rgb([cube], _oblique_camera(), spp=1, background=(255, 255, 255))
+        RenderSettings(spp=1, background=(255, 255, 255))
+    with pytest.raises(ValueError, match="spp"):
+        RenderSettings(spp=0)
     with pytest.raises(ValueError, match="RenderMesh"):
         render_index([], _oblique_camera())

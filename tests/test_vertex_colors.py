@@ -10,7 +10,7 @@ import trimesh
 from smplicit.camera import Camera
 from smplicit.render.colored import render_colored
 from smplicit.render.render import render_index, render_rgb, srgb_to_linear
-from smplicit.render.scene import LightRig, RenderMesh
+from smplicit.render.scene import LightRig, RenderMesh, RenderSettings
 from smplicit.render.vertex_colors import (
     VertexColorConfig,
     fill_hidden,
@@ -91,8 +91,8 @@ def test_true_colours_back_from_mitsuba_render(scene):
     meshes = [RenderMesh(m.name, m.vertices, m.faces,
                          tuple(srgb_to_linear(np.asarray(TRUE[o]) / 255.0)))
               for m, o in zip(meshes, owners, strict=True)]
-    image = render_rgb(meshes, camera, spp=16, lights=LightRig((1.0, 1.0, 1.0), ()),
-                       max_depth=2, background=(1.0, 1.0, 1.0))
+    settings = RenderSettings(spp=16, background=(1.0, 1.0, 1.0), max_depth=2)
+    image = render_rgb(meshes, camera, settings, lights=LightRig((1.0, 1.0, 1.0), ()))
     result = sample_vertex_colors(scene, image, camera)
     seen = visible_vertices(scene, camera)
     for (person, layer), true in TRUE.items():
@@ -356,9 +356,10 @@ def test_render_colored_shows_vertex_colours(rgb_variant):
     sphere = _sphere((0, 0, 0), 0.5)
     colors = np.where(sphere[0][:, :1] > 0, [[220, 30, 30]], [[30, 30, 220]]).astype(np.uint8)
     sky = LightRig((1.0, 1.0, 1.0), ())
-    picture = render_colored({0: {"upper": sphere}}, {0: {"upper": colors}}, camera, spp=16,
-                             lights=sky, max_depth=2, background=(1.0, 1.0, 1.0),
-                             variant=rgb_variant)
+    settings = RenderSettings(spp=16, background=(1.0, 1.0, 1.0), variant=rgb_variant,
+                              max_depth=2)
+    picture = render_colored({0: {"upper": sphere}}, {0: {"upper": colors}}, camera, settings,
+                             lights=sky)
     assert picture.shape == (H, W, 3) and picture.dtype == np.uint8
     row = H // 2
     right = picture[row - 4: row + 4, W // 2 + 12: W // 2 + 20].reshape(-1, 3)
@@ -366,12 +367,10 @@ def test_render_colored_shows_vertex_colours(rgb_variant):
     assert _error(right.mean(0, keepdims=True), (220, 30, 30))[0] <= 6  # MC noise: means
     assert _error(left.mean(0, keepdims=True), (30, 30, 220))[0] <= 6
     assert np.all(picture[2, 2] == 255)
-    clay = render_colored({0: {"upper": sphere}}, {}, camera, spp=16, lights=sky, max_depth=2,
-                          background=(1.0, 1.0, 1.0), fallback_colors={"upper": (40, 160, 70)},
-                          variant=rgb_variant)
+    clay = render_colored({0: {"upper": sphere}}, {}, camera, settings, lights=sky,
+                          fallback_colors={"upper": (40, 160, 70)})
     flat = render_rgb([RenderMesh("s", *sphere, tuple(srgb_to_linear(
-        np.array([40, 160, 70]) / 255.0)))], camera, spp=16, lights=sky, max_depth=2,
-        background=(1.0, 1.0, 1.0), variant=rgb_variant)
+        np.array([40, 160, 70]) / 255.0)))], camera, settings, lights=sky)
     assert np.abs(clay.astype(int) - flat.astype(int)).mean() < 1.0
     with pytest.raises(ValueError, match=r"colors\[0\]\['upper'\]: expected uint8"):
         render_colored({0: {"upper": sphere}}, {0: {"upper": colors[:10]}}, camera)

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     from smplicit.camera import Camera
     from smplicit.fileio import atomic_write_bytes, write_artifact
     from smplicit.render.render import render_rgb
-    from smplicit.render.scene import RenderMesh
+    from smplicit.render.scene import RenderMesh, RenderSettings
     from smplicit.render.variant import select_variant
 
     body = build_body_model(BodyConfig(model=args.model, smpl_path=args.smpl_path))
@@ -66,8 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         width=args.width, height=args.height,
     )
     variant = select_variant()
-    image = render_rgb([RenderMesh("body", verts, faces, (0.75, 0.6, 0.5))], camera, spp=16,
-                       background=(1.0, 1.0, 1.0), variant=variant)
+    image = render_rgb([RenderMesh("body", verts, faces, (0.75, 0.6, 0.5))], camera,
+                       RenderSettings(spp=16, background=(1.0, 1.0, 1.0), variant=variant))
     png = args.out / "body_render.png"
     write_artifact(png, "png", image)
     info = {"body_model": body.name, "vertices": len(verts), "faces": len(faces),

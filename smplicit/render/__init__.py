@@ -19,6 +19,7 @@ from smplicit.render.scene import (
     LightRig,
     PointLight,
     RenderMesh,
+    RenderSettings,
     random_light_rig,
     studio_light_rig,
 )
@@ -26,6 +27,7 @@ from smplicit.render.variant import get_mitsuba, select_variant
 
 __all__ = [
     "DirectionalLight", "GroundPlane", "IndexPass", "LightRig", "PointLight", "RenderMesh",
-    "get_mitsuba", "pixel_rays", "random_light_rig", "render_index", "render_overlay",
-    "render_rgb", "render_side_view", "select_variant", "side_camera", "studio_light_rig",
+    "RenderSettings", "get_mitsuba", "pixel_rays", "random_light_rig", "render_index",
+    "render_overlay", "render_rgb", "render_side_view", "select_variant", "side_camera",
+    "studio_light_rig",
 ]

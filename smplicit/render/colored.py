@@ -14,7 +14,7 @@ import numpy as np
 
 from smplicit.camera import Camera
 from smplicit.render.render import render_rgb, srgb_to_linear
-from smplicit.render.scene import GroundPlane, LightRig, RenderMesh
+from smplicit.render.scene import GroundPlane, LightRig, RenderMesh, RenderSettings
 
 __all__ = ["CLAY_COLOR", "colored_scene_meshes", "render_colored"]
 
@@ -67,21 +67,16 @@ def render_colored(
     layered: Mapping[int, Mapping[str, tuple[np.ndarray, np.ndarray]]],
     colors: Mapping[int, Mapping[str, np.ndarray]],
     camera: Camera,
-    spp: int = 16,
-    seed: int = 0,
-    background: tuple[float, float, float] | None = None,
+    settings: RenderSettings | None = None,
     lights: LightRig | None = None,
     ground: GroundPlane | None = None,
-    variant: str | None = None,
-    max_depth: int = 3,
     fallback_colors: Mapping[str, tuple[int, int, int]] | None = None,
 ) -> np.ndarray:
     """Path-traced image of the layers (world frame) with their vertex colours -> (H, W, 3)
-    uint8 sRGB. Arguments as ``render_rgb`` (``background`` sRGB in [0, 1] or None for the
-    sky; ``lights`` default ``studio_light_rig``; fx == fy); ``colors`` and
-    ``fallback_colors`` as ``colored_scene_meshes``."""
+    uint8 sRGB. ``settings``, ``lights`` and ``ground`` as ``render_rgb`` (lights default
+    ``studio_light_rig``; fx == fy); ``colors`` and ``fallback_colors`` as
+    ``colored_scene_meshes``."""
     meshes = colored_scene_meshes(layered, colors, fallback_colors)
     if not meshes:
         raise ValueError("render_colored: no layer with vertices and faces to render")
-    return render_rgb(meshes, camera, spp=spp, seed=seed, background=background, lights=lights,
-                      ground=ground, variant=variant, max_depth=max_depth)
+    return render_rgb(meshes, camera, settings, lights, ground)

@@ -23,6 +23,7 @@ from smplicit.render.scene import (
     GroundPlane,
     LightRig,
     RenderMesh,
+    RenderSettings,
     build_mitsuba_scene,
     check_meshes,
     mesh_bounds,
@@ -182,39 +183,29 @@ def _linear_to_srgb8(c: np.ndarray) -> np.ndarray:
 def render_rgb(
     meshes: list[RenderMesh],
     camera: Camera,
-    spp: int = 16,
-    seed: int = 0,
-    background: tuple[float, float, float] | None = None,
+    settings: RenderSettings | None = None,
     lights: LightRig | None = None,
     ground: GroundPlane | None = None,
-    variant: str | None = None,
-    max_depth: int = 3,
 ) -> np.ndarray:
     """Path-traced image of `meshes` (world frame) through `camera` -> (H, W, 3) uint8 sRGB.
 
-    spp: samples per pixel (box filter: each pixel averages its own footprint). seed: the
-    sampler seed. background: sRGB in [0, 1] shown where no surface (mesh or ground) is hit;
-    None shows the environment light. lights: default `studio_light_rig`. ground: optional
-    floor. variant: Mitsuba variant, default `select_variant()`. Needs fx == fy.
+    settings: spp, seed, background, Mitsuba variant and path depth (``RenderSettings``,
+    default its defaults). lights: default `studio_light_rig`. ground: optional floor.
+    Needs fx == fy.
     """
     meshes = check_meshes(meshes)
     if not isinstance(camera, Camera):
         raise TypeError(f"expected a Camera, got {type(camera).__name__}")
-    if int(spp) < 1:
-        raise ValueError(f"spp: expected >= 1, got {spp}")
-    bg = None
-    if background is not None:
-        bg = np.asarray(background, np.float64)
-        if bg.shape != (3,) or bg.min() < 0 or bg.max() > 1:
-            raise ValueError(f"background: expected 3 floats in [0, 1], got {background!r}")
+    settings = settings or RenderSettings()
     if lights is None:
         lights = studio_light_rig(mesh_bounds(meshes), camera)
-    mi = get_mitsuba(variant)
-    scene, _ = build_mitsuba_scene(mi, meshes, camera, lights, ground, int(spp), int(seed),
-                                   hide_background=bg is not None, max_depth=max_depth)
-    rgba = np.asarray(mi.render(scene, spp=int(spp), seed=int(seed)), np.float64)  # (H, W, 4)
+    mi = get_mitsuba(settings.variant)
+    scene, _ = build_mitsuba_scene(mi, meshes, camera, lights, ground, settings)
+    rgba = np.asarray(mi.render(scene, spp=settings.spp, seed=settings.seed),
+                      np.float64)  # (H, W, 4)
     rgb = rgba[..., :3]
-    if bg is not None:  # emitters hidden: rgb is premultiplied by coverage alpha
+    if settings.background is not None:  # emitters hidden: rgb is premultiplied by alpha
+        bg = np.asarray(settings.background, np.float64)
         rgb = rgb + (1.0 - np.clip(rgba[..., 3:], 0, 1)) * srgb_to_linear(bg)
     return _linear_to_srgb8(rgb)
 
@@ -226,9 +217,10 @@ def side_camera(meshes: list[RenderMesh], camera: Camera, angle_deg: float = 90.
 
 
 def render_side_view(meshes: list[RenderMesh], camera: Camera, angle_deg: float = 90.0,
-                     **render_kwargs: Any) -> np.ndarray:
-    """`render_rgb` from `side_camera(meshes, camera, angle_deg)`; kwargs go to render_rgb."""
-    return render_rgb(meshes, side_camera(meshes, camera, angle_deg), **render_kwargs)
+                     settings: RenderSettings | None = None, lights: LightRig | None = None,
+                     ground: GroundPlane | None = None) -> np.ndarray:
+    """`render_rgb` from `side_camera(meshes, camera, angle_deg)`."""
+    return render_rgb(meshes, side_camera(meshes, camera, angle_deg), settings, lights, ground)
 
 
 DEFAULT_COLORS = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48],

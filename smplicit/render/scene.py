@@ -121,6 +121,34 @@ class GroundPlane:
 
 
 @dataclass(frozen=True)
+class RenderSettings:
+    """How ``render_rgb`` path-traces a scene: samples, seed, background, variant, bounces."""
+
+    spp: int = 16
+    """Samples per pixel (box filter: each pixel averages its own footprint)."""
+    seed: int = 0
+    """The sampler's seed."""
+    background: tuple[float, float, float] | None = None
+    """sRGB in [0, 1] shown where no surface (mesh or ground) is hit; None shows the
+    environment light."""
+    variant: str | None = None
+    """Mitsuba variant; None: ``select_variant()``."""
+    max_depth: int = 3
+    """Longest light path of the ``path`` integrator: 3 is direct light plus one bounce."""
+
+    def __post_init__(self) -> None:
+        if int(self.spp) < 1:
+            raise ValueError(f"spp: expected >= 1, got {self.spp}")
+        object.__setattr__(self, "spp", int(self.spp))
+        object.__setattr__(self, "seed", int(self.seed))
+        if self.background is not None:
+            bg = np.asarray(self.background, np.float64)
+            if bg.shape != (3,) or bg.min() < 0 or bg.max() > 1:
+                raise ValueError(f"background: expected 3 floats in [0, 1], got "
+                                 f"{self.background!r}")
+
+
+@dataclass(frozen=True)
 class MeshBounds:
     """Axis-aligned bounds of a mesh list, world frame, metres."""
 
@@ -300,26 +328,25 @@ def build_mitsuba_scene(
     camera: Camera | None = None,
     lights: LightRig | None = None,
     ground: GroundPlane | None = None,
-    spp: int = 16,
-    seed: int = 0,
-    hide_background: bool = False,
-    max_depth: int = 3,
+    settings: RenderSettings | None = None,
 ) -> tuple[Any, list[Any]]:
     """Mitsuba scene of `meshes` (+ sensor, lights, ground where given); returns
     (scene, mesh shapes in the order of `meshes`). Without a camera or lights the scene is
-    geometry only (for ray casting)."""
+    geometry only (for ray casting). `settings` gives the sensor's spp and seed and the
+    integrator's max_depth; a background hides the emitters (render_rgb composites it)."""
     meshes = check_meshes(meshes)
+    settings = settings or RenderSettings()
     shade = lights is not None
     shapes = [mitsuba_mesh(mi, m, f"mesh_{i:04d}", shade) for i, m in enumerate(meshes)]
     scene: dict[str, Any] = {"type": "scene"}
     scene.update({f"mesh_{i:04d}": s for i, s in enumerate(shapes)})
     to_transform = mi.ScalarTransform4f
     if camera is not None:
-        sensor = sensor_dict(camera, spp, seed)
+        sensor = sensor_dict(camera, settings.spp, settings.seed)
         sensor["to_world"] = to_transform(sensor["to_world"].tolist())
         scene["sensor"] = sensor
-        scene["integrator"] = {"type": "path", "max_depth": max_depth,
-                               "hide_emitters": hide_background}
+        scene["integrator"] = {"type": "path", "max_depth": settings.max_depth,
+                               "hide_emitters": settings.background is not None}
     if lights is not None:
         scene["sky"] = {"type": "constant", "radiance": _rgb(lights.env_radiance)}
         scene.update({f"light_{i}": _light_dict(li) for i, li in enumerate(lights.lights)})

@@ -176,14 +176,14 @@ def _probe_main() -> None:
 
     from smplicit.camera import Camera
     from smplicit.render.render import render_index, render_rgb
-    from smplicit.render.scene import GroundPlane, RenderMesh
+    from smplicit.render.scene import GroundPlane, RenderMesh, RenderSettings
 
     verts = np.array([[-1, -1, 0], [1, -1, 0], [0, 1, 0]], np.float32) * 0.3
     meshes = [RenderMesh("smooth", verts, np.array([[0, 1, 2]]), (0.8, 0.3, 0.2)),
               RenderMesh("flat", verts + (0.1, 0.0, -0.2), np.array([[0, 2, 1]]), smooth=False)]
     cam = Camera.look_at((0.2, 0.3, 1.5), (0, 0, 0), width=12, height=8)
-    rgb = render_rgb(meshes, cam, spp=4, ground=GroundPlane())
-    rgb_bg = render_rgb(meshes, cam, spp=2, background=(1.0, 1.0, 1.0))
+    rgb = render_rgb(meshes, cam, RenderSettings(spp=4), ground=GroundPlane())
+    rgb_bg = render_rgb(meshes, cam, RenderSettings(spp=2, background=(1.0, 1.0, 1.0)))
     idx = render_index(meshes, cam, backend="mitsuba")
     if rgb.shape != (8, 12, 3) or rgb_bg.shape != rgb.shape or idx.mesh_index.max() != 1:
         raise SystemExit("probe rendered wrong output")

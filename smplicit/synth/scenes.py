@@ -178,7 +178,7 @@ def _person_transl(body, shape, pose, x, z) -> torch.Tensor:
 def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
                    body: BodyModel | None = None) -> Scene:
     """Draw and render one synthetic image (deterministic by ``seed``, up to render noise)."""
-    from smplicit.render.render import render_index, render_rgb
+    from smplicit.render import RenderSettings, render_index, render_rgb
     from smplicit.render.scene import GroundPlane, RenderMesh, mesh_bounds, random_light_rig
     from smplicit.synth.garments import garment_to_posed
 
@@ -251,7 +251,7 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
     cloth = np.where(hit, lut_label[np.clip(index.mesh_index, 0, None)], 0).astype(np.uint8)
     inst = np.where(hit, lut_owner[np.clip(index.mesh_index, 0, None)], 0).astype(np.uint8)
     bounds = mesh_bounds(meshes)
-    image = render_rgb(meshes, camera, spp=cfg.spp, seed=seed,
+    image = render_rgb(meshes, camera, RenderSettings(spp=cfg.spp, seed=seed),
                        lights=random_light_rig(seed, bounds, camera),
                        ground=GroundPlane(height=0.0))
     estimates = _noisy_estimates(name, people + spectators, camera, inst, cfg, rng, body)
