@@ -49,8 +49,8 @@ class BodyInputConfig:
     """Configures the ``body_input`` stage."""
 
     min_score: float = 0.3
-    """People whose detection score is below this are dropped and listed in ``dropped``
-    (FrankMocap saves no scores: its detections are all kept)."""
+    """People whose detection score is below this are dropped. They are listed in
+    ``dropped``; FrankMocap saves no scores, so its detections are all kept."""
 
 
 def _is_json(data: bytes) -> bool:

@@ -57,9 +57,10 @@ class BodyRegistrationConfig:
     """Configures the ``body_registration`` stage."""
 
     body: BodyConfig = field(default_factory=BodyConfig)
+    """``anny`` fits Anny to FrankMocap's SMPL; ``smpl`` uses its parameters."""
     focal_factor: float = 10.0
-    """Assumed focal length of FrankMocap images, in multiples of the longer image side: long,
-    because FrankMocap's camera is orthographic (weak perspective)."""
+    """Assumed focal length of FrankMocap images, in longer image sides. Long, because
+    FrankMocap's camera is orthographic (weak perspective)."""
     max_surface_residual_mm: float = 30.0
     """People whose registered body is farther than this (mean) from FrankMocap's surface are
     dropped."""
@@ -69,9 +70,10 @@ class BodyRegistrationConfig:
     fit: RegistrationConfig = field(default_factory=RegistrationConfig)
     """The Anny fit (iterations, learning rate, weights of the terms)."""
     min_labelled_fraction: float = 0.1
-    """A FrankMocap detection with fewer of its image-space vertices (or joints) on labelled
-    pixels than this is left out before registration: a spectator the parse did not label
-    costs nothing. (Those over someone's labels go on; ``person_masks`` decides.)"""
+    """Share of a detection's image points that must lie on labelled pixels. A FrankMocap
+    detection with fewer of its image-space vertices (or joints) on labelled pixels than this
+    is left out before registration: a spectator the parse did not label costs nothing.
+    (Those over someone's labels go on; ``person_masks`` decides.)"""
 
 
 def labelled_fraction(points_img: np.ndarray, labelled: np.ndarray,

@@ -50,16 +50,18 @@ class ClothSegmentationConfig:
     """Configures the ``cloth_segmentation`` stage."""
 
     scheme: str = "cihp"
-    """Label scheme: a name or alias in configs/labels (cihp, lip, rp-r-cnn, atr) or a YAML path."""
+    """Label scheme: cihp (also lip, rp-r-cnn), atr (SCHP-ATR) or a YAML path. A name or
+    alias of configs/labels, or a file laid out as they are."""
     palette: Path | None = None
     """YAML palette of RGB colour-coded maps ({palette: {index: [r, g, b]}}); None: the scheme's."""
     min_region_area: int = DEFAULT_MIN_AREA
-    """Regions of one garment class under this many pixels are dropped as noise (then unknown
-    for fitting that class and left out of its render-check IoU); 0 keeps all."""
+    """Regions of a class under this many pixels are dropped; 0 keeps all. They are noise:
+    unknown for fitting that class and left out of its render-check IoU."""
     max_side: int = 1280
-    """Working resolution: larger images are fitted with their maps resampled so that the
-    longer side has this many pixels (the camera follows; every later stage works in this
-    frame, and ``mesh_layers`` writes the image's own camera too); 0: the image's size."""
+    """Larger images are fitted at this longer side, pixels; 0: full size. This is the
+    working resolution: the maps are resampled so that the longer side has this many pixels
+    and the camera follows; every later stage works in this frame, and ``mesh_layers``
+    writes the image's own camera too."""
 
     def cache_content(self) -> dict[str, Any]:
         """What the scheme and palette files say, for the cache key (see

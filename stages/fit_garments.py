@@ -58,7 +58,8 @@ class FitGarmentsConfig:
     garments: GarmentModelConfig = field(default_factory=GarmentModelConfig)
     """Garment weights: ours (``open``, default: the shipped ones) or the official ones."""
     fit: FitConfig = field(default_factory=FitConfig)
-    """Fitting parameters (iterations, learning rates, sample points, ...)."""
+    """The paper's Eq. 2, all garments of a person in one batch: iterations, learning rates,
+    sample points, ..."""
 
 
 def garment_targets(masks: GarmentMasks, owned: np.ndarray, person: int,

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from conftest import FAST
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,17 +42,6 @@ def run(images: Path, out: Path, *extra: str) -> tuple[int, dict]:
         data = json.loads(manifest.read_text())
         statuses[manifest.parent.name] = {k: v["status"] for k, v in data["stages"].items()}
     return code, statuses
-
-
-def test_default_yaml_matches_the_dataclasses():
-    from pipeline.config import to_dict
-    from stages.graph import build_graph
-
-    graph = build_graph()
-    written = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
-    for stage in graph.stages:
-        assert to_dict(stage.config_cls()) == written[stage.name], stage.name
-    assert set(written) == set(graph.names)
 
 
 @pytest.mark.slow

@@ -15,19 +15,21 @@ class FitConfig:
     """Fitting of the garment codes of one person (paper Eq. 2)."""
 
     iterations: int = 50
-    """Adam iterations, at most (``stop_patience``)."""
+    """Adam iterations, at most (``stop_patience``); the original used 200."""
     stop_patience: int = 8
-    """A garment stops once its data term has improved on its best by less than
-    ``stop_tolerance`` over this many iterations after its race (``_settled``; 0: always
-    ``iterations``). Its learning rate follows the schedule of ``iterations`` all the same.
+    """Iterations without a ``stop_tolerance`` gain that stop a garment; 0: off. That is, a
+    garment stops once its data term has improved on its best by less than ``stop_tolerance``
+    over this many iterations after its race (``_settled``; 0: always ``iterations``).
+    Its learning rate follows the schedule of ``iterations`` all the same.
     Measured on the development sets: 32 iterations of 50 on average, ending 1.3 % above
     the full schedule's data term (``docs/experiments.md``)."""
     stop_tolerance: float = 0.01
     """Relative improvement that counts, for ``stop_patience``."""
     lr: float = 0.05
-    """Initial learning rate of z."""
+    """Initial learning rate of z (the original: 0.01)."""
     final_lr: float = 3e-4
-    """Learning rate reached at the last iteration (exponential decay)."""
+    """Learning rate reached at the last iteration (exponential decay). The original
+    decays to 3e-4 as well."""
     lambda_z: float = 1e-3
     """Weight of |z|^2."""
     negative_weight: float = 1.0
@@ -43,7 +45,7 @@ class FitConfig:
     negative_rays: int = 250
     """Rays through negative pixels near the person."""
     samples_per_ray: int = 16
-    """Stratified points per ray."""
+    """Stratified points per ray, in a depth band around the body."""
     boundary_band_px: int = 10
     """``band_fraction`` of the negative rays come from pixels within this distance of the
     garment."""
