@@ -198,72 +198,100 @@ def assign_pixels(body_owner: np.ndarray, num_bodies: int, labelled: np.ndarray,
     P = num_bodies
     visible = np.stack([body_owner == i + 1 for i in range(P)]) if P else np.zeros(
         (0, H, W), bool)
-    owned = np.zeros((P, H, W), bool)
-    matched = np.zeros(P, np.int32)
-    iou = np.zeros(P, np.float32)
-    region = ["derived"] * P
-    lost_to: dict[int, tuple[int, int]] = {}
+    own = Ownership(visible, np.zeros((P, H, W), bool), np.zeros(P, np.int32),
+                    np.zeros(P, np.float32), ["derived"] * P, {})
     taken = np.zeros((H, W), bool)
     if instance_map is not None and len(instance_ids) and P:
-        found, found_iou = match_instances(visible, instance_map, instance_ids)
-        winner = {}
-        for i in range(P):
-            if found[i] and found_iou[i] >= cfg.min_match_iou:
-                matched[i], iou[i], region[i] = found[i], found_iou[i], "instance"
-                winner[int(found[i])] = i
-        inst = {int(k): instance_map == k for k in instance_ids}
-        sharers: dict[int, list[int]] = {k: [i] for k, i in winner.items()}
-        for i in range(P):
-            if matched[i] or not visible[i].any():
-                continue
-            inside = {k: int((visible[i] & m).sum()) for k, m in inst.items() if k in winner}
-            if not inside:
-                continue
-            k = max(inside, key=inside.get)
-            j = winner[k]
-            if inside[k] == 0:
-                continue
-            if inside[k] >= cfg.share_coverage * visible[i].sum():
-                # A neighbour the parser merged explains instance pixels the winner's body
-                # cannot; a misplaced repeat of the winner explains almost none.
-                whole = silhouette(j)
-                explained = int((visible[i] & inst[k] & ~whole).sum())
-                shares = explained >= cfg.share_ratio * int((whole & inst[k]).sum())
-            else:
-                shares = False
-            if shares:
-                sharers[k].append(i)
-                matched[i], region[i] = k, "shared instance"
-                region[j] = "shared instance"
-            elif _iou(visible[i], inst[k]) >= cfg.min_match_iou:  # it would have matched
-                lost_to[i] = (k, j)
-        for k, members in sharers.items():
-            taken |= inst[k]
-            if len(members) == 1:
-                owned[members[0]] = inst[k]
-                continue
-            # Split the merged instance: each pixel to the member nearest the camera there,
-            # else to the nearest member's silhouette.
-            own = np.where(np.isin(body_owner, [m + 1 for m in members]), body_owner, 0)
-            split = derive_owners(inst[k], own, radius=float(H + W))
-            for m in members:
-                owned[m] = split == m + 1
-        for i in range(P):
-            if region[i] == "shared instance":
-                iou[i] = _iou(visible[i], owned[i])
-    free = labelled & ~taken
+        taken = _claim_instances(own, body_owner, instance_map, instance_ids, silhouette, cfg)
+    _assign_free_pixels(own, body_owner, labelled & ~taken, cfg.assign_radius_px,
+                        derive_unmatched)
+    return own
+
+
+def _claim_instances(own: Ownership, body_owner: np.ndarray, instance_map: np.ndarray,
+                     instance_ids: np.ndarray, silhouette: Callable[[int], np.ndarray],
+                     cfg: PersonMasksConfig) -> np.ndarray:
+    """Step 3 on ``own`` (updated in place): bodies match instances, neighbours the parser
+    merged share them. Returns (H, W) bool, the pixels of every claimed instance."""
+    found, found_iou = match_instances(own.visible, instance_map, instance_ids)
+    winner = {}  # instance id -> index of the body that matched it
+    for i in range(len(own.region)):
+        if found[i] and found_iou[i] >= cfg.min_match_iou:
+            own.matched[i], own.iou[i], own.region[i] = found[i], found_iou[i], "instance"
+            winner[int(found[i])] = i
+    inst = {int(k): instance_map == k for k in instance_ids}
+    sharers = _find_sharers(own, inst, winner, silhouette, cfg)
+    H, W = body_owner.shape
+    taken = np.zeros((H, W), bool)
+    for k, members in sharers.items():
+        taken |= inst[k]
+        if len(members) == 1:
+            own.owned[members[0]] = inst[k]
+            continue
+        # Split the merged instance: each pixel to the member nearest the camera there,
+        # else to the nearest member's silhouette.
+        mine = np.where(np.isin(body_owner, [m + 1 for m in members]), body_owner, 0)
+        split = derive_owners(inst[k], mine, radius=float(H + W))
+        for m in members:
+            own.owned[m] = split == m + 1
+    for i in range(len(own.region)):
+        if own.region[i] == "shared instance":
+            own.iou[i] = _iou(own.visible[i], own.owned[i])
+    return taken
+
+
+def _find_sharers(own: Ownership, inst: dict[int, np.ndarray], winner: dict[int, int],
+                  silhouette: Callable[[int], np.ndarray],
+                  cfg: PersonMasksConfig) -> dict[int, list[int]]:
+    """Instance id -> the bodies that own it: its winner, then the unmatched bodies that lie
+    mostly inside it and explain pixels the winner cannot (``own`` updated in place; a body
+    whose best instance went to another is noted in ``lost_to``)."""
+    sharers: dict[int, list[int]] = {k: [i] for k, i in winner.items()}
+    visible = own.visible
+    for i in range(len(own.region)):
+        if own.matched[i] or not visible[i].any():
+            continue
+        inside = {k: int((visible[i] & m).sum()) for k, m in inst.items() if k in winner}
+        if not inside:
+            continue
+        k = max(inside, key=inside.get)
+        j = winner[k]
+        if inside[k] == 0:
+            continue
+        if inside[k] >= cfg.share_coverage * visible[i].sum():
+            # A neighbour the parser merged explains instance pixels the winner's body
+            # cannot; a misplaced repeat of the winner explains almost none.
+            whole = silhouette(j)
+            explained = int((visible[i] & inst[k] & ~whole).sum())
+            shares = explained >= cfg.share_ratio * int((whole & inst[k]).sum())
+        else:
+            shares = False
+        if shares:
+            sharers[k].append(i)
+            own.matched[i], own.region[i] = k, "shared instance"
+            own.region[j] = "shared instance"
+        elif _iou(visible[i], inst[k]) >= cfg.min_match_iou:  # it would have matched
+            own.lost_to[i] = (k, j)
+    return sharers
+
+
+def _assign_free_pixels(own: Ownership, body_owner: np.ndarray, free: np.ndarray,
+                        radius: float, derive_unmatched: bool) -> None:
+    """Step 4 on ``own`` (updated in place): the labelled pixels ``free`` (H, W) bool of no
+    claimed instance go to the unmatched bodies (derived masks), or, without
+    ``derive_unmatched``, to the nearest body that matched or shares."""
+    P = len(own.region)
     if derive_unmatched:
-        derived = derive_owners(free, body_owner, cfg.assign_radius_px)
+        derived = derive_owners(free, body_owner, radius)
         for i in range(P):
-            if region[i] == "derived":
-                owned[i] = derived == i + 1
+            if own.region[i] == "derived":
+                own.owned[i] = derived == i + 1
     else:  # what no body matched goes to the nearest body that matched
-        holders = [i for i in range(P) if region[i] != "derived"]
+        holders = [i for i in range(P) if own.region[i] != "derived"]
         derived = derive_owners(free, np.where(np.isin(body_owner, [i + 1 for i in holders]),
-                                               body_owner, 0), cfg.assign_radius_px)
+                                               body_owner, 0), radius)
         for i in holders:
-            owned[i] |= derived == i + 1
-    return Ownership(visible, owned, matched, iou, region, lost_to)
+            own.owned[i] |= derived == i + 1
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
