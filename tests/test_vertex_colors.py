@@ -432,7 +432,7 @@ def _benchmark() -> None:
     import statistics
     import time
 
-    from smplicit.render import vertex_colors as vc
+    from smplicit.render.vertex_colors import visibility as vc
 
     layered = {p: {la: _sphere((0.5 * (p - 1) + 0.2 * k - 0.4, 0.15 * k - 0.3,
                                 -0.3 * p + 0.1 * k), 0.35, 6)
@@ -445,12 +445,12 @@ def _benchmark() -> None:
                                 height=height)
         for visibility, erosion in (("zbuffer", 2), ("raycast", 0), ("raycast", 2)):
             cfg = VertexColorConfig(visibility=visibility, edge_erosion_px=erosion)
-            layers = vc._check_layered(layered)
-            vc._visibility(layers, camera, cfg)  # warm: open3d import, caches
+            layers = vc.check_layered(layered)
+            vc.layer_visibility(layers, camera, cfg)  # warm: open3d import, caches
             times = []
             for _ in range(5):
                 t0 = time.perf_counter()
-                vc._visibility(layers, camera, cfg)
+                vc.layer_visibility(layers, camera, cfg)
                 times.append(time.perf_counter() - t0)
             print(f"{width}x{height} {visibility:8s} erosion={erosion}: median "
                   f"{statistics.median(times):.3f} s, min {min(times):.3f} s, visible "
