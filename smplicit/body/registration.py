@@ -19,6 +19,7 @@ points to the registered mesh (open3d), and the mean joint distance.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,6 +114,84 @@ def _shape_parametrisation(body: BodyModel):
     return (lambda u: u), (lambda s: s)
 
 
+@dataclass
+class _PersonTerms:
+    """One person's fixed targets, as the objective compares them."""
+
+    joints: torch.Tensor
+    """(J, 3) float32 target joints, metres."""
+    joint_index: torch.Tensor
+    """(J,) int64 body-model joint of each target joint."""
+    surface_sample: torch.Tensor | None = None
+    """(N', 3) float32: the fixed random subset of target points compared each iteration."""
+    surface: torch.Tensor | None = None
+    """(N, 3) float32: all target points (nearest neighbours of the model vertices)."""
+    tree: cKDTree | None = None
+    """KD-tree of ``surface``, built once."""
+
+    @classmethod
+    def build(cls, target: RegistrationTarget, rng: np.random.Generator,
+              target_points: int) -> _PersonTerms:
+        terms = cls(torch.tensor(target.joints, dtype=torch.float32),
+                    torch.as_tensor(target.joint_index, dtype=torch.long))
+        if target.vertices is not None:
+            v = np.asarray(target.vertices, dtype=np.float32)
+            pick = rng.choice(len(v), size=min(target_points, len(v)), replace=False)
+            terms.surface_sample = torch.from_numpy(v[pick])
+            terms.surface = torch.from_numpy(v)
+            terms.tree = cKDTree(v)
+        return terms
+
+    def add_to(self, loss, model: torch.Tensor, joints: torch.Tensor, joint_weight: float):
+        """``loss`` plus this person's surface and joint terms (in that order of addition).
+        model: (M, 3) model vertices; joints: (24, 3) model joints, metres."""
+        jw = 1.0
+        if self.surface_sample is not None:
+            _, nn = self.tree.query(model.detach().numpy(), workers=-1)
+            d_mt = (model - self.surface[torch.from_numpy(nn)]).norm(dim=-1).mean()
+            _, nn2 = cKDTree(model.detach().numpy()).query(self.surface_sample.numpy(),
+                                                          workers=-1)
+            d_tm = (self.surface_sample - model[torch.from_numpy(nn2)]).norm(dim=-1).mean()
+            loss = loss + d_mt + d_tm
+            jw = joint_weight
+        return loss + jw * self.joint_distance(joints)
+
+    def joint_distance(self, joints: torch.Tensor) -> torch.Tensor:
+        """Mean distance of the model's joints (24, 3) to the targets, metres."""
+        return (joints[self.joint_index] - self.joints).norm(dim=-1).mean()
+
+
+@dataclass
+class _Unknowns:
+    """What the registration optimises for B bodies, and where it started."""
+
+    u: torch.Tensor
+    """(B, S) the shape as optimised (Anny: the phenotypes' logits)."""
+    pose: torch.Tensor
+    """(B, 24, 3) axis-angle."""
+    transl: torch.Tensor
+    """(B, 3) metres."""
+    shape0: torch.Tensor
+    """(B, S) start shape, what the shape prior pulls towards."""
+    pose0: torch.Tensor
+    """(B, 24, 3) start pose, what the pose prior pulls towards."""
+    to_shape: Callable[[torch.Tensor], torch.Tensor]
+    """``u`` -> shape parameters."""
+
+
+def _start_translation(joints: torch.Tensor, targets: list[RegistrationTarget]) -> torch.Tensor:
+    """(B, 3) start translations: the target's own, or the one putting the body's mean joint
+    (``joints`` (B, 24, 3), the start body) on the targets' mean."""
+    transl0 = []
+    for b, t in enumerate(targets):
+        if t.init_transl is not None:
+            transl0.append(torch.tensor(t.init_transl, dtype=torch.float32))
+        else:
+            model_j = joints[b, torch.as_tensor(t.joint_index)]
+            transl0.append(torch.tensor(t.joints, dtype=torch.float32).mean(0) - model_j.mean(0))
+    return torch.stack(transl0)
+
+
 def register_bodies(body: BodyModel, targets: list[RegistrationTarget],
                     cfg: RegistrationConfig | None = None) -> list[Registration]:
     """Fit ``body``'s shape, pose and translation to each target (one batch for all).
@@ -131,82 +210,64 @@ def register_bodies(body: BodyModel, targets: list[RegistrationTarget],
     rng = np.random.default_rng(cfg.seed)
     to_shape, from_shape = _shape_parametrisation(body)
     shape0 = _start_shape(body, B)
-    u = from_shape(shape0).clone().requires_grad_(True)
     pose0 = torch.tensor(np.stack([t.init_pose for t in targets]), dtype=torch.float32)
-    pose = pose0.clone().requires_grad_(True)
-
     with torch.no_grad():
         start = body(shape0, pose0)
-    transl0 = []
-    for b, t in enumerate(targets):
-        if t.init_transl is not None:
-            transl0.append(torch.tensor(t.init_transl, dtype=torch.float32))
-        else:
-            model_j = start.joints[b, torch.as_tensor(t.joint_index)]
-            transl0.append(torch.tensor(t.joints, dtype=torch.float32).mean(0) - model_j.mean(0))
-    transl = torch.stack(transl0).clone().requires_grad_(True)
+    unknowns = _Unknowns(from_shape(shape0).clone().requires_grad_(True),
+                         pose0.clone().requires_grad_(True),
+                         _start_translation(start.joints, targets).clone().requires_grad_(True),
+                         shape0, pose0, to_shape)
 
     # Fixed subsets: model vertices by farthest-point sampling (even coverage), target points
     # at random; target trees are built once.
     with torch.no_grad():
         rest = body(shape0[:1]).vertices[0].numpy()
     model_idx = torch.as_tensor(farthest_point_sampling(rest, min(cfg.model_points, len(rest))))
-    target_pts, target_all, target_trees = [], [], []
-    for t in targets:
-        if t.vertices is None:
-            target_pts.append(None)
-            target_all.append(None)
-            target_trees.append(None)
-            continue
-        v = np.asarray(t.vertices, dtype=np.float32)
-        pick = rng.choice(len(v), size=min(cfg.target_points, len(v)), replace=False)
-        target_pts.append(torch.from_numpy(v[pick]))
-        target_all.append(torch.from_numpy(v))
-        target_trees.append(cKDTree(v))
-    joint_t = [torch.tensor(t.joints, dtype=torch.float32) for t in targets]
-    joint_i = [torch.as_tensor(t.joint_index, dtype=torch.long) for t in targets]
+    people = [_PersonTerms.build(t, rng, cfg.target_points) for t in targets]
+    _optimise(body, unknowns, model_idx, people, cfg)
+    return _registrations(body, unknowns, targets, people)
 
+
+def _optimise(body: BodyModel, x: _Unknowns, model_idx: torch.Tensor,
+              people: list[_PersonTerms], cfg: RegistrationConfig) -> None:
+    """Adam on ``x`` (in place); the first ``cfg.rigid_iterations`` move only the global
+    orientation and the translation. model_idx: (M,) body vertices compared."""
+    B = len(people)
     body_pose_mask = torch.ones(1, 24, 1)
     body_pose_mask[:, 0] = 0.0
-    opt = torch.optim.Adam([{"params": [u], "lr": cfg.lr * cfg.shape_lr_factor},
-                            {"params": [pose, transl]}], lr=cfg.lr)
+    opt = torch.optim.Adam([{"params": [x.u], "lr": cfg.lr * cfg.shape_lr_factor},
+                            {"params": [x.pose, x.transl]}], lr=cfg.lr)
     for it in range(cfg.iterations):
         rigid = it < cfg.rigid_iterations
         opt.zero_grad()
-        shape = to_shape(u)
-        out = body(shape, pose, transl)
+        shape = x.to_shape(x.u)
+        out = body(shape, x.pose, x.transl)
         model = out.vertices[:, model_idx]  # (B, M, 3)
         loss = 0.0
         for b in range(B):
-            jw = 1.0
-            if target_pts[b] is not None:
-                m = model[b]
-                _, nn = target_trees[b].query(m.detach().numpy(), workers=-1)
-                d_mt = (m - target_all[b][torch.from_numpy(nn)]).norm(dim=-1).mean()
-                _, nn2 = cKDTree(m.detach().numpy()).query(target_pts[b].numpy(), workers=-1)
-                d_tm = (target_pts[b] - m[torch.from_numpy(nn2)]).norm(dim=-1).mean()
-                loss = loss + d_mt + d_tm
-                jw = cfg.joint_weight
-            d_j = (out.joints[b, joint_i[b]] - joint_t[b]).norm(dim=-1).mean()
-            loss = loss + jw * d_j
-        loss = loss + cfg.pose_prior * ((pose - pose0) ** 2).sum() / B
-        loss = loss + cfg.shape_prior * ((shape - shape0) ** 2).sum() / B
+            loss = people[b].add_to(loss, model[b], out.joints[b], cfg.joint_weight)
+        loss = loss + cfg.pose_prior * ((x.pose - x.pose0) ** 2).sum() / B
+        loss = loss + cfg.shape_prior * ((shape - x.shape0) ** 2).sum() / B
         loss.backward()
         if rigid:  # only the global orientation and the translation move
-            u.grad = None
-            pose.grad = pose.grad * (1.0 - body_pose_mask)
+            x.u.grad = None
+            x.pose.grad = x.pose.grad * (1.0 - body_pose_mask)
         opt.step()
 
+
+def _registrations(body: BodyModel, x: _Unknowns, targets: list[RegistrationTarget],
+                   people: list[_PersonTerms]) -> list[Registration]:
+    """The fitted bodies and their residuals, one per target."""
     with torch.no_grad():
-        shape = to_shape(u)
-        out = body(shape, pose, transl)
+        shape = x.to_shape(x.u)
+        out = body(shape, x.pose, x.transl)
     faces = out.faces.numpy()
     results = []
-    for b, t in enumerate(targets):
+    for b, (t, terms) in enumerate(zip(targets, people, strict=True)):
         surface = None
         if t.vertices is not None:
             surface = float(point_to_surface_mm(t.vertices, out.vertices[b].numpy(), faces).mean())
-        joints = float((out.joints[b, joint_i[b]] - joint_t[b]).norm(dim=-1).mean() * 1000)
-        results.append(Registration(shape[b].numpy().copy(), pose[b].detach().numpy().copy(),
-                                    transl[b].detach().numpy().copy(), surface, joints))
+        joints = float(terms.joint_distance(out.joints[b]) * 1000)
+        results.append(Registration(shape[b].numpy().copy(), x.pose[b].detach().numpy().copy(),
+                                    x.transl[b].detach().numpy().copy(), surface, joints))
     return results
