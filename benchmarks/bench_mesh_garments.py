@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
-from smplicit.model import BAND_COARSE, SMPLicit, project_to_surface
+from smplicit.model import BAND_COARSE, CanonicalMeshing, SMPLicit, project_to_surface
 from smplicit.network import UDF_UNITS_PER_METRE
 from smplicit.precision import probe_precision, resolve_dtype
 
@@ -72,7 +72,7 @@ def main() -> None:
     for name in model.prototype_names():
         code = model.prototype(name)
         run = lambda code=code, **kw: model.mesh_canonical(code, shape, args.resolution,
-                                                           **dtypes, **kw)
+                                                           CanonicalMeshing(**dtypes, **kw))
         run()  # warm-up: body, folding caches
         mesh, dt = best_time(run, args.repeats)
         _, dt_shell = best_time(lambda run=run: run(project=False), args.repeats)
@@ -87,7 +87,8 @@ def main() -> None:
 def compare_projection(model: SMPLicit, code, shape: torch.Tensor, resolution: int,
                        repeats: int) -> None:
     """The projection of one prototype's shell: float32 vs bfloat16 backward."""
-    shell = model.mesh_canonical(code, shape, resolution, project=False, drop_sheets=False)
+    shell = model.mesh_canonical(code, shape, resolution,
+                                 CanonicalMeshing(project=False, drop_sheets=False))
     with torch.no_grad():
         folded = model.folded([code], shape)
     max_step = 2 * model.mesh_iso_mm(code.cluster, shape, resolution) / 1000
@@ -110,7 +111,7 @@ def compare_shell(model: SMPLicit, shape: torch.Tensor, resolution: int) -> None
 
     for name in model.prototype_names():
         code = model.prototype(name)
-        shell = model.mesh_canonical(code, shape, resolution, project=False)
+        shell = model.mesh_canonical(code, shape, resolution, CanonicalMeshing(project=False))
         iso_mm = model.mesh_iso_mm(code.cluster, shape, resolution)
         with torch.no_grad():
             folded = model.folded([code], shape)
@@ -152,7 +153,7 @@ def compare_grid(model: SMPLicit, shape: torch.Tensor, resolution: int, cluster:
 def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
                  precision: str) -> None:
     """Band meshes vs the dense one, on the shell ``mesh_canonical`` extracts."""
-    from smplicit.meshing import mesh_udf, mesh_udf_dense
+    from smplicit.meshing import UDFMeshing, mesh_udf, mesh_udf_dense
     from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 
     gen = torch.Generator().manual_seed(7)
@@ -167,13 +168,14 @@ def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
                                  compute_dtype=resolve_dtype(precision)).udf_fn(0)
             lo, hi = (t.numpy() for t in model.box(code.cluster, shape))
         iso = model.mesh_iso_mm(code.cluster, shape, resolution) / 1000 * UDF_UNITS_PER_METRE
-        dense = mesh_udf_dense(field, lo, hi, resolution, iso)
+        dense = mesh_udf_dense(field, lo, hi, UDFMeshing(resolution=resolution, iso=iso))
         row = f"{code.cluster:6s} {str(code.name)[:14]:14s} dense {len(dense.faces):7,} faces"
         for key, opts in options.items():
             dilate = opts["dilate"] or model.spec(code.cluster).band_dilate
-            band = mesh_udf(field, lo, hi, resolution, iso, coarse=opts["coarse"],
-                            lipschitz=UDF_UNITS_PER_METRE,
-                            truncation=0.95 * UDF_CUTOFF, dilate=dilate, track=opts["track"])
+            band = mesh_udf(field, lo, hi, UDFMeshing(
+                resolution=resolution, iso=iso, coarse=opts["coarse"],
+                lipschitz=UDF_UNITS_PER_METRE, truncation=0.95 * UDF_CUTOFF, dilate=dilate,
+                track=opts["track"]))
             same = (band.faces.shape == dense.faces.shape
                     and np.array_equal(band.faces, dense.faces))
             gap_mm = (float(np.abs(band.vertices - dense.vertices).max()) * 1000 if same

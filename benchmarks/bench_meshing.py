@@ -32,7 +32,7 @@ from test_meshing import UPPER_BOX, CountingField, chamfer, tshirt_udf
 from test_network import make_case
 from timing import best_time  # benchmarks/timing.py: the script's own folder is on sys.path
 
-from smplicit.meshing import mesh_udf, mesh_udf_dense
+from smplicit.meshing import UDFMeshing, mesh_udf, mesh_udf_dense
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, DecoderConfig
 from smplicit.udf_eval import FoldedDecoder
 
@@ -75,7 +75,7 @@ def main() -> None:
         "clamped 10 mm": (clamped_field, {"truncation": UDF_CUTOFF, "dilate": 2}),
     }
     for field_name, (field, options) in modes.items():
-        dense = mesh_udf_dense(field, *UPPER_BOX, resolution=res, iso=ISO)
+        dense = mesh_udf_dense(field, *UPPER_BOX, UDFMeshing(resolution=res, iso=ISO))
         for cost in ("analytic only", "decoder float32", "decoder bfloat16"):
             if cost == "analytic only":
                 fn = field
@@ -87,11 +87,13 @@ def main() -> None:
                 lambda f=counting, o=options: mesh_udf(
                     f,
                     *UPPER_BOX,
-                    resolution=res,
-                    iso=ISO,
-                    coarse=args.coarse,
-                    lipschitz=UDF_UNITS_PER_METRE,
-                    **o,
+                    UDFMeshing(
+                        resolution=res,
+                        iso=ISO,
+                        coarse=args.coarse,
+                        lipschitz=UDF_UNITS_PER_METRE,
+                        **o,
+                    ),
                 ),
                 args.repeats,
             )

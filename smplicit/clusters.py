@@ -48,7 +48,7 @@ class ClusterSpec:
     cell when the grid is coarser)."""
     band_dilate: tuple[int, ...] = (0,)
     """Rings of cells added around the surface cells at each refinement level of the
-    meshing's narrow band (``meshing.mesh_udf(dilate=...)``; the last value repeats). The
+    meshing's narrow band (``meshing.UDFMeshing.dilate``; the last value repeats). The
     band's truncation rule can miss surface in large or flat cells; the last level's surface
     tracking recovers every piece connected to surface the band found, so no rings are
     needed: (0,) gave the dense 128^3 mesh face for face on every prototype and sample

@@ -44,7 +44,7 @@ from smplicit.layers import (
     vertex_normals,
 )
 from smplicit.meshing import MeshResult, laplacian_smooth, mirror_x
-from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
+from smplicit.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
 from smplicit.network import DecoderConfig
 
 __all__ = ["SPREAD_EDGES", "DressConfig", "PersonBody", "PersonLayers", "body_inside_again",
@@ -147,8 +147,8 @@ def garment_offset(garment: dict[str, Any], where: str) -> np.ndarray | None:
 def _mesh_canonical(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
                     cfg: DressConfig) -> tuple[GarmentMesh | None, str]:
     """The canonical mesh, or (None, why) when the field gives no surface."""
-    mesh = model.mesh_canonical(code, shape, cfg.resolution, band_dtype=cfg.band_dtype,
-                                projection_grad_dtype=cfg.projection_grad_dtype)
+    mesh = model.mesh_canonical(code, shape, cfg.resolution, CanonicalMeshing(
+        band_dtype=cfg.band_dtype, projection_grad_dtype=cfg.projection_grad_dtype))
     if len(mesh.faces) == 0:  # the field stays above, or below, the iso level in the whole box
         return None, "field does not cross the iso level in the box (no surface)"
     if cfg.smooth_iterations:

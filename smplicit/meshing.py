@@ -22,7 +22,7 @@ inside it, so iso must exceed about half the grid spacing (the official levels, 
 network units, work because the trained decoder stays below them over a band several mm
 thick). (2) A field truncated at distance T (the decoder's targets are clamped at 10 mm)
 certifies nothing about cells larger than T, so the exact band then refines nearly
-everything; ``truncation`` + ``dilate`` is the fast heuristic for that case (see mesh_udf).
+everything; ``truncation`` + ``dilate`` is the fast heuristic for that case (see ``UDFMeshing``).
 
 The meshing is not differentiable (marching cubes); the result holds numpy arrays.
 """
@@ -108,104 +108,101 @@ def _check_args(box_min, box_max, resolution: int, coarse: int) -> tuple[np.ndar
     return lo, hi
 
 
+@dataclass(frozen=True)
+class UDFMeshing:
+    """Configures ``mesh_udf`` (and its reference ``mesh_udf_dense``, which reads only the
+    grid, the level, ``chunk_size`` and the clean-up fields)."""
+
+    resolution: int = 128
+    """Cells per axis of the finest grid; for the band a power-of-two multiple of ``coarse``."""
+    iso: float = DEFAULT_ISO_METRES
+    """The level meshed, > 0, in the field's units."""
+    coarse: int = 32
+    """Cells per axis of the band's first, dense, evaluation."""
+    lipschitz: float = 1.0
+    """Bound on the field's slope, field units per length unit (1 for a metric UDF)."""
+    band_margin: float = 1.0
+    """Safety factor on the refinement band (1 is exact for a true L-Lipschitz field; use
+    more for a learned field)."""
+    truncation: float | None = None
+    """For a truncated field (the SMPLicit decoder saturates near ``UDF_CUTOFF``), the value
+    at and above which a sample only says "far": a cell whose corners are all >= truncation
+    is taken as empty, like the official octree's "all corners agree" rule. A heuristic (a
+    surface that misses every corner of a coarse cell by more than the truncation distance
+    is lost); None uses the Lipschitz band only, which on a truncated field refines nearly
+    everywhere."""
+    dilate: int | tuple[int, ...] = 0
+    """Also refine the cells within this many cells (26-neighbourhood) of a cell that may
+    hold the surface, at every level: recovers surface the truncation rule misses next to
+    surface it finds (0 = off; 2 reproduced the dense mesh of a 10 mm-clamped T-shirt at
+    128^3 with coarse=32, 1 did not). A tuple gives the rings per level, coarsest first, its
+    last value repeating: (2, 0) dilates only the first level."""
+    chunk_size: int = DEFAULT_CHUNK
+    """Points per ``udf_fn`` call."""
+    min_component_ratio: float = 0.05
+    """Connected components with fewer faces than this fraction of the largest component's
+    are dropped (0 keeps all)."""
+    smooth_iterations: int = 0
+    """Umbrella Laplacian smoothing steps (0 = none)."""
+    smooth_lambda: float = 0.5
+    """Step of each smoothing iteration (``laplacian_smooth``)."""
+    track: bool = True
+    """Refine the last level by surface tracking (``_track_below``) instead of every child
+    of every candidate cell: the mesh of the dense grid on every shell component the coarser
+    levels saw, without rings (on the shipped garments 36-67 % fewer evaluations than the
+    untracked band with the rings it needed)."""
+
+    @property
+    def rings(self) -> tuple[int, ...]:
+        """``dilate`` as a tuple of rings per level."""
+        return (self.dilate,) if isinstance(self.dilate, int) else tuple(self.dilate)
+
+
 def mesh_udf(
     udf_fn: Callable[[torch.Tensor], torch.Tensor],
     box_min,
     box_max,
-    resolution: int = 128,
-    iso: float = DEFAULT_ISO_METRES,
-    coarse: int = 32,
-    lipschitz: float = 1.0,
-    band_margin: float = 1.0,
-    truncation: float | None = None,
-    dilate: int | tuple[int, ...] = 0,
-    chunk_size: int = DEFAULT_CHUNK,
-    min_component_ratio: float = 0.05,
-    smooth_iterations: int = 0,
-    smooth_lambda: float = 0.5,
-    track: bool = True,
+    cfg: UDFMeshing = UDFMeshing(),
 ) -> MeshResult:
-    """Mesh the level set ``udf = iso`` of an unsigned distance field (see the module doc).
+    """Mesh the level set ``udf = cfg.iso`` of an unsigned distance field (see the module doc).
 
     udf_fn: points (n, 3) float32 torch -> (n,) distances (torch or numpy), n <= chunk_size;
         called under ``torch.inference_mode``.
     box_min, box_max: (3,) corners of the meshing box, in the field's frame and length units.
-    resolution: cells per axis of the finest grid; a power-of-two multiple of ``coarse``.
-    iso: the level meshed, > 0, in the field's units.
-    coarse: cells per axis of the first, dense, evaluation.
-    lipschitz: bound on the field's slope, field units per length unit (1 for a metric UDF).
-    band_margin: safety factor on the refinement band (1 is exact for a true L-Lipschitz
-        field; use more for a learned field).
-    truncation: for a truncated field (the SMPLicit decoder saturates near ``UDF_CUTOFF``),
-        the value at and above which a sample only says "far": a cell whose corners are all
-        >= truncation is taken as empty, like the official octree's "all corners agree"
-        rule. A heuristic (a surface that misses every corner of a coarse cell by more than
-        the truncation distance is lost); None (default) uses the Lipschitz band only, which
-        on a truncated field refines nearly everywhere.
-    dilate: also refine the cells within this many cells (26-neighbourhood) of a cell that
-        may hold the surface, at every level: recovers surface the truncation rule misses
-        next to surface it finds (0 = off; 2 reproduced the dense mesh of a 10 mm-clamped
-        T-shirt at 128^3 with coarse=32, 1 did not). A tuple gives the rings per level,
-        coarsest first, its last value repeating: (2, 0) dilates only the first level.
-    min_component_ratio: connected components with fewer faces than this fraction of the
-        largest component's are dropped (0 keeps all).
-    smooth_iterations, smooth_lambda: umbrella Laplacian smoothing steps (0 = none).
-    track: refine the last level by surface tracking (``_track_below``) instead of every
-        child of every candidate cell: the mesh of the dense grid on every shell component
-        the coarser levels saw, without rings (on the shipped garments 36-67 % fewer
-        evaluations than the untracked band with the rings it needed).
     Returns a MeshResult; empty (0 vertices) when the field never goes below iso.
     """
-    lo, hi = _check_args(box_min, box_max, resolution, coarse)
-    if not iso > 0:
-        raise ValueError(f"iso must be > 0 for an unsigned field; got {iso}")
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be >= 1; got {chunk_size}")
-    if truncation is not None and not truncation > iso:
-        raise ValueError(f"truncation must exceed iso = {iso}; got {truncation}")
-    dilate = (dilate,) if isinstance(dilate, int) else tuple(dilate)
-    if not dilate or min(dilate) < 0:
-        raise ValueError(f"dilate must be >= 0, or a non-empty tuple of such; got {dilate}")
-    values, num_evaluated = _narrow_band_values(
-        udf_fn,
-        lo,
-        hi,
-        resolution,
-        iso,
-        coarse,
-        lipschitz * band_margin,
-        truncation,
-        dilate,
-        chunk_size,
-        track,
-    )
-    return _mesh_from_grid(
-        values, lo, hi, iso, num_evaluated, min_component_ratio, smooth_iterations, smooth_lambda
-    )
+    lo, hi = _check_args(box_min, box_max, cfg.resolution, cfg.coarse)
+    _check_level(cfg)
+    if cfg.chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1; got {cfg.chunk_size}")
+    if cfg.truncation is not None and not cfg.truncation > cfg.iso:
+        raise ValueError(f"truncation must exceed iso = {cfg.iso}; got {cfg.truncation}")
+    if not cfg.rings or min(cfg.rings) < 0:
+        raise ValueError(f"dilate must be >= 0, or a non-empty tuple of such; got {cfg.rings}")
+    values, num_evaluated = _narrow_band_values(udf_fn, lo, hi, cfg)
+    return _mesh_from_grid(values, lo, hi, cfg, num_evaluated)
 
 
 def mesh_udf_dense(
     udf_fn: Callable[[torch.Tensor], torch.Tensor],
     box_min,
     box_max,
-    resolution: int = 128,
-    iso: float = DEFAULT_ISO_METRES,
-    chunk_size: int = DEFAULT_CHUNK,
-    min_component_ratio: float = 0.05,
-    smooth_iterations: int = 0,
-    smooth_lambda: float = 0.5,
+    cfg: UDFMeshing = UDFMeshing(),
 ) -> MeshResult:
     """Reference for ``mesh_udf``: the same extraction from every one of (resolution + 1)^3
-    samples. Same arguments and result."""
-    lo, hi = _check_args(box_min, box_max, resolution, 1)
-    if not iso > 0:
-        raise ValueError(f"iso must be > 0 for an unsigned field; got {iso}")
-    s = resolution + 1
+    samples. Same arguments (the band's fields unused) and result."""
+    lo, hi = _check_args(box_min, box_max, cfg.resolution, 1)
+    _check_level(cfg)
+    s = cfg.resolution + 1
     idx = np.indices((s, s, s)).reshape(3, -1).T  # (s^3, 3)
-    values = _evaluate(udf_fn, idx, lo, (hi - lo) / resolution, chunk_size).reshape(s, s, s)
-    return _mesh_from_grid(
-        values, lo, hi, iso, idx.shape[0], min_component_ratio, smooth_iterations, smooth_lambda
-    )
+    spacing = (hi - lo) / cfg.resolution
+    values = _evaluate(udf_fn, idx, lo, spacing, cfg.chunk_size).reshape(s, s, s)
+    return _mesh_from_grid(values, lo, hi, cfg, idx.shape[0])
+
+
+def _check_level(cfg: UDFMeshing) -> None:
+    if not cfg.iso > 0:
+        raise ValueError(f"iso must be > 0 for an unsigned field; got {cfg.iso}")
 
 
 def _evaluate(udf_fn, idx: np.ndarray, lo: np.ndarray, spacing: np.ndarray, chunk_size: int):
@@ -225,10 +222,11 @@ def _evaluate(udf_fn, idx: np.ndarray, lo: np.ndarray, spacing: np.ndarray, chun
     return out
 
 
-def _narrow_band_values(
-    udf_fn, lo, hi, resolution, iso, coarse, slope, truncation, dilate, chunk_size, track=True
-):
-    """Dense (R+1)^3 float32 grid: true values near the surface, 'far' elsewhere."""
+def _narrow_band_values(udf_fn, lo: np.ndarray, hi: np.ndarray, cfg: UDFMeshing):
+    """Dense (R+1)^3 float32 grid: true values near the surface, 'far' elsewhere; and the
+    number of samples evaluated."""
+    resolution, iso, coarse, truncation = cfg.resolution, cfg.iso, cfg.coarse, cfg.truncation
+    slope, dilate, chunk_size = cfg.lipschitz * cfg.band_margin, cfg.rings, cfg.chunk_size
     size = resolution + 1
     spacing = (hi - lo) / resolution  # (3,) length per cell
     far = np.float32(iso + 1e3 * (1.0 + abs(iso)))
@@ -258,7 +256,7 @@ def _narrow_band_values(
 
     # 2. Halve the cells that may hold the iso level, down to cells of two (or, without
     #    tracking, one) grid steps.
-    last = 2 if track else 1
+    last = 2 if cfg.track else 1
     level = 0
     while step > last:
         corners = origins[:, None, :] + step * _CORNERS[None]  # (M, 8, 3)
@@ -321,9 +319,9 @@ def _track_below(values, known, evaluate_new, iso, resolution) -> int:
     return count
 
 
-def _mesh_from_grid(
-    values, lo, hi, iso, num_evaluated, min_component_ratio, smooth_iterations, smooth_lambda
-) -> MeshResult:
+def _mesh_from_grid(values, lo, hi, cfg: UDFMeshing, num_evaluated: int) -> MeshResult:
+    """Marching cubes of the grid values (R+1)^3 at ``cfg.iso``, then the clean-up."""
+    iso = cfg.iso
     if not values.min() < iso < values.max():  # no crossing: nothing to mesh
         return _empty_mesh(num_evaluated)
     spacing = (hi - lo) / (np.array(values.shape) - 1)
@@ -331,9 +329,9 @@ def _mesh_from_grid(
     verts, faces, _, _ = measure.marching_cubes(values, level=iso, spacing=tuple(spacing))
     verts = verts + lo
     faces = faces.astype(np.int64)
-    verts, faces = drop_small_components(verts, faces, min_component_ratio)
-    if smooth_iterations > 0:
-        verts = laplacian_smooth(verts, faces, smooth_iterations, smooth_lambda)
+    verts, faces = drop_small_components(verts, faces, cfg.min_component_ratio)
+    if cfg.smooth_iterations > 0:
+        verts = laplacian_smooth(verts, faces, cfg.smooth_iterations, cfg.smooth_lambda)
     return MeshResult(verts.astype(np.float32), faces, num_evaluated)
 
 

@@ -30,7 +30,7 @@ from smplicit.udf_eval import FoldedDecoder
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 WEIGHTS_FORMAT = "smplicit-cluster-weights/1"
 BAND_COARSE = 16
-"""Cells per axis of the narrow band's first, dense level (``meshing.mesh_udf(coarse=)``).
+"""Cells per axis of the narrow band's first, dense level (``meshing.UDFMeshing.coarse``).
 The last level's surface tracking recovers all surface connected to what the coarser levels
 find, so a sparse start suffices: ``bench_mesh_garments.py --compare-band`` checks it."""
 
@@ -53,6 +53,28 @@ class GarmentMesh:
     name: str
     vertices: np.ndarray
     faces: np.ndarray
+
+
+@dataclass(frozen=True)
+class CanonicalMeshing:
+    """How ``SMPLicit.mesh_canonical`` meshes a garment, beyond its grid."""
+
+    iso_mm: float | None = None
+    """The level meshed, mm; None = ``SMPLicit.mesh_iso_mm`` of the cluster and grid."""
+    project: bool | None = None
+    """Move the vertices of the marching-cubes shell onto the learned surface
+    (``project_shell``); None = the model's ``project_meshes``."""
+    min_component_ratio: float = 0.05
+    """Components with fewer faces than this share of the largest one's are dropped (0 keeps
+    every floater)."""
+    drop_sheets: bool = True
+    """Drop the second sheet of a closed shell (``meshing.drop_nested_sheets`` within
+    ``sheet_gap``; the projection would lay it onto the first)."""
+    band_dtype: str = "auto"
+    """Precision of the narrow-band evaluation (``auto``, ``float32``, ``bfloat16``;
+    ``smplicit.precision``); the projection's step length is always the float32 field's."""
+    projection_grad_dtype: str = "auto"
+    """Precision of the projection's backward pass (same choices)."""
 
 
 @dataclass
@@ -225,7 +247,7 @@ class SMPLicit:
         self.body = body or build_body_model()
         self.official = official
         self.project_meshes = project_meshes
-        """Default of ``mesh_canonical(project=...)``: move the marching-cubes shell onto the
+        """Default of ``CanonicalMeshing.project``: move the marching-cubes shell onto the
         learned surface (docs/experiments.md has the held-out Chamfer with and without)."""
         if official:
             if not weights_dir:
@@ -364,29 +386,16 @@ class SMPLicit:
 
     # -- meshing ---------------------------------------------------------------------------
     def mesh_canonical(self, code: GarmentCode, shape: torch.Tensor, resolution: int = 128,
-                       iso_mm: float | None = None, project: bool | None = None,
-                       min_component_ratio: float = 0.05,
-                       drop_sheets: bool = True, band_dtype: str = "auto",
-                       projection_grad_dtype: str = "auto") -> GarmentMesh:
+                       opts: CanonicalMeshing = CanonicalMeshing()) -> GarmentMesh:
         """Mesh a garment in its canonical pose on the body of ``shape`` (1, S), on the
-        cluster's grid at ``resolution`` (``grid_resolution``).
+        cluster's grid at ``resolution`` (``grid_resolution``), as ``opts`` says."""
+        from smplicit.meshing import UDFMeshing, drop_nested_sheets, mesh_udf
 
-        project: move the vertices of the marching-cubes shell (the level ``iso_mm``) onto
-        the learned surface (``project_shell``); None = the model's ``project_meshes``.
-        min_component_ratio: components with fewer faces than this share of the largest one's
-        are dropped (0 keeps every floater).
-        drop_sheets: drop the second sheet of a closed shell (``meshing.drop_nested_sheets``
-        within ``sheet_gap``; the projection would lay it onto the first).
-        band_dtype: precision of the narrow-band evaluation (``auto``, ``float32``,
-            ``bfloat16``; ``smplicit.precision``); the projection's step length is always the
-            float32 field's.
-        projection_grad_dtype: precision of the projection's backward pass (same choices).
-        """
-        from smplicit.meshing import drop_nested_sheets, mesh_udf
-
-        band_dt, grad_dt = resolve_dtype(band_dtype), resolve_dtype(projection_grad_dtype)
-        iso_mm = iso_mm if iso_mm is not None else self.mesh_iso_mm(code.cluster, shape,
-                                                                    resolution)
+        band_dt = resolve_dtype(opts.band_dtype)
+        grad_dt = resolve_dtype(opts.projection_grad_dtype)
+        iso_mm = (opts.iso_mm if opts.iso_mm is not None
+                  else self.mesh_iso_mm(code.cluster, shape, resolution))
+        drop_sheets, min_component_ratio = opts.drop_sheets, opts.min_component_ratio
         resolution = self.grid_resolution(code.cluster, resolution)
         with torch.no_grad():
             folded = self.folded([code], shape)
@@ -394,16 +403,16 @@ class SMPLicit:
                     else self.folded([code], shape, compute_dtype=band_dt))
             lo, hi = self.box(code.cluster, shape)
         iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
-        mesh = mesh_udf(band.udf_fn(0), lo.numpy(), hi.numpy(), resolution=resolution,
-                        iso=iso, coarse=BAND_COARSE, lipschitz=UDF_UNITS_PER_METRE,
-                        truncation=0.95 * UDF_CUTOFF, dilate=self.spec(code.cluster).band_dilate,
-                        min_component_ratio=0.0 if drop_sheets else min_component_ratio)
+        mesh = mesh_udf(band.udf_fn(0), lo.numpy(), hi.numpy(), UDFMeshing(
+            resolution=resolution, iso=iso, coarse=BAND_COARSE, lipschitz=UDF_UNITS_PER_METRE,
+            truncation=0.95 * UDF_CUTOFF, dilate=self.spec(code.cluster).band_dilate,
+            min_component_ratio=0.0 if drop_sheets else min_component_ratio))
         vertices, faces = mesh.vertices, mesh.faces
         if drop_sheets:  # before the projection, which then moves half the vertices
             vertices, faces = drop_nested_sheets(vertices, faces,
                                                  _sheet_gap(lo, hi, iso_mm, resolution),
                                                  min_ratio=min_component_ratio)
-        if (self.project_meshes if project is None else project) and len(vertices):
+        if (self.project_meshes if opts.project is None else opts.project) and len(vertices):
             vertices = project_shell(folded, vertices, faces, iso_mm, grad_dtype=grad_dt)
         return GarmentMesh(code.cluster, code.name, vertices, faces)
 

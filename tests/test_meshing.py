@@ -8,6 +8,7 @@ import torch
 
 from smplicit.meshing import (
     MeshResult,
+    UDFMeshing,
     drop_small_components,
     laplacian_smooth,
     mesh_udf,
@@ -82,7 +83,7 @@ def chamfer(a: np.ndarray, b: np.ndarray) -> float:
 
 def test_sphere_shell_vertices_at_r_plus_minus_iso():
     radius, iso, res = 0.3, 0.01, 64
-    mesh = mesh_udf(sphere_udf(radius), *UNIT_BOX, resolution=res, iso=iso, coarse=16)
+    mesh = mesh_udf(sphere_udf(radius), *UNIT_BOX, UDFMeshing(resolution=res, iso=iso, coarse=16))
     assert mesh.vertices.dtype == np.float32 and mesh.faces.dtype == np.int64
     dist = np.linalg.norm(mesh.vertices, axis=1)
     err = np.abs(np.abs(dist - radius) - iso)
@@ -105,7 +106,7 @@ def test_sphere_shell_vertices_at_r_plus_minus_iso():
 def test_open_disc_meshes_to_a_thin_closed_shell():
     radius, iso = 0.3, 0.01
     udf = disc_udf(radius)
-    mesh = mesh_udf(udf, *UNIT_BOX, resolution=64, iso=iso, coarse=16)
+    mesh = mesh_udf(udf, *UNIT_BOX, UDFMeshing(resolution=64, iso=iso, coarse=16))
     err = (udf(torch.from_numpy(mesh.vertices)) - iso).abs()
     assert err.max() < 0.15 / 64 and err.median() < 1e-4
     lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
@@ -121,9 +122,9 @@ def test_tiny_components_are_dropped():
     corner = -0.5 + 58 / 64  # a grid sample, so the 1-cell speck is seen
     big, speck = sphere_udf(0.3), sphere_udf(0.0, centre=(corner,) * 3)  # a point: tiny ball
     field = lambda p: torch.minimum(big(p), speck(p))
-    kept = mesh_udf(field, *UNIT_BOX, resolution=64, iso=iso, coarse=16)
+    kept = mesh_udf(field, *UNIT_BOX, UDFMeshing(resolution=64, iso=iso, coarse=16))
     everything = mesh_udf(
-        field, *UNIT_BOX, resolution=64, iso=iso, coarse=16, min_component_ratio=0.0
+        field, *UNIT_BOX, UDFMeshing(resolution=64, iso=iso, coarse=16, min_component_ratio=0.0)
     )
     near_speck = lambda m: (np.linalg.norm(m.vertices - corner, axis=1) < 0.05).sum()
     assert near_speck(everything) > 0 and near_speck(kept) == 0
@@ -154,8 +155,8 @@ def test_drop_small_components_by_face_ratio():
     ],
 )
 def test_narrow_band_matches_dense(field, box, res, coarse, iso):
-    band = mesh_udf(field, *box, resolution=res, iso=iso, coarse=coarse)
-    dense = mesh_udf_dense(field, *box, resolution=res, iso=iso)
+    band = mesh_udf(field, *box, UDFMeshing(resolution=res, iso=iso, coarse=coarse))
+    dense = mesh_udf_dense(field, *box, UDFMeshing(resolution=res, iso=iso))
     assert band.vertices.shape == dense.vertices.shape
     assert band.faces.shape == dense.faces.shape
     assert chamfer(band.vertices, dense.vertices) < 1e-6
@@ -165,7 +166,8 @@ def test_narrow_band_matches_dense(field, box, res, coarse, iso):
 def test_evaluations_are_chunked_and_far_below_the_grid():
     field = CountingField(tshirt_udf)
     res = 128
-    mesh = mesh_udf(field, *UPPER_BOX, resolution=res, iso=0.008, coarse=32, chunk_size=10_000)
+    cfg = UDFMeshing(resolution=res, iso=0.008, coarse=32, chunk_size=10_000)
+    mesh = mesh_udf(field, *UPPER_BOX, cfg)
     assert len(mesh.faces) > 50_000
     assert mesh.num_evaluated == field.points
     assert field.largest_call <= 10_000
@@ -174,9 +176,11 @@ def test_evaluations_are_chunked_and_far_below_the_grid():
 
 def test_smoothing_keeps_topology_and_the_surface():
     radius, iso = 0.3, 0.01
-    raw = mesh_udf(sphere_udf(radius), *UNIT_BOX, resolution=64, iso=iso, coarse=16)
+    raw = mesh_udf(sphere_udf(radius), *UNIT_BOX, UDFMeshing(resolution=64, iso=iso, coarse=16))
     smooth = mesh_udf(
-        sphere_udf(radius), *UNIT_BOX, resolution=64, iso=iso, coarse=16, smooth_iterations=5
+        sphere_udf(radius),
+        *UNIT_BOX,
+        UDFMeshing(resolution=64, iso=iso, coarse=16, smooth_iterations=5),
     )
     np.testing.assert_array_equal(smooth.faces, raw.faces)
     assert np.isfinite(smooth.vertices).all()
@@ -193,7 +197,8 @@ def test_laplacian_smooth_moves_a_vertex_to_its_neighbours_mean():
 
 
 def test_empty_field_gives_an_empty_mesh():
-    mesh = mesh_udf(lambda p: torch.ones(len(p)), *UNIT_BOX, resolution=32, iso=0.01, coarse=8)
+    cfg = UDFMeshing(resolution=32, iso=0.01, coarse=8)
+    mesh = mesh_udf(lambda p: torch.ones(len(p)), *UNIT_BOX, cfg)
     assert mesh.vertices.shape == (0, 3) and mesh.faces.shape == (0, 3)
     assert mesh.num_evaluated == 9**3  # only the coarse grid
 
@@ -201,17 +206,17 @@ def test_empty_field_gives_an_empty_mesh():
 def test_bad_arguments_raise():
     field = sphere_udf(0.3)
     with pytest.raises(ValueError, match="power of two"):
-        mesh_udf(field, *UNIT_BOX, resolution=96, coarse=32)
+        mesh_udf(field, *UNIT_BOX, UDFMeshing(resolution=96, coarse=32))
     with pytest.raises(ValueError, match="multiple of coarse"):
-        mesh_udf(field, *UNIT_BOX, resolution=100, coarse=32)
+        mesh_udf(field, *UNIT_BOX, UDFMeshing(resolution=100, coarse=32))
     with pytest.raises(ValueError, match="iso must be > 0"):
-        mesh_udf(field, *UNIT_BOX, resolution=32, iso=0.0, coarse=8)
+        mesh_udf(field, *UNIT_BOX, UDFMeshing(resolution=32, iso=0.0, coarse=8))
     with pytest.raises(ValueError, match=r"box_min must have shape \(3,\)"):
         mesh_udf(field, [0, 0], [1, 1, 1])
     with pytest.raises(ValueError, match="must exceed box_min"):
         mesh_udf(field, [0, 0, 0], [1, 0, 1])
     with pytest.raises(ValueError, match=r"udf_fn must map"):
-        mesh_udf(lambda p: p, *UNIT_BOX, resolution=32, coarse=8)
+        mesh_udf(lambda p: p, *UNIT_BOX, UDFMeshing(resolution=32, coarse=8))
 
 
 # --- Mirror and the decoder --------------------------------------------------------------
@@ -219,7 +224,9 @@ def test_bad_arguments_raise():
 
 def test_mirror_x_keeps_normals_outward():
     mesh = mesh_udf(
-        sphere_udf(0.1, centre=(0.2, 0.0, 0.0)), *UNIT_BOX, resolution=32, iso=0.03, coarse=8
+        sphere_udf(0.1, centre=(0.2, 0.0, 0.0)),
+        *UNIT_BOX,
+        UDFMeshing(resolution=32, iso=0.03, coarse=8),
     )
     mirrored = mirror_x(mesh)
     assert isinstance(mirrored, MeshResult)
@@ -246,13 +253,15 @@ def test_decoder_field_meshes_like_dense():
     band = mesh_udf(
         field,
         *UNIT_BOX,
-        resolution=32,
-        iso=iso,
-        coarse=8,
-        lipschitz=UDF_UNITS_PER_METRE,
-        band_margin=10.0,
+        UDFMeshing(
+            resolution=32,
+            iso=iso,
+            coarse=8,
+            lipschitz=UDF_UNITS_PER_METRE,
+            band_margin=10.0,
+        ),
     )
-    dense = mesh_udf_dense(field, *UNIT_BOX, resolution=32, iso=iso)
+    dense = mesh_udf_dense(field, *UNIT_BOX, UDFMeshing(resolution=32, iso=iso))
     assert len(band.faces) > 100
     assert band.faces.shape == dense.faces.shape
 
@@ -263,16 +272,18 @@ def test_truncated_field_with_truncation_and_dilation_matches_dense():
     def clamped(p):
         return torch.clamp(tshirt_udf(p), max=cutoff)
 
-    dense = mesh_udf_dense(clamped, *UPPER_BOX, resolution=128, iso=iso)
+    dense = mesh_udf_dense(clamped, *UPPER_BOX, UDFMeshing(resolution=128, iso=iso))
     field = CountingField(clamped)
     band = mesh_udf(
-        field, *UPPER_BOX, resolution=128, iso=iso, coarse=32, truncation=cutoff, dilate=2
+        field,
+        *UPPER_BOX,
+        UDFMeshing(resolution=128, iso=iso, coarse=32, truncation=cutoff, dilate=2),
     )
     assert band.vertices.shape == dense.vertices.shape
     assert chamfer(band.vertices, dense.vertices) < 1e-6
     assert field.points < 0.2 * dense.num_evaluated
     with pytest.raises(ValueError, match="truncation must exceed iso"):
-        mesh_udf(clamped, *UPPER_BOX, resolution=32, iso=iso, coarse=8, truncation=iso)
+        mesh_udf(clamped, *UPPER_BOX, UDFMeshing(resolution=32, iso=iso, coarse=8, truncation=iso))
 
 
 def test_dilation_per_level():
@@ -284,8 +295,10 @@ def test_dilation_per_level():
         return torch.clamp(tshirt_udf(p), max=cutoff)
 
     def band(dilate):
-        return mesh_udf(clamped, *UPPER_BOX, resolution=128, iso=iso, coarse=32,
-                        truncation=cutoff, dilate=dilate, track=False)
+        cfg = UDFMeshing(
+            resolution=128, iso=iso, coarse=32, truncation=cutoff, dilate=dilate, track=False
+        )
+        return mesh_udf(clamped, *UPPER_BOX, cfg)
 
     two, twice, first, none = band(2), band((2, 2)), band((2, 0)), band(0)
     assert twice.num_evaluated == two.num_evaluated
@@ -304,10 +317,10 @@ def test_surface_tracking_needs_no_rings_and_fewer_points():
     def clamped(p):
         return torch.clamp(tshirt_udf(p), max=cutoff)
 
-    dense = mesh_udf_dense(clamped, *UPPER_BOX, resolution=128, iso=iso)
+    dense = mesh_udf_dense(clamped, *UPPER_BOX, UDFMeshing(resolution=128, iso=iso))
     kwargs = {"resolution": 128, "iso": iso, "coarse": 32, "truncation": cutoff}
-    tracked = mesh_udf(clamped, *UPPER_BOX, dilate=0, **kwargs)
-    ringed = mesh_udf(clamped, *UPPER_BOX, dilate=2, track=False, **kwargs)
+    tracked = mesh_udf(clamped, *UPPER_BOX, UDFMeshing(dilate=0, **kwargs))
+    ringed = mesh_udf(clamped, *UPPER_BOX, UDFMeshing(dilate=2, track=False, **kwargs))
     for band in (tracked, ringed):
         assert band.faces.shape == dense.faces.shape
         assert chamfer(band.vertices, dense.vertices) < 1e-6

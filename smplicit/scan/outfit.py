@@ -18,7 +18,7 @@ import torch
 
 from smplicit.clusters import GARMENT_CLASSES, GARMENT_MODELS
 from smplicit.layers import vertex_normals
-from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
+from smplicit.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
 from smplicit.scan.body import BodyFit, BodyObjective
 from smplicit.scan.cut import cut_start
 from smplicit.scan.garment import (
@@ -125,7 +125,8 @@ class GarmentProblem:
         """Queries at the vertices of a coarse mesh of ``code`` (canonical), and the
         Chamfer pull of the scan on them."""
         g = self.cfg.garment
-        mesh = self.model.mesh_canonical(code, self.fit.shape, g.ask_resolution, project=False)
+        mesh = self.model.mesh_canonical(code, self.fit.shape, g.ask_resolution,
+                                         CanonicalMeshing(project=False))
         v = mesh.vertices.astype(np.float64)
         if len(v) == 0:
             return None, None
