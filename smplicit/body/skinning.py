@@ -6,6 +6,8 @@ discrete index); gradients flow through the points and through the body's transf
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -98,6 +100,16 @@ def skin_points(
     return apply_transforms(points, blend_transforms(w, rel))
 
 
+@dataclass(frozen=True)
+class PreimageSearch:
+    """How ``unskin_points`` looks for the source-pose point a posed point came from."""
+
+    iterations: int = 8
+    """Fixed-point iterations ``p <- T(p)^-1 q`` (blended weights, k > 1)."""
+    candidates: int = 16
+    """Nearest posed vertices whose transforms are tried (closest-vertex rule, k = 1)."""
+
+
 def unskin_points(
     points: torch.Tensor,
     src_vertices: torch.Tensor,
@@ -106,17 +118,16 @@ def unskin_points(
     dst_transforms: torch.Tensor,
     weights: torch.Tensor,
     k: int = 1,
-    iterations: int = 8,
-    candidates: int = 16,
+    search: PreimageSearch = PreimageSearch(),
 ) -> torch.Tensor:
     """Inverse of :func:`skin_points`: destination-pose points back to the source pose.
 
-    Starts from the weights of the nearest destination-pose vertex, then iterates
-    Each posed vertex c among the ``candidates`` nearest to q proposes p = T_c^-1 q; p is a
-    preimage when its nearest source vertex is c (the rule ``skin_points`` applies). Where
-    several exist (skinning folds space near bent joints) the one nearest its vertex wins,
-    which is the one ``skin_points`` started from. With k > 1 it iterates
-    ``p <- T(p)^-1 q`` instead. A point with no preimage keeps the nearest-posed-vertex guess.
+    Starts from the weights of the nearest destination-pose vertex. Each posed vertex c among
+    the ``search.candidates`` nearest to q then proposes p = T_c^-1 q; p is a preimage when its
+    nearest source vertex is c (the rule ``skin_points`` applies). Where several exist
+    (skinning folds space near bent joints) the one nearest its vertex wins, which is the one
+    ``skin_points`` started from. With k > 1 it iterates ``p <- T(p)^-1 q`` instead,
+    ``search.iterations`` times. A point with no preimage keeps the nearest-posed-vertex guess.
 
     Args:
         points: (B, N, 3) posed points; src_vertices, dst_vertices: (B, V, 3);
@@ -132,7 +143,7 @@ def unskin_points(
 
     estimate = pull_back(points, point_weights(points, dst_vertices, weights, k))
     if k > 1:  # blended weights: plain fixed-point iterations
-        for _ in range(iterations):
+        for _ in range(search.iterations):
             estimate = pull_back(points, point_weights(estimate, src_vertices, weights, k))
         return estimate
 
@@ -144,7 +155,7 @@ def unskin_points(
     for b in range(points.shape[0]):
         out[b] = _consistent_preimages(
             points[b : b + 1], estimate[b : b + 1], src_vertices[b : b + 1],
-            dst_vertices[b : b + 1], rel[b : b + 1], weights, candidates,
+            dst_vertices[b : b + 1], rel[b : b + 1], weights, search.candidates,
         )[0]
     return out
 
