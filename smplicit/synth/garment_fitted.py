@@ -46,38 +46,48 @@ class FittedSurface:
     covered: np.ndarray
 
 
+@dataclass(frozen=True)
+class FittedSurfaceConfig:
+    """How ``fitted_surface`` refines, lifts and smooths the cut-out skin."""
+
+    subdivisions: int = 1
+    """Times each triangle is split into four before the lift (Anny's torso and legs have
+    2-3 cm edges)."""
+    normal_iterations: int = 8
+    """Smoothing iterations of the normals the skin is lifted along."""
+    smooth_rounds: int = 2
+    """Rounds of smoothing after the lift, each ending with a push out of the body."""
+    smooth_iterations: int = 3
+    """Taubin smoothing iterations per round."""
+    bridge_iterations: int = 0
+    """Plain Laplacian iterations per round, before the Taubin ones: they shrink bumps and
+    span hollows, as cloth spans the gaps between toes or the spine's groove."""
+    skin_smoothing: int = 0
+    """Laplacian iterations on the cut-out skin before the lift: they round off small detail
+    (toes) that a garment would not follow."""
+    refine_after_lift: bool = False
+    """Subdivide once more after the first lift, where an envelope stretched triangles."""
+
+
 def fitted_surface(
     ctx: BodyContext,
     keep: Field,
     seeds: np.ndarray,
     offset: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    subdivisions: int = 1,
-    normal_iterations: int = 8,
-    smooth_rounds: int = 2,
-    smooth_iterations: int = 3,
-    bridge_iterations: int = 0,
-    skin_smoothing: int = 0,
+    cfg: FittedSurfaceConfig = FittedSurfaceConfig(),
     envelope: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
-    refine_after_lift: bool = False,
 ) -> FittedSurface:
-    """Cut the skin where ``keep >= 0`` (the components nearest ``seeds (S, 3)``), split
-    each triangle into four ``subdivisions`` times (Anny's torso and legs have 2-3 cm edges),
-    and lift it along smoothed normals by ``offset(points, normals) -> (N,)`` metres.
+    """Cut the skin where ``keep >= 0`` (the components nearest ``seeds (S, 3)``), refine it
+    and lift it along smoothed normals by ``offset(points, normals) -> (N,)`` metres, then
+    smooth it in rounds that each end pushing everything back out of the body (``cfg``).
 
-    Each of ``smooth_rounds`` rounds runs ``bridge_iterations`` of plain Laplacian smoothing
-    (which shrinks bumps and spans hollows, as cloth spans the gaps between toes or the
-    spine's groove), then ``smooth_iterations`` of Taubin smoothing, then pushes everything
-    back out of the body. ``skin_smoothing`` Laplacian iterations on the cut-out skin
-    before lifting it round off small detail (toes) that a garment would not follow.
     ``envelope(points, normals) -> points``, when given, runs after every push: a shape the
-    garment must stay outside of besides the body (the convex hull of a foot for shoes);
-    ``refine_after_lift`` subdivides once more after the first lift, where the envelope
-    stretched triangles.
+    garment must stay outside of besides the body (the convex hull of a foot for shoes).
     """
     body_field = keep(ctx.vertices)
     near = ctx.skin_faces[body_field[ctx.skin_faces].max(1) > -0.03]
     sub_v, sub_f, original = compact(ctx.vertices, near)
-    dense_v, dense_f = subdivide_midpoint(sub_v, sub_f, subdivisions)
+    dense_v, dense_f = subdivide_midpoint(sub_v, sub_f, cfg.subdivisions)
     clipped = clip_mesh(dense_v, dense_f, keep(dense_v))
     skin, faces, kept = keep_components(clipped.vertices, clipped.faces, seeds)
     src = clipped.src[kept]
@@ -85,20 +95,21 @@ def fitted_surface(
     covered = np.unique(original[src[is_body_vertex, 0]])
 
     operator = smoothing_operator(len(skin), faces)
-    base = taubin_smooth(skin, operator, skin_smoothing, lam=0.5, mu=0.0)
-    normals = _unit(smooth_attribute(vertex_normals(base, faces), operator, normal_iterations))
+    base = taubin_smooth(skin, operator, cfg.skin_smoothing, lam=0.5, mu=0.0)
+    normals = _unit(smooth_attribute(vertex_normals(base, faces), operator,
+                                    cfg.normal_iterations))
     envelope = envelope or (lambda pts, n: pts)
     points = base + offset(base, normals)[:, None] * normals
     points = ctx.push_outside(envelope(points, normals), normals)
-    if refine_after_lift:
+    if cfg.refine_after_lift:
         n = len(points)
         stacked, faces = subdivide_midpoint(np.concatenate([points, skin, normals], 1), faces, 1)
         points, skin, normals = stacked[:, :3], stacked[:, 3:6], _unit(stacked[:, 6:])
         points[n:] = ctx.push_outside(envelope(points[n:], normals[n:]), normals[n:])
         operator = smoothing_operator(len(points), faces)
-    for _ in range(smooth_rounds):
-        points = taubin_smooth(points, operator, bridge_iterations, lam=0.5, mu=0.0)
-        points = taubin_smooth(points, operator, smooth_iterations)
+    for _ in range(cfg.smooth_rounds):
+        points = taubin_smooth(points, operator, cfg.bridge_iterations, lam=0.5, mu=0.0)
+        points = taubin_smooth(points, operator, cfg.smooth_iterations)
         normals = _unit(vertex_normals(points, faces))
         points = ctx.push_outside(envelope(points, normals), normals)
     return FittedSurface(points, faces, skin, covered.astype(np.int64))
@@ -240,7 +251,7 @@ def upper_fitted(ctx: BodyContext, p: UpperParams) -> tuple[UpperFrame, FittedSu
         upper_keep_field(frame, p, y_cut),
         ctx.joint("spine3")[None],
         lambda pts, n: offset(pts),
-        bridge_iterations=2,
+        FittedSurfaceConfig(bridge_iterations=2),
     )
     return frame, surface, y_cut
 
@@ -276,7 +287,8 @@ def pants_surface(ctx: BodyContext, p: PantsParams) -> FittedSurface:
         return BASE_OFFSET + loose
 
     return fitted_surface(
-        ctx, keep, ctx.joint("pelvis")[None], offset, smooth_rounds=3, bridge_iterations=1
+        ctx, keep, ctx.joint("pelvis")[None], offset,
+        FittedSurfaceConfig(smooth_rounds=3, bridge_iterations=1),
     )
 
 
@@ -342,9 +354,8 @@ def shoe_surface(ctx: BodyContext, p: ShoeParams, side: str) -> FittedSurface:
         keep,
         toe[None],
         offset,
-        subdivisions=0,
-        smooth_rounds=2,
-        skin_smoothing=4,
+        FittedSurfaceConfig(
+            subdivisions=0, smooth_rounds=2, skin_smoothing=4, refine_after_lift=True
+        ),
         envelope=envelope,
-        refine_after_lift=True,
     )

@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from smplicit.synth.garment_body import BodyContext
-from smplicit.synth.garment_fitted import FittedSurface, fitted_surface
+from smplicit.synth.garment_fitted import FittedSurface, FittedSurfaceConfig, fitted_surface
 from smplicit.synth.garment_hanging import RING_SPACING, trunk_points
 from smplicit.synth.garment_mesh import boundary_loops, clamp01
 from smplicit.synth.garment_params import HairParams
@@ -69,7 +69,7 @@ def hair_cap_surface(ctx: BodyContext, p: HairParams) -> tuple[HeadFrame, Fitted
         return 0.005 + p.volume * 0.025 * (0.4 + 0.6 * up)
 
     seed = ctx.vertices[np.argmax(ctx.vertices[:, 1])][None]
-    return head, fitted_surface(ctx, keep, seed, offset, smooth_rounds=3)
+    return head, fitted_surface(ctx, keep, seed, offset, FittedSurfaceConfig(smooth_rounds=3))
 
 
 def _back_run(loop: np.ndarray, azimuth: np.ndarray, min_angle: float) -> np.ndarray:
