@@ -14,7 +14,7 @@ import trimesh
 from conftest import assert_close
 
 from smplicit.model import WEIGHTS_DIR, SMPLicit
-from smplicit.scan.io import load_joints, load_labels, load_scan
+from smplicit.scan.io import Scan, load_joints, load_labels, load_scan
 from smplicit.scan.targets import (
     TargetConfig,
     disc_distance,
@@ -201,7 +201,7 @@ def test_a_garment_is_recovered_from_a_scan_of_its_own_mesh(model, anny_body, on
     points, labels = scan_from_meshes([("upper", true_mesh.vertices, true_mesh.faces),
                                        ("skin", body_v, anny_body.faces.numpy())], 30000, seed=3)
     cfg = _small_config()
-    outfit = fit_outfit(model, points.astype(np.float64), labels, body, cfg)
+    outfit = fit_outfit(model, Scan(points.astype(np.float64), labels), body, cfg)
     assert list(outfit.codes) == ["upper"]
     fitted = outfit.meshes["upper"]
     mean = mesh_posed(model, model.mean_code("upper"), body, 64)

@@ -129,6 +129,20 @@ class BodyFit:
     """Share of the clothed and unlabelled points inside the body (beyond 3 mm)."""
 
 
+@dataclass(frozen=True, eq=False)
+class BodyStart:
+    """Where one refinement starts from."""
+
+    pose: torch.Tensor
+    """(1, 24, 3) axis-angle: the start and the pose prior."""
+    transl: torch.Tensor
+    """(1, 3) metres."""
+    name: str = ""
+    """The search start it came from (``BodyFit.start``)."""
+    shape: torch.Tensor | None = None
+    """(1, S) start shape; None starts from the shape prior."""
+
+
 def start_shape(body: BodyModel) -> torch.Tensor:
     """(1, S) where the shape starts and what its prior pulls to: for Anny the middle of
     the adult shapes the garment models are trained on; the model's default otherwise."""
@@ -262,18 +276,16 @@ class BodyObjective:
 
 
 def refine_body(body: BodyModel, points: np.ndarray, labels: np.ndarray | None,
-                cfg: BodyFitConfig, shape0: torch.Tensor, pose0: torch.Tensor,
-                transl0: torch.Tensor, joints: np.ndarray | None = None,
-                iterations: int | None = None, start: str = "",
-                shape_start: torch.Tensor | None = None) -> BodyFit:
+                cfg: BodyFitConfig, shape0: torch.Tensor, start: BodyStart,
+                joints: np.ndarray | None = None, iterations: int | None = None) -> BodyFit:
     """The refinement step (``BodyObjective``, see the module doc) from one start: shape0
-    (1, S) the shape prior (and start, unless ``shape_start``), pose0 (1, 24, 3) the start
-    and prior, transl0 (1, 3)."""
-    objective = BodyObjective(body, points, labels, cfg, shape0, pose0, joints)
+    (1, S) the shape prior (and start, unless ``start.shape``); ``iterations`` None runs
+    ``cfg.iterations``."""
+    objective = BodyObjective(body, points, labels, cfg, shape0, start.pose, joints)
     to_shape, from_shape = shape_maps(body)
-    u = from_shape(shape0 if shape_start is None else shape_start).clone().requires_grad_(True)
-    pose = pose0.clone().requires_grad_(True)
-    transl = transl0.clone().requires_grad_(True)
+    u = from_shape(shape0 if start.shape is None else start.shape).clone().requires_grad_(True)
+    pose = start.pose.clone().requires_grad_(True)
+    transl = start.transl.clone().requires_grad_(True)
     opt = torch.optim.Adam([{"params": [u], "lr": cfg.lr * cfg.shape_lr_factor},
                             {"params": [pose, transl]}], lr=cfg.lr)
     n_iter = cfg.iterations if iterations is None else iterations
@@ -289,7 +301,7 @@ def refine_body(body: BodyModel, points: np.ndarray, labels: np.ndarray | None,
         opt.step()
     skin, inside = objective.residuals()
     return BodyFit(to_shape(u).detach(), pose.detach(), transl.detach(), float(loss.detach()),
-                   start, skin, inside)
+                   start.name, skin, inside)
 
 
 def fit_body(body: BodyModel, points: np.ndarray, labels: np.ndarray | None = None,
@@ -302,12 +314,14 @@ def fit_body(body: BodyModel, points: np.ndarray, labels: np.ndarray | None = No
     shape0 = start_shape(body)
     found = search_body(body, points, cfg, shape0)
     race = min(cfg.race_iterations, cfg.iterations)
-    fits = [refine_body(body, points, labels, cfg, shape0, found.pose[k:k + 1],
-                        found.transl[k:k + 1], joints, iterations=race, start=found.names[k])
+    fits = [refine_body(body, points, labels, cfg, shape0,
+                        BodyStart(found.pose[k:k + 1], found.transl[k:k + 1], found.names[k]),
+                        joints, iterations=race)
             for k in range(min(cfg.search_keep, len(found.names)))]
     best = min(fits, key=lambda f: f.loss)
     if cfg.iterations <= race:
         return best
     # The rest of the schedule from where the race left it (the priors still pull to the start).
-    return refine_body(body, points, labels, cfg, shape0, best.pose, best.transl, joints,
-                       iterations=cfg.iterations - race, start=best.start, shape_start=best.shape)
+    return refine_body(body, points, labels, cfg, shape0,
+                       BodyStart(best.pose, best.transl, best.start, best.shape), joints,
+                       iterations=cfg.iterations - race)

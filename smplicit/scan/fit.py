@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 
 from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
 from smplicit.scan.assign import UNLABELLED, AssignConfig, assign_labels
-from smplicit.scan.body import BodyFit, BodyFitConfig, fit_body, refine_body
+from smplicit.scan.body import BodyFit, BodyFitConfig, BodyStart, fit_body, refine_body
 from smplicit.scan.cut import CoverageConfig
 from smplicit.scan.garment import GarmentFitConfig
 from smplicit.scan.io import Scan
@@ -176,10 +176,12 @@ def fit_scan(model: SMPLicit, scan: Scan, cfg: ScanFitConfig | None = None,
         labels = assign_labels(pts, model.body, fit.shape, posed_body(model, fit).vertices[0].numpy(),
                                cfg.assign, given)
         if cfg.relabel_body_iterations:
-            fit = refine_body(model.body, pts, labels, cfg.body, fit.shape, fit.pose, fit.transl,
-                              joints, cfg.relabel_body_iterations, fit.start)
+            fit = refine_body(model.body, pts, labels, cfg.body, fit.shape,
+                              BodyStart(fit.pose, fit.transl, fit.start), joints,
+                              cfg.relabel_body_iterations)
         seconds["labels"] = time.perf_counter() - t
-    outfit = fit_outfit(model, pts, labels, fit, cfg, normals, assigned, joints, say)
+    outfit = fit_outfit(model, Scan(pts, labels, normals, scan.source), fit, cfg, assigned,
+                        joints, say)
     seconds.update(outfit.seconds)
     all_labels = _labels_for_all(scan, pick, outfit.labels)
     garments = [_finish(scan.points[all_labels == SCAN_LABELS.index(c)], c, outfit, cfg,

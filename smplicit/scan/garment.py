@@ -208,25 +208,43 @@ class QuerySet:
     so that a changed body can pull the same posed queries back (``scan.joint``)."""
 
 
-def make_queries(canonical: np.ndarray, model: SMPLicit, cluster: str, garment_class: str,
-                 shape: torch.Tensor, posed_body, garment: GarmentPoints, scene: SceneIndex,
-                 tcfg: TargetConfig, const: TrunkConstants) -> QuerySet:
-    """Pose canonical points (M, 3) with the body, ask their targets, keep the known ones."""
+@dataclass(frozen=True, eq=False)
+class GarmentOnBody:
+    """One garment's decoder on the fitted body: what its queries and its fit are made on."""
+
+    model: SMPLicit
+    cluster: str
+    """The decoder's cluster (``GARMENT_MODELS[garment_class]``)."""
+    garment_class: str
+    """The garment's class (``GARMENT_CLASSES``), the label its scan points carry."""
+    shape: torch.Tensor
+    """(1, S) the body's shape parameters."""
+    const: TrunkConstants
+    """``trunk_constants`` of the cluster's decoder on the body of ``shape``."""
+
+
+def make_queries(canonical: np.ndarray, garment: GarmentOnBody, posed_body,
+                 scan_points: GarmentPoints, scene: SceneIndex,
+                 tcfg: TargetConfig) -> QuerySet:
+    """Pose canonical points (M, 3) with the body (``posed_body``, B = 1), ask their targets
+    of the garment's scan points, keep the known ones."""
     from smplicit.body.lbs import apply_transforms, blend_transforms
     from smplicit.body.skinning import point_weights, relative_transforms
 
+    model, cluster = garment.model, garment.cluster
     spec = model.spec(cluster)
     with torch.no_grad():
-        src = model.body.canonical(shape, spec.canonical_pose)
+        src = model.body.canonical(garment.shape, spec.canonical_pose)
         points = torch.from_numpy(canonical).float()[None]
         # skin_points' rule (closest canonical vertex), with the weights kept.
         weights = point_weights(points, src.vertices, model.body.weights)  # (1, M, 24)
         rel = relative_transforms(src.transforms, posed_body.transforms)
         posed = apply_transforms(points, blend_transforms(weights, rel))[0]
-    target, known = garment_targets(posed.numpy(), garment_class, garment, scene, tcfg)
+    target, known = garment_targets(posed.numpy(), garment.garment_class, scan_points, scene,
+                                    tcfg)
     keep = torch.from_numpy(known)
     pts = mirror_left(points[0, keep], cluster)
-    return QuerySet(pts, point_features(const, pts),
+    return QuerySet(pts, point_features(garment.const, pts),
                     torch.from_numpy(target[known]) * UDF_UNITS_PER_METRE,
                     posed[keep], weights[0, keep])
 
@@ -307,13 +325,12 @@ def _stack(codes: list[GarmentCode]):
     return z_cut, z_style
 
 
-def fit_code(model: SMPLicit, cluster: str, garment_class: str, shape: torch.Tensor,
-             fixed: QuerySet, ask, cfg: GarmentFitConfig, const: TrunkConstants,
+def fit_code(garment: GarmentOnBody, fixed: QuerySet, ask, cfg: GarmentFitConfig,
              starts: list[tuple[str, GarmentCode]]) -> GarmentCodeFit:
     """Fit z of one garment to ``fixed`` queries (and those ``ask(code)`` returns for a code's
-    coarse mesh, a ``QuerySet`` or None), from the best of ``starts`` (``start_codes``).
-    ``const``: ``trunk_constants`` of the cluster on the body of ``shape`` (1, S)."""
-    net = model.cluster(cluster).decoder
+    coarse mesh, a ``QuerySet`` or None), from the best of ``starts`` (``start_codes``)."""
+    cluster, garment_class, const = garment.cluster, garment.garment_class, garment.const
+    net = garment.model.cluster(cluster).decoder
     gen = torch.Generator().manual_seed(cfg.seed)
     m = len(fixed.target)
     if m == 0:

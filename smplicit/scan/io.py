@@ -35,7 +35,7 @@ class Scan:
     """Points of one scanned person, with what the file says about them."""
 
     points: np.ndarray
-    """(N, 3) float32 world metres."""
+    """(N, 3) world metres: float32 as read (the fit passes float64 subsets)."""
     labels: np.ndarray | None = None
     """(N,) int64 ids into ``SCAN_LABELS`` (-1 unlabelled), or None: no labels at all."""
     normals: np.ndarray | None = None

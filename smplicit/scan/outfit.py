@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from smplicit.body import BodyOutput
 from smplicit.clusters import GARMENT_CLASSES, GARMENT_MODELS
 from smplicit.layers import vertex_normals
 from smplicit.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
@@ -23,6 +24,7 @@ from smplicit.scan.body import BodyFit, BodyObjective
 from smplicit.scan.cut import cut_start
 from smplicit.scan.garment import (
     GarmentCodeFit,
+    GarmentOnBody,
     QuerySet,
     fit_code,
     forward_candidates,
@@ -32,9 +34,10 @@ from smplicit.scan.garment import (
     start_codes,
     trunk_constants,
 )
+from smplicit.scan.io import Scan
 from smplicit.scan.joint import joint_fit
 from smplicit.scan.pull import SurfacePull, surface_pull
-from smplicit.scan.targets import GarmentPoints, garment_points, scene_index
+from smplicit.scan.targets import GarmentPoints, SceneIndex, garment_points, scene_index
 from smplicit.synth.scans import SCAN_LABELS
 
 if TYPE_CHECKING:
@@ -85,27 +88,46 @@ def mesh_posed(model: SMPLicit, code: GarmentCode, fit: BodyFit, resolution: int
     return model.pose_mesh(canon, fit.shape, fit.pose, fit.transl)
 
 
+@dataclass(frozen=True, eq=False)
+class FittedScan:
+    """A scan's points and the body fitted to them, as every garment's problem sees them."""
+
+    points: np.ndarray
+    """(N, 3) world metres."""
+    normals: np.ndarray | None
+    """(N, 3) or None."""
+    fit: BodyFit
+    posed: BodyOutput
+    """The fitted body posed (``posed_body``, B = 1)."""
+    scene: SceneIndex
+    """Every labelled point and the body (``scene_index``)."""
+
+
 class GarmentProblem:
     """The queries of one garment on the fitted body, and how to ask more of them."""
 
-    def __init__(self, model: SMPLicit, cfg: ScanFitConfig, garment_class: str, fit: BodyFit,
-                 posed, points: np.ndarray, labels: np.ndarray, canonical: np.ndarray, scene,
-                 normals: np.ndarray | None, rng: np.random.Generator):
+    def __init__(self, model: SMPLicit, cfg: ScanFitConfig, garment_class: str,
+                 scan: FittedScan, labels: np.ndarray, canonical: np.ndarray,
+                 rng: np.random.Generator):
+        """labels (N,) of ``scan.points`` as this fit reads them; canonical (N, 3) the points
+        pulled back to the cluster's canonical pose (``canonical_scan``)."""
+        fit, points, normals = scan.fit, scan.points, scan.normals
         self.model, self.cfg, self.garment_class, self.fit = model, cfg, garment_class, fit
         self.cluster = GARMENT_MODELS[garment_class]
-        self.posed, self.scene, self.rng = posed, scene, rng
+        self.posed, self.scene, self.rng = scan.posed, scan.scene, rng
         mine = labels == SCAN_LABELS.index(garment_class)
         self.num_points = int(mine.sum())
         self.points = garment_points(points[mine], None if normals is None else normals[mine],
                                      cfg.targets, cfg.seed)
         self.const = trunk_constants(model.cluster(self.cluster).decoder,
                                      model.cluster_verts(self.cluster, fit.shape))
+        self.garment = GarmentOnBody(model, self.cluster, garment_class, fit.shape, self.const)
         g = cfg.garment
         box = tuple(b.numpy() for b in model.box(self.cluster, fit.shape))
         queries = [offset_queries(query_centres(canonical, mine, box, g.centres, rng),
                                   g.offsets, rng)]
         if g.forward_queries:
-            queries.append(forward_candidates(model, self.cluster, fit.shape, posed,
+            queries.append(forward_candidates(model, self.cluster, fit.shape, scan.posed,
                                               self.points, g, rng))
         self.fixed = self.queries(np.concatenate(queries))
         self.coverage = cut_start(model, self.cluster, fit.shape, canonical[mine], cfg.coverage)
@@ -117,9 +139,8 @@ class GarmentProblem:
         self.canonical_points = own[rng.choice(len(own), min(4000, len(own)), replace=False)]
 
     def queries(self, canonical: np.ndarray) -> QuerySet:
-        return make_queries(canonical, self.model, self.cluster, self.garment_class,
-                            self.fit.shape, self.posed, self.points, self.scene,
-                            self.cfg.targets, self.const)
+        return make_queries(canonical, self.garment, self.posed, self.points, self.scene,
+                            self.cfg.targets)
 
     def ask(self, code: GarmentCode) -> tuple[QuerySet | None, SurfacePull | None]:
         """Queries at the vertices of a coarse mesh of ``code`` (canonical), and the
@@ -146,8 +167,7 @@ class GarmentProblem:
         if starts is None:
             starts = start_codes(self.model, self.cluster, self.garment_class, g.draws, g.seed,
                                  self.coverage, g.coverage_draws)
-        return fit_code(self.model, self.cluster, self.garment_class, self.fit.shape,
-                        self.fixed, self.ask, g, self.const, starts)
+        return fit_code(self.garment, self.fixed, self.ask, g, starts)
 
 
 def reassign(labels: np.ndarray, points: np.ndarray, meshes: dict[str, GarmentMesh]) -> np.ndarray:
@@ -167,21 +187,25 @@ def reassign(labels: np.ndarray, points: np.ndarray, meshes: dict[str, GarmentMe
     return out
 
 
-def fit_outfit(model: SMPLicit, points: np.ndarray, labels: np.ndarray, fit: BodyFit,
-               cfg: ScanFitConfig, normals: np.ndarray | None = None,
+def fit_outfit(model: SMPLicit, scan: Scan, fit: BodyFit, cfg: ScanFitConfig,
                assigned: bool = False, joints: np.ndarray | None = None,
                log=None) -> OutfitFit:
     """Fit and mesh every garment with at least ``cfg.min_garment_points`` labelled points.
 
-    points (N, 3) world metres; labels (N,) ids (``SCAN_LABELS``); fit the body; normals
-    (N, 3) or None; assigned: the labels came from ``assign_labels`` (then ``reassign``
-    applies); joints (24, 3) or None, for the joint stage's body objective.
+    scan: the points (N, 3) world metres with their labels (N,) ids (``SCAN_LABELS``,
+    required) and normals or None; fit the body; assigned: the labels came from
+    ``assign_labels`` (then ``reassign`` applies); joints (24, 3) or None, for the joint
+    stage's body objective.
     """
+    if scan.labels is None:
+        raise ValueError(f"{scan.source or 'scan'}: fit_outfit needs labels (assign_labels)")
+    points, labels = scan.points, scan.labels
     say = log or (lambda line: None)
     seconds: dict[str, float] = {}
     posed = posed_body(model, fit)
     body_v = posed.vertices[0].numpy()
     scene = scene_index(points, labels, body_v, vertex_normals(body_v, model.body.faces.numpy()))
+    fitted = FittedScan(points, scan.normals, fit, posed, scene)
     classes = [c for c in GARMENT_CLASSES if GARMENT_MODELS[c] in model.available()
                and (labels == SCAN_LABELS.index(c)).sum() >= cfg.min_garment_points]
     canonical: dict[str, np.ndarray] = {}
@@ -193,8 +217,7 @@ def fit_outfit(model: SMPLicit, points: np.ndarray, labels: np.ndarray, fit: Bod
         kind = model.spec(GARMENT_MODELS[c]).canonical_pose
         if kind not in canonical:
             canonical[kind] = canonical_scan(model, points, fit, kind, posed)
-        return GarmentProblem(model, cfg, c, fit, posed, points, with_labels, canonical[kind],
-                              scene, normals, rng)
+        return GarmentProblem(model, cfg, c, fitted, with_labels, canonical[kind], rng)
 
     for c in classes:
         t = time.perf_counter()
