@@ -17,6 +17,7 @@ Label ids are ``synth.scans.SCAN_LABELS``: 0 skin, 1 upper, 2 coat, 3 pants, 4 s
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,8 +27,6 @@ from smplicit.body.joints import NUM_JOINTS
 from smplicit.synth.scans import SCAN_LABELS
 
 SCAN_SUFFIXES = (".npz", ".ply", ".obj")
-LABEL_SUFFIXES = (".npy", ".txt")
-JOINT_SUFFIXES = (".npy", ".txt", ".json")
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,7 +34,7 @@ class Scan:
     """Points of one scanned person, with what the file says about them."""
 
     points: np.ndarray
-    """(N, 3) world metres: float32 as read (the fit passes float64 subsets)."""
+    """(N, 3) float32 world metres."""
     labels: np.ndarray | None = None
     """(N,) int64 ids into ``SCAN_LABELS`` (-1 unlabelled), or None: no labels at all."""
     normals: np.ndarray | None = None
@@ -146,23 +145,7 @@ def _read_mesh(path: Path):
 
 def load_labels(path: str | Path, n: int) -> np.ndarray:
     """(n,) int64 labels from a ``.npy`` or ``.txt`` file."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: labels file not found")
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".npy":
-            labels = np.load(path, allow_pickle=False)
-        elif suffix == ".txt":
-            labels = np.loadtxt(path, dtype=np.float64, ndmin=1)
-            if not np.all(labels == np.round(labels)):
-                raise ValueError("values are not integers")
-            labels = labels.astype(np.int64)
-        else:
-            raise ValueError(f"unsupported format {suffix or '(none)'}; expected "
-                             f"{', '.join(LABEL_SUFFIXES)}")
-    except ValueError as exc:
-        raise ValueError(f"{path}: not a labels file ({exc})") from exc
+    labels = _read_array_file(path, "labels", {".npy": _read_npy, ".txt": _read_int_text})
     labels = np.asarray(labels).reshape(-1) if np.ndim(labels) == 2 and 1 in np.shape(labels) \
         else np.asarray(labels)
     check_labels(labels, n, str(path))
@@ -171,24 +154,11 @@ def load_labels(path: str | Path, n: int) -> np.ndarray:
 
 def load_joints(path: str | Path) -> np.ndarray:
     """(24, 3) float32 joints (NaN rows: not given) from ``.npy``, ``.txt`` or ``.json``."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: joints file not found")
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".npy":
-            joints = np.load(path, allow_pickle=False)
-        elif suffix == ".txt":
-            joints = np.loadtxt(path, dtype=np.float64, ndmin=2)
-        elif suffix == ".json":
-            joints = json.loads(path.read_text())
-            joints = joints.get("joints", joints) if isinstance(joints, dict) else joints
-            joints = np.array([[np.nan] * 3 if j is None else j for j in joints], np.float64)
-        else:
-            raise ValueError(f"unsupported format {suffix or '(none)'}; expected "
-                             f"{', '.join(JOINT_SUFFIXES)}")
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"{path}: not a joints file ({exc})") from exc
+    joints = _read_array_file(path, "joints", {
+        ".npy": _read_npy,
+        ".txt": lambda p: np.loadtxt(p, dtype=np.float64, ndmin=2),
+        ".json": _read_joints_json,
+    })
     joints = np.asarray(joints, dtype=np.float64)
     if joints.shape != (NUM_JOINTS, 3):
         raise ValueError(f"{path}: joints must be ({NUM_JOINTS}, 3) in the SMPL joint order, "
@@ -196,3 +166,39 @@ def load_joints(path: str | Path) -> np.ndarray:
     if not np.isfinite(joints).all(1).any():
         raise ValueError(f"{path}: no joint has finite coordinates")
     return joints.astype(np.float32)
+
+
+def _read_array_file(path: str | Path, what: str,
+                     readers: dict[str, Callable[[Path], np.ndarray]]) -> np.ndarray:
+    """The array a ``what`` file holds, read by the reader of its suffix; every error names
+    the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: {what} file not found")
+    suffix = path.suffix.lower()
+    try:
+        if suffix not in readers:
+            raise ValueError(f"unsupported format {suffix or '(none)'}; expected "
+                             f"{', '.join(readers)}")
+        return readers[suffix](path)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: not a {what} file ({exc})") from exc
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    return np.load(path, allow_pickle=False)
+
+
+def _read_int_text(path: Path) -> np.ndarray:
+    """Whitespace-separated integers (written as floats or ints) -> int64."""
+    values = np.loadtxt(path, dtype=np.float64, ndmin=1)
+    if not np.all(values == np.round(values)):
+        raise ValueError("values are not integers")
+    return values.astype(np.int64)
+
+
+def _read_joints_json(path: Path) -> np.ndarray:
+    """A list of 24 [x, y, z] (null: not given), bare or under ``joints``."""
+    joints = json.loads(path.read_text())
+    joints = joints.get("joints", joints) if isinstance(joints, dict) else joints
+    return np.array([[np.nan] * 3 if j is None else j for j in joints], np.float64)
