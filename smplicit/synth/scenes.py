@@ -179,11 +179,33 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
                    body: BodyModel | None = None) -> Scene:
     """Draw and render one synthetic image (deterministic by ``seed``, up to render noise)."""
     from smplicit.render import RenderSettings, render_index, render_rgb
-    from smplicit.render.scene import GroundPlane, RenderMesh, mesh_bounds, random_light_rig
-    from smplicit.synth.garments import garment_to_posed
+    from smplicit.render.scene import GroundPlane, mesh_bounds, random_light_rig
 
     body = body or build_body_model()
     rng = np.random.default_rng(seed)
+    people, xs = _draw_people(body, rng, cfg)
+    camera = _frame_row(rng, cfg, xs)
+    spectators = _spectators(body, cfg, seed, len(people), camera)
+    meshes, labels, owners = _scene_meshes(body, people, spectators, rng)
+    index = render_index(meshes, camera)
+    hit = index.mesh_index >= 0
+    lut_label = np.asarray(labels, dtype=np.uint8)
+    lut_owner = np.asarray(owners, dtype=np.uint8)
+    cloth = np.where(hit, lut_label[np.clip(index.mesh_index, 0, None)], 0).astype(np.uint8)
+    inst = np.where(hit, lut_owner[np.clip(index.mesh_index, 0, None)], 0).astype(np.uint8)
+    bounds = mesh_bounds(meshes)
+    image = render_rgb(meshes, camera, RenderSettings(spp=cfg.spp, seed=seed),
+                       lights=random_light_rig(seed, bounds, camera),
+                       ground=GroundPlane(height=0.0))
+    estimates = _noisy_estimates(name, people + spectators, camera, inst, cfg, rng, body)
+    return Scene(name, image, cloth, inst, estimates, camera, people, spectators)
+
+
+def _draw_people(body: BodyModel, rng: np.random.Generator,
+                 cfg: SceneConfig) -> tuple[list[PersonTruth], np.ndarray]:
+    """The labelled people, dressed and standing in a row: (people, their x positions (P,))."""
+    from smplicit.synth.garments import garment_to_posed
+
     n_people = int(rng.integers(cfg.min_people, cfg.max_people + 1))
     # People stand on a floor in a loose row, spaced so that neighbours sometimes overlap
     # in the image (the depth jitter decides who hides whom); the camera frames the row.
@@ -203,7 +225,11 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
                 posed = garment_to_posed(body, g, shape, pose, transl)
                 person.garments.append((slot, g, np.asarray(posed, dtype=np.float32)))
         people.append(person)
+    return people, xs
 
+
+def _frame_row(rng: np.random.Generator, cfg: SceneConfig, xs: np.ndarray) -> Camera:
+    """A camera that frames the row of people at x positions ``xs`` (P,), metres."""
     # Distance at which the group's width fits the horizontal field of view and 2.1 m of
     # height fits the vertical one, plus the depth spread of the row.
     fov = float(rng.uniform(*cfg.fov_deg))
@@ -212,12 +238,18 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
     width = float(xs.max() - xs.min()) + 0.9
     distance = 1.05 * max(width / 2 / tan_h, 2.0 / 2 / tan_v) + 0.5
     eye = np.array([rng.uniform(-0.4, 0.4), rng.uniform(1.0, 1.6), distance])
-    camera = Camera.look_at(eye, (float(xs.mean()), 0.85, 0.0), fov_y_deg=fov,
-                            width=cfg.width, height=cfg.height)
+    return Camera.look_at(eye, (float(xs.mean()), 0.85, 0.0), fov_y_deg=fov,
+                          width=cfg.width, height=cfg.height)
 
-    spectators = _spectators(body, cfg, seed, n_people, camera)
+
+def _scene_meshes(body: BodyModel, people: list[PersonTruth], spectators: list[PersonTruth],
+                  rng: np.random.Generator) -> tuple[list, list[int], list[int]]:
+    """(meshes, CIHP label of each, person id of each): the people coloured at random, split
+    into skin parts and garment labels; spectators whole, with label and owner 0."""
+    from smplicit.render.scene import RenderMesh
+
     meshes, labels, owners = [], [], []
-    skin = SKIN_COLORS[rng.integers(len(SKIN_COLORS), size=n_people)]
+    skin = SKIN_COLORS[rng.integers(len(SKIN_COLORS), size=len(people))]
     with torch.no_grad():
         for person, tone in zip(people, skin):
             verts = body(person.shape, person.pose, person.transl).vertices[0].numpy()
@@ -243,19 +275,7 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
                                          tuple(color)))
             labels += [0] * (1 + len(person.garments))
             owners += [0] * (1 + len(person.garments))
-
-    index = render_index(meshes, camera)
-    hit = index.mesh_index >= 0
-    lut_label = np.asarray(labels, dtype=np.uint8)
-    lut_owner = np.asarray(owners, dtype=np.uint8)
-    cloth = np.where(hit, lut_label[np.clip(index.mesh_index, 0, None)], 0).astype(np.uint8)
-    inst = np.where(hit, lut_owner[np.clip(index.mesh_index, 0, None)], 0).astype(np.uint8)
-    bounds = mesh_bounds(meshes)
-    image = render_rgb(meshes, camera, RenderSettings(spp=cfg.spp, seed=seed),
-                       lights=random_light_rig(seed, bounds, camera),
-                       ground=GroundPlane(height=0.0))
-    estimates = _noisy_estimates(name, people + spectators, camera, inst, cfg, rng, body)
-    return Scene(name, image, cloth, inst, estimates, camera, people, spectators)
+    return meshes, labels, owners
 
 
 def _spectators(body: BodyModel, cfg: SceneConfig, seed: int, first_id: int,
