@@ -39,10 +39,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
-from scipy.ndimage import distance_transform_edt, gaussian_filter, map_coordinates
+from scipy.ndimage import gaussian_filter, map_coordinates
 from scipy.sparse.linalg import cg
 
 from smplicit.camera import Camera
+from smplicit.image_ops import distance_to_zero
 from smplicit.meshing import vertex_adjacency
 
 __all__ = ["OutlineConfig", "OutlineStats", "OutlineTarget", "refine_outlines",
@@ -126,7 +127,7 @@ def signed_distance(mask: np.ndarray) -> np.ndarray:
         return np.full(mask.shape, np.inf)
     if mask.all():
         return np.full(mask.shape, -np.inf)
-    return np.where(mask, 0.5 - distance_transform_edt(mask), distance_transform_edt(~mask) - 0.5)
+    return np.where(mask, 0.5 - distance_to_zero(mask), distance_to_zero(~mask) - 0.5)
 
 
 def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
