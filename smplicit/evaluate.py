@@ -46,7 +46,7 @@ from smplicit.body import BodyModel
 from smplicit.clusters import CLUSTERS, ClusterSpec, get_spec
 from smplicit.meshing import drop_nested_sheets, face_components, sheets_along_largest
 from smplicit.metrics import chamfer_mm, point_to_surface_mm
-from smplicit.model import ClusterWeights, GarmentCode, SMPLicit
+from smplicit.model import CanonicalMeshing, ClusterWeights, GarmentCode, SMPLicit
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 from smplicit.train import ClusterModel, SurfaceQuery, fit_codes
 from smplicit.train_data import (
@@ -255,8 +255,8 @@ def mesh_raw(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
     ``delivered_mesh(model, code.cluster, shape, resolution, v, f)`` of the result is what
     mesh_canonical returns (tests/test_model.py checks it), so one meshing serves both the
     raw validity test and the delivered mesh."""
-    mesh = model.mesh_canonical(code, shape, resolution, min_component_ratio=0.0,
-                                drop_sheets=False)
+    mesh = model.mesh_canonical(code, shape, resolution,
+                                CanonicalMeshing(min_component_ratio=0.0, drop_sheets=False))
     return mesh.vertices, mesh.faces
 
 
