@@ -3,7 +3,7 @@
     python benchmarks/bench_fit_codes.py [--cluster upper] [--weights smplicit/weights/upper.pt]
         [--steps 300] [--garments 1] [--threads 2] [--repeats 1]
 
-The garment is the evaluation's first held-out garment (``evaluate.held_out_garments``, seed
+The garment is the evaluation's first held-out garment (``evaluation.held_out_garments``, seed
 1000, 16384 UDF samples; each step uses 2048 of them, forward + backward through the
 folded decoder). With no weights file the decoder is randomly initialised: the cost is the
 same, only the fit is meaningless. Figures are the best of --repeats.
@@ -24,9 +24,9 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from smplicit.body import build_body_model
 from smplicit.clusters import get_spec
-from smplicit.evaluate import cluster_model, held_out_garments
+from smplicit.evaluation.held_out import cluster_model, held_out_garments
 from smplicit.model import WEIGHTS_DIR, ClusterWeights
-from smplicit.train import ClusterModel, fit_codes
+from smplicit.train import ClusterModel, CodeFitConfig, CodeStart, fit_codes
 
 
 def main() -> None:
@@ -55,7 +55,7 @@ def main() -> None:
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         fit_codes(model, stack("cluster_verts"), stack("points"), stack("udf"),
-                  occlusion=occlusion, steps=args.steps)
+                  start=CodeStart(occlusion=occlusion), cfg=CodeFitConfig(steps=args.steps))
         best = min(best, time.perf_counter() - t0)
     print(f"fit_codes {args.steps} steps: {best:.2f} s ({best / args.garments:.2f} s per garment, "
           f"{1000 * best / args.steps:.1f} ms per step)")

@@ -275,6 +275,11 @@ class SMPLicit:
                     self.weights_dir / f"{get_spec(name).name}.pt")
         return self._clusters[name]
 
+    def use_weights(self, weights: ClusterWeights) -> None:
+        """Serve ``weights`` for its cluster from now on (any file, not only
+        ``<weights_dir>/<cluster>.pt``)."""
+        self._clusters[weights.cluster] = weights
+
     def weight_files(self) -> dict[str, list[Path]]:
         """cluster -> the files its weights come from (for cache keys and provenance)."""
         if self.official:

@@ -228,46 +228,71 @@ class SurfaceQuery:
     """Queried points per garment and step, drawn from all queries so far."""
 
 
-def fit_codes(model: ClusterModel, cluster_verts, points, udf, occlusion=None, steps: int = 300,
-              lr: float = 1e-2, lambda_z: float = 1e-4, z_cut0=None, z_style0=None,
-              query: SurfaceQuery | None = None):
+@dataclass(frozen=True)
+class CodeFitConfig:
+    """Adam on z alone (``fit_codes``), the weights frozen."""
+
+    steps: int = 300
+    """Adam steps; each draws 2048 of every garment's UDF samples."""
+    lr: float = 1e-2
+    """Initial learning rate, decayed to a tenth over the steps."""
+    lambda_z: float = 1e-4
+    """Weight of |z|^2 in the loss."""
+
+
+@dataclass(frozen=True, eq=False)
+class CodeStart:
+    """Where ``fit_codes`` starts z for G garments; None parts start from zero."""
+
+    occlusion: torch.Tensor | None = None
+    """(G, 2, R, R) body-occlusion images: z_cut starts from the cut encoder's code."""
+    z_cut: torch.Tensor | None = None
+    """(G, n_cut) starting z_cut when no ``occlusion`` is given."""
+    z_style: torch.Tensor | None = None
+    """(G, n_style) starting z_style."""
+
+
+def fit_codes(model: ClusterModel, cluster_verts: torch.Tensor, points: torch.Tensor,
+              udf: torch.Tensor, *, start: CodeStart = CodeStart(),
+              cfg: CodeFitConfig = CodeFitConfig(),
+              query: SurfaceQuery | None = None) -> tuple[torch.Tensor | None, torch.Tensor]:
     """Optimise z (z_cut and z_style) alone for G garments against their UDF samples.
 
-    cluster_verts (G, K, 3), points (G, M, 3), udf (G, M) network units. Starts from the cut
-    encoder's z_cut when ``occlusion`` is given, else from ``z_cut0`` or zero. With ``query``
-    the loss adds the L1 on points asked of the true fields near the fit's own surface
-    (``SurfaceQuery``), a second term of the same weight. Returns (z_cut (G, n_cut) or None,
-    z_style (G, n_style)).
+    cluster_verts (G, K, 3), points (G, M, 3), udf (G, M) network units. z starts as
+    ``start`` says. With ``query`` the loss adds the L1 on points asked of the true fields
+    near the fit's own surface (``SurfaceQuery``), a second term of the same weight. Returns
+    (z_cut (G, n_cut) or None, z_style (G, n_style)).
     """
     G = points.shape[0]
     dec = model.spec.decoder
-    z_style = (torch.zeros(G, dec.n_z_style) if z_style0 is None else z_style0.clone())
+    z_style = (torch.zeros(G, dec.n_z_style) if start.z_style is None
+               else start.z_style.clone())
     z_style.requires_grad_(True)
     params = [z_style]
     z_cut = None
     if dec.n_z_cut:
-        if occlusion is not None:
+        if start.occlusion is not None:
             with torch.no_grad():
-                z_cut = model.z_cut(occlusion).clone()
+                z_cut = model.z_cut(start.occlusion).clone()
         else:
-            z_cut = torch.zeros(G, dec.n_z_cut) if z_cut0 is None else z_cut0.clone()
+            z_cut = torch.zeros(G, dec.n_z_cut) if start.z_cut is None else start.z_cut.clone()
         z_cut.requires_grad_(True)
         params.append(z_cut)
-    opt = torch.optim.Adam(params, lr=lr)
+    opt = torch.optim.Adam(params, lr=cfg.lr)
     for p in model.parameters():
         p.requires_grad_(False)
     gen = torch.Generator().manual_seed(0)
     n = min(2048, points.shape[1])
     asked = [(torch.zeros(0, 3), torch.zeros(0)) for _ in range(G)]  # per garment
-    for step in range(steps):
+    for step in range(cfg.steps):
         for group in opt.param_groups:
-            group["lr"] = lr * (0.1 ** (step / steps))
+            group["lr"] = cfg.lr * (0.1 ** (step / cfg.steps))
         idx = torch.randint(points.shape[1], (G, n), generator=gen)
         pts = torch.gather(points, 1, idx[..., None].expand(-1, -1, 3))
         target = torch.gather(udf, 1, idx)
         pred = model.udf(cluster_verts, z_cut, z_style, pts)
         reg = (z_style**2).sum(1).mean() + ((z_cut**2).sum(1).mean() if z_cut is not None else 0)
-        loss = (pred - target).abs().mean() + lambda_z * reg
+        loss = (pred - target).abs().mean() + cfg.lambda_z * reg
         if query is not None:
             if step % query.every == 0:
                 asked = _ask(model, query, cluster_verts, z_cut, z_style, asked, gen)
@@ -353,15 +378,16 @@ def prototype_codes(model: ClusterModel, cluster: str, seed: int = 0,
         if sampling.probe_fraction > 0:  # the other prototypes of the cluster are the probes
             others = [m for k, m in enumerate(meshes) if k != j] or [(v, f)]
             probes = probe_surface_points(others, PROBE_POOL, rng)
-        samples.append(udf_samples(v, f, lo, hi, sampling, rng, region, probes))
+        samples.append(udf_samples(v, f, (lo, hi), sampling, rng, body_points=region,
+                                   probe_points=probes))
     n = len(names)
     # All prototypes of the cluster are fitted in one batch.
+    occlusion = torch.from_numpy(np.stack(occlusions)) if model.cut_encoder is not None else None
     z_cut, z_style = fit_codes(
         model, torch.from_numpy(cverts)[None].expand(n, -1, -1),
         torch.from_numpy(np.stack([s[0] for s in samples])),
         torch.from_numpy(np.stack([s[1] for s in samples])),
-        occlusion=torch.from_numpy(np.stack(occlusions)) if model.cut_encoder is not None else None,
-        steps=200)
+        start=CodeStart(occlusion=occlusion), cfg=CodeFitConfig(steps=200))
     return {name: {"z_cut": None if z_cut is None else z_cut[i].tolist(),
                    "z_style": z_style[i].tolist()} for i, name in enumerate(names)}
 

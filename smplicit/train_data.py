@@ -31,6 +31,11 @@ SHAPE_LO = np.array([0.0, 0.45, 0.2, 0.2, 0.2, 0.3])
 SHAPE_HI = np.array([1.0, 0.9, 0.8, 0.8, 0.9, 0.7])
 
 
+def random_shape(rng: np.random.Generator) -> torch.Tensor:
+    """(1, S) float32 shape drawn like the training bodies (moderate adult phenotypes)."""
+    return torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
+
+
 @dataclass(frozen=True)
 class SamplingConfig:
     """How UDF samples are drawn around each garment."""
@@ -129,10 +134,15 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int,
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
-def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, body_points=None,
-                probe_points=None, opening=None):
-    """Points (M, 3) and their clipped UDF (M,) in network units around one garment.
+def udf_samples(vertices: np.ndarray, faces: np.ndarray, box: tuple[np.ndarray, np.ndarray],
+                cfg: SamplingConfig, rng: np.random.Generator, *,
+                body_points: np.ndarray | None = None, probe_points: np.ndarray | None = None,
+                opening: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 3) float32 and their clipped UDF (M,) float32 in network units around one
+    garment.
 
+    vertices (V, 3), faces (F, 3): the garment, canonical frame, metres. box: (box_min (3,),
+    box_max (3,)) metres, where the uniform share is drawn (the cluster's box).
     body_points (P, 3): the body vertices of the cluster's region (``body_region_points``),
     needed when ``cfg.body_fraction > 0``. probe_points (Q, 3): points on the surfaces of
     other garments of the cluster (``probe_surface_points``), needed when
@@ -159,7 +169,7 @@ def udf_samples(vertices, faces, box_min, box_max, cfg: SamplingConfig, rng, bod
                          "other garments of the cluster, probe_surface_points)")
     surface = sample_surface(vertices, faces, n_fine + n_coarse, rng)
     sigma = np.r_[np.full(n_fine, cfg.fine_sigma), np.full(n_coarse, cfg.coarse_sigma)]
-    parts = [rng.uniform(box_min, box_max, (n_uni, 3)),
+    parts = [rng.uniform(box[0], box[1], (n_uni, 3)),
              surface + rng.normal(size=surface.shape) * sigma[:, None]]
     if n_body:
         body_points = np.asarray(body_points)
@@ -211,11 +221,12 @@ def probe_surface_points(meshes, n: int, rng: np.random.Generator) -> np.ndarray
 
 
 def opening_points(body: BodyModel, shape: torch.Tensor, spec: ClusterSpec, garment,
-                   vertices, faces, rng: np.random.Generator, n: int = PROBE_POOL,
+                   rng: np.random.Generator, n: int = PROBE_POOL,
                    min_distance: float = 0.008) -> np.ndarray | None:
     """(R, 3) points on the closed twin of a garment with an opening, where the twin lies over
-    ``min_distance`` metres from the garment: the surface its opening removed. None for a
-    garment without an opening (only open jackets have one: ``UpperParams.open_front``)."""
+    ``min_distance`` metres from the garment's learned surface (``garment_vertices``): the
+    surface its opening removed. None for a garment without an opening (only open jackets
+    have one: ``UpperParams.open_front``). shape (1, S); canonical frame, metres."""
     from smplicit.synth.garments import make_garment
 
     params = garment.params
@@ -224,7 +235,7 @@ def opening_points(body: BodyModel, shape: torch.Tensor, spec: ClusterSpec, garm
     twin = make_garment(body, shape, spec.name, replace(params, open_front=False))
     tv, tf = garment_vertices(twin, spec)
     pts = sample_surface(tv, tf, n, rng)
-    far = unsigned_distance(pts, vertices, faces) > min_distance
+    far = unsigned_distance(pts, *garment_vertices(garment, spec)) > min_distance
     return pts[far] if far.any() else None
 
 
@@ -251,7 +262,7 @@ def make_training_set(body: BodyModel, spec: ClusterSpec, n_garments: int, seed:
     group: list = []  # the garments of the current body: (garment, v, f)
 
     def new_body():
-        shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
+        shape = random_shape(rng)
         return (shape, *body_geometry(body, spec, shape))
 
     def flush_group(shape, cverts, lo, hi):
@@ -262,9 +273,10 @@ def make_training_set(body: BodyModel, spec: ClusterSpec, n_garments: int, seed:
             if cfg.probe_fraction > 0:
                 others = [(ov, of) for k, (_, ov, of) in enumerate(group) if k != j]
                 probes = probe_surface_points(others or [(v, f)], PROBE_POOL, rng)
-            opening = (opening_points(body, shape, spec, g, v, f, rng)
+            opening = (opening_points(body, shape, spec, g, rng)
                        if cfg.opening_fraction > 0 else None)
-            pts, d = udf_samples(v, f, lo, hi, cfg, rng, region, probes, opening)
+            pts, d = udf_samples(v, f, (lo, hi), cfg, rng, body_points=region,
+                                 probe_points=probes, opening=opening)
             for k, val in (("cluster_verts", cverts),
                            ("occlusion", imager(g.covered_body_vertices)),
                            ("points", pts), ("udf", d), ("shape", shape[0].numpy()),
@@ -337,8 +349,9 @@ def samples_from_meshes(body: BodyModel, spec: ClusterSpec, meshes, seed: int = 
             pick = rng.permutation(others)[:probe_garments] if others else [i]
             probes = probe_surface_points([(meshes[j][0], meshes[j][1]) for j in pick],
                                           PROBE_POOL, rng)
-        pts, d = udf_samples(np.asarray(v, np.float32), np.asarray(f), np.minimum(lo, v.min(0)),
-                             np.maximum(hi, v.max(0)), cfg, rng, region, probes)
+        box = (np.minimum(lo, v.min(0)), np.maximum(hi, v.max(0)))
+        pts, d = udf_samples(np.asarray(v, np.float32), np.asarray(f), box, cfg, rng,
+                             body_points=region, probe_points=probes)
         for k, val in (("cluster_verts", cverts), ("occlusion", imager(covered)), ("points", pts),
                        ("udf", d), ("shape", shape_t[0].numpy()), ("box_min", lo),
                        ("box_max", hi)):

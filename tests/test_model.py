@@ -212,8 +212,8 @@ def test_generate_writes_a_layered_glb(model, anny_body, tmp_path):
 
 
 def test_evaluation_meshing_matches_mesh_canonical(model, anny_body):
-    """evaluate.mesh_raw + evaluate.delivered_mesh is exactly SMPLicit.mesh_canonical."""
-    from smplicit.evaluate import delivered_mesh, largest_component_fraction, mesh_raw
+    """mesh_checks.mesh_raw + mesh_checks.delivered_mesh is exactly SMPLicit.mesh_canonical."""
+    from smplicit.evaluation.mesh_checks import delivered_mesh, largest_component_fraction, mesh_raw
 
     shape = anny_body.default_shape(1)
     code = model.prototype("shoe")
@@ -233,7 +233,10 @@ def test_evaluation_meshing_matches_mesh_canonical(model, anny_body):
 def test_evaluate_cluster_runs_end_to_end_on_tiny_weights(model, cluster, tmp_path):
     import json
 
-    from smplicit.evaluate import EvalConfig, evaluate_cluster, format_table, write_json
+    from smplicit.evaluation.cluster import evaluate_cluster
+    from smplicit.evaluation.config import EvalConfig
+    from smplicit.evaluation.json_io import write_json
+    from smplicit.evaluation.table import format_table
 
     cfg = EvalConfig(cluster=cluster, n_garments=1, fit_steps=3, resolutions=(32,),
                      n_samples=2, sample_resolution=32, pca_steps=(-1.0, 1.0),
@@ -264,7 +267,7 @@ def _two_sheets_and_a_blob(inner_subdivisions: int, outer_subdivisions: int = 3)
 
 
 def test_shell_fraction_joins_nested_sheets_but_not_far_blobs():
-    from smplicit.evaluate import largest_component_fraction, shell_fraction
+    from smplicit.evaluation.mesh_checks import largest_component_fraction, shell_fraction
 
     v, f, (n_outer, n_inner, _) = _two_sheets_and_a_blob(inner_subdivisions=3)
     n, largest = largest_component_fraction(f, len(v))
@@ -296,7 +299,7 @@ def test_held_out_probes_keep_the_garment_and_probe_other_garments(anny_body):
     import numpy as np
 
     from smplicit.clusters import get_spec
-    from smplicit.evaluate import held_out_garments
+    from smplicit.evaluation.held_out import held_out_garments
     from smplicit.train_data import SamplingConfig
 
     spec = get_spec("hair")

@@ -6,9 +6,10 @@ import pytest
 import torch
 
 from smplicit.clusters import get_spec
-from smplicit.evaluate import cluster_model, held_out_garments, surface_query
+from smplicit.evaluation.held_out import cluster_model, held_out_garments
+from smplicit.evaluation.reconstruction import surface_query
 from smplicit.model import WEIGHTS_DIR, GarmentCode, SMPLicit
-from smplicit.train import fit_codes
+from smplicit.train import CodeFitConfig, CodeStart, fit_codes
 from smplicit.train_data import SamplingConfig
 
 pytestmark = pytest.mark.skipif(not (WEIGHTS_DIR / "skirt.pt").exists(),
@@ -27,8 +28,9 @@ def test_surface_queries_pull_a_spurious_hem_up_to_the_true_one(anny_body):
     net = cluster_model(weights)
     t = lambda name: torch.from_numpy(getattr(g, name)[None])
     args = (net, t("cluster_verts"), t("points"), t("udf"))
-    kw = {"occlusion": t("occlusion"), "z_style0": weights.latents["z_style_mean"][None],
-          "steps": 150}
+    kw = {"start": CodeStart(occlusion=t("occlusion"),
+                             z_style=weights.latents["z_style_mean"][None]),
+          "cfg": CodeFitConfig(steps=150)}
     true_low = float(g.vertices[:, 1].min())
     lows = {}
     for name, query in (("fixed", None), ("queried", surface_query(model, "skirt", [g]))):

@@ -13,6 +13,7 @@ from smplicit.model import SMPLicit
 from smplicit.network import DecoderConfig, encode_points_literal
 from smplicit.train import (
     ClusterModel,
+    CodeFitConfig,
     TrainConfig,
     export_weights,
     fit_codes,
@@ -153,7 +154,7 @@ def test_fit_codes_lowers_the_loss_on_a_training_garment(trained, tiny_data):
     n = 512  # fitted on 512 of the garment's samples (the cost of a step), scored on them
     before = _l1(model, tiny_data, 0, torch.zeros(1, 6), torch.zeros(1, 12), n)
     z_cut, z_style = fit_codes(model, t("cluster_verts"), t("points")[:, :n], t("udf")[:, :n],
-                               steps=25)
+                               cfg=CodeFitConfig(steps=25))
     after = _l1(model, tiny_data, 0, z_cut, z_style, n)
     assert z_cut.shape == (1, 6) and z_style.shape == (1, 12)
     assert after < before, (before, after)
@@ -171,7 +172,8 @@ def test_fit_codes_recovers_a_code_the_model_itself_drew(trained, tiny_data):
         target = model.udf(cverts, z_cut_true, z_style_true, pts)
         before = float((model.udf(cverts, torch.zeros(1, 6), torch.zeros(1, 12), pts)
                         - target).abs().mean())
-    z_cut, z_style = fit_codes(model, cverts, pts, target, steps=25, lr=5e-2, lambda_z=0.0)
+    z_cut, z_style = fit_codes(model, cverts, pts, target,
+                               cfg=CodeFitConfig(steps=25, lr=5e-2, lambda_z=0.0))
     with torch.no_grad():
         after = float((model.udf(cverts, z_cut, z_style, pts) - target).abs().mean())
     assert after < 0.7 * before, (before, after)
@@ -195,11 +197,11 @@ def test_body_samples_are_opt_in_and_lie_around_the_body(anny_body):
     f = np.array([[0, 1, 2]])
     lo, hi = region.min(0), region.max(0)
     base = SamplingConfig(points_per_garment=1000)
-    a = udf_samples(v, f, lo, hi, base, np.random.default_rng(0))
-    b = udf_samples(v, f, lo, hi, base, np.random.default_rng(0), region)
+    a = udf_samples(v, f, (lo, hi), base, np.random.default_rng(0))
+    b = udf_samples(v, f, (lo, hi), base, np.random.default_rng(0), body_points=region)
     assert all(np.array_equal(x, y) for x, y in zip(a, b))
     with_body = SamplingConfig(points_per_garment=1000, body_fraction=0.25)
-    pts, d = udf_samples(v, f, lo, hi, with_body, np.random.default_rng(0), region)
+    pts, d = udf_samples(v, f, (lo, hi), with_body, np.random.default_rng(0), body_points=region)
     assert pts.shape == (1000, 3) and d.shape == (1000,)
     from scipy.spatial import cKDTree
 
@@ -207,7 +209,7 @@ def test_body_samples_are_opt_in_and_lie_around_the_body(anny_body):
     assert np.median(near_body) < 3 * with_body.body_sigma
     assert np.mean(d[-250:] >= 0.1 - 1e-6) > 0.9  # far from the sheet: clipped at the cut-off
     with pytest.raises(ValueError, match="body_points"):
-        udf_samples(v, f, lo, hi, with_body, np.random.default_rng(0))
+        udf_samples(v, f, (lo, hi), with_body, np.random.default_rng(0))
 
 
 def test_probe_samples_lie_around_other_garments_with_the_true_distance(anny_body):
@@ -229,12 +231,12 @@ def test_probe_samples_lie_around_other_garments_with_the_true_distance(anny_bod
     assert np.all(np.abs(probes[:, 2] - 0.2) < 1e-6)  # on the probe sheet
     lo, hi = np.array([-0.3, -0.4, 0.0]), np.array([0.3, 0.3, 0.4])
     cfg = SamplingConfig(points_per_garment=1000, probe_fraction=0.3)
-    pts, d = udf_samples(v, f, lo, hi, cfg, np.random.default_rng(0), probe_points=probes)
+    pts, d = udf_samples(v, f, (lo, hi), cfg, np.random.default_rng(0), probe_points=probes)
     near_probe = cKDTree(probes).query(pts[-300:])[0]
     assert np.median(near_probe) < 3 * cfg.probe_sigma
     assert np.all(d[-300:] >= 0.1 - 1e-6)  # the true distance to this sheet, clipped
     with pytest.raises(ValueError, match="probe_points"):
-        udf_samples(v, f, lo, hi, cfg, np.random.default_rng(0))
+        udf_samples(v, f, (lo, hi), cfg, np.random.default_rng(0))
 
 
 def test_training_set_probes_come_from_the_other_garment_of_each_body(anny_body):
@@ -306,18 +308,18 @@ def test_opening_samples_lie_in_an_open_jackets_gap(anny_body):
     rng = np.random.default_rng(0)
     params = PROTOTYPES["open-jacket"]
     jacket = make_garment(anny_body, shape, "upper", params)
-    pts = opening_points(anny_body, shape, spec, jacket, jacket.vertices, jacket.faces, rng)
+    pts = opening_points(anny_body, shape, spec, jacket, rng)
     assert pts is not None and len(pts) > 50
     assert np.abs(pts[:, 0]).max() < params.front_gap / 2 + 0.01  # within the split ...
     canon = anny_body.canonical(shape, spec.canonical_pose).vertices[0].numpy()
     assert pts[:, 2].min() > np.median(canon[:, 2])  # ... on the front
     assert unsigned_distance(pts, jacket.vertices, jacket.faces).min() > 0.008
     tee = make_garment(anny_body, shape, "upper", PROTOTYPES["t-shirt"])
-    assert opening_points(anny_body, shape, spec, tee, tee.vertices, tee.faces, rng) is None
+    assert opening_points(anny_body, shape, spec, tee, rng) is None
 
     cfg = SamplingConfig(points_per_garment=2000, opening_fraction=0.25)
     lo, hi = np.full(3, -1.0), np.full(3, 1.0)
-    got, d = udf_samples(jacket.vertices, jacket.faces, lo, hi, cfg, rng, opening=pts)
+    got, d = udf_samples(jacket.vertices, jacket.faces, (lo, hi), cfg, rng, opening=pts)
     assert got.shape == (2000, 3)
     tail = got[-500:]  # the opening share comes last
     assert np.abs(tail[:, 0]).max() < params.front_gap / 2 + 0.03 and d[-500:].mean() > 0.05

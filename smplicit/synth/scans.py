@@ -179,10 +179,10 @@ def make_scan(body: BodyModel, seed: int, upper: str | None = "short",
     an upper garment of kind ``upper`` (``UPPER_KINDS`` or None) and a lower one of kind
     ``lower`` (``LOWER_KINDS`` or None), both with their other parameters drawn at random.
     Deterministic given the seed."""
-    from smplicit.evaluate import random_shape
     from smplicit.synth.garment_params import params_dict
     from smplicit.synth.garments import garment_to_posed, make_garment
     from smplicit.synth.poses import sample_pose
+    from smplicit.train_data import random_shape
 
     _check_kinds(upper, lower)
     cfg = cfg or ScanConfig()
