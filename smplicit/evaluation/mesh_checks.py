@@ -12,7 +12,7 @@ from smplicit.body import BodyModel
 from smplicit.clusters import ClusterSpec
 from smplicit.meshing import drop_nested_sheets, face_components, sheets_along_largest
 from smplicit.metrics import point_to_surface_mm
-from smplicit.model import GarmentCode, SMPLicit
+from smplicit.model import CanonicalMeshing, GarmentCode, SMPLicit
 
 __all__ = ["Coverage", "coverage", "delivered_mesh", "largest_component_fraction", "mesh_raw",
            "shell_fraction"]
@@ -72,8 +72,8 @@ def mesh_raw(model: SMPLicit, code: GarmentCode, shape: torch.Tensor,
     ``delivered_mesh(model, code.cluster, shape, resolution, v, f)`` of the result is what
     mesh_canonical returns (tests/test_model.py checks it), so one meshing serves both the
     raw validity test and the delivered mesh."""
-    mesh = model.mesh_canonical(code, shape, resolution, min_component_ratio=0.0,
-                                drop_sheets=False)
+    mesh = model.mesh_canonical(code, shape, resolution,
+                                CanonicalMeshing(min_component_ratio=0.0, drop_sheets=False))
     return mesh.vertices, mesh.faces
 
 
