@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy.ndimage import distance_transform_edt
 from scipy.spatial import cKDTree
 
 from smplicit.body.base import BodyModel
 from smplicit.camera import Camera, project_points
+from smplicit.image_ops import distance_to_zero
 
 __all__ = ["SilhouetteFitConfig", "SilhouetteFitResult", "SilhouetteTargets",
            "refine_to_silhouette"]
@@ -168,7 +168,7 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
     ys, xs = np.nonzero(targets.cover)
     if cfg.iterations <= 0 or len(xs) < 20:
         return SilhouetteFitResult(pose0, transl0, (0.0, 0.0), (0.0, 0.0))
-    outside = torch.from_numpy(distance_transform_edt(targets.background).astype(np.float32))
+    outside = torch.from_numpy(distance_to_zero(targets.background).astype(np.float32))
     rng = np.random.default_rng(cfg.seed)
     pick = rng.choice(len(xs), size=min(cfg.cover_pixels, len(xs)), replace=False)
     cover_uv = torch.from_numpy(np.stack([xs[pick] + 0.5, ys[pick] + 0.5], 1).astype(
