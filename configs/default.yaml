@@ -72,6 +72,13 @@ body_refinement:              # refine each body's pose and translation against 
     transl_prior: 30.0        # Weight of |transl - estimate|^2 across the image plane (metres^2)
     depth_prior: 2000.0       # Weight of the squared translation change along the camera axis...
     seed: 0
+  depth_order:                # Occlusion order: a person the pixels show in front is put in front
+    enabled: true             # Correct a depth order the segmentation contradicts
+    cell: 4                   # Size of the cells the bodies' depths are compared on
+    min_cells: 12             # Overlap cells one person must own before the pair counts as ordered
+    dominance: 2.0            # Front person's overlap cells over the other's
+    margin_m: 0.03            # Depth lead of a corrected front person, metres (median over the...
+    rounds: 8                 # Passes over all pairs (a correction can upset another pair)
 
 fit_garments:                 # fit one SMPLicit code per garment of every person (paper Eq. 2)
   body:                       # Body model the estimates are posed with

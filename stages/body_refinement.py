@@ -8,7 +8,10 @@ body-hugging garments (``cover_classes``; loose ones such as a skirt, a coat or 
 stand off the body); and where the label scheme says which part of the body a skin label
 shows (face, arms, legs) and for shoes, that part of the body must reach those pixels
 (``part_regions``). Pixels of other people are not background (the body may be hidden
-there).
+there). Where two refined bodies overlap in the image and the pixels there are clearly one
+person's, that person must be in front (``smplicit.body.depth_order``): a pair in the wrong
+order is moved apart along the camera rays, and the people moved are refined again from
+their moved estimates.
 
 Inputs: ``estimated_bodies`` (json, ``stages.body_registration``), ``garment_masks``
 (npz, ``stages.cloth_segmentation``), ``person_masks`` (npz, ``stages.person_masks``).
@@ -17,7 +20,9 @@ Output ``bodies`` (json, format ``smplicit-bodies/1``): ``estimated_bodies`` wit
 person's ``pose`` and ``transl`` refined, the estimate kept as ``estimate: {pose, transl}``
 and ``refinement: {outside_px, cover_px, parts_px: [before, after], parts_refined}`` (mean
 pixel distances of the image terms, the parts' summed; how many parts were out of place and
-refined). ``iterations: 0`` passes the estimates through. Only the people ``person_masks``
+refined), and ``depth_order``: the pairs the pixels order (``front``, ``behind`` ids, overlap
+``cells`` each owns, ``gap_m`` the bodies' depth gap before, negative when it was wrong,
+``moved_m`` how far each was moved). ``iterations: 0`` passes the estimates through. Only the people ``person_masks``
 kept are in ``people``; the others are listed in ``left_out`` (``id``, ``detection_index``,
 ``reason``) and every later stage ignores them.
 """
@@ -29,9 +34,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
+from smplicit.body.depth_order import DepthOrderConfig, order_by_occlusion
 from smplicit.body.joints import resolve_parts
 from smplicit.body.silhouette_fit import (
     SilhouetteFitConfig,
@@ -62,6 +69,8 @@ class BodyRefinementConfig:
     pixels (``smplicit.body.joints`` part names or aliases). {} turns the parts off."""
     fit: SilhouetteFitConfig = field(default_factory=SilhouetteFitConfig)
     """The refinement (iterations, priors; ``iterations: 0`` turns it off)."""
+    depth_order: DepthOrderConfig = field(default_factory=DepthOrderConfig)
+    """Occlusion order: a person the pixels show in front is put in front."""
 
     def parts(self) -> dict[str, tuple[str, ...]]:
         """``part_regions`` checked: known parts, known regions."""
@@ -95,6 +104,13 @@ def _kept_people(estimated: dict[str, Any], pm: dict[str, np.ndarray]) -> dict[s
     return bodies
 
 
+def _pairs_record(people: list, shifts: np.ndarray, pairs: list) -> list[dict[str, Any]]:
+    return [{"front": people[p.front].id, "behind": people[p.behind].id,
+             "cells": list(p.cells), "gap_m": round(p.gap_m, 4),
+             "moved_m": [round(float(np.linalg.norm(shifts[i])), 4) for i in (p.front, p.behind)]}
+            for p in pairs]
+
+
 def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
     """inputs: ``estimated_bodies``, ``garment_masks``, ``person_masks``; see the module doc."""
     part_regions = cfg.parts()
@@ -110,19 +126,31 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
         if cls in masks.classes:
             cover_any |= masks.masks[masks.classes.index(cls)]
     ids = [int(i) for i in pm["ids"]]
-    owned = np.asarray(pm["owned"], bool)
+    owned = [np.asarray(pm["owned"], bool)[ids.index(p.id)] for p in people]
     parts = [] if cfg.fit.part_weight <= 0 else [
         (masks.skin_part(name) if name in SKIN_PARTS else masks.mask(name),
          body.region_mask(regions).numpy()) for name, regions in part_regions.items()]
+
+    def refine(i: int, transl: torch.Tensor):
+        targets = SilhouetteTargets(masks.background, owned[i] & cover_any,
+                                    [(owned[i] & pixels, vertices) for pixels, vertices in parts])
+        return refine_to_silhouette(body, people[i].shape, people[i].pose, transl, camera,
+                                    targets, cfg.fit)
+
+    results = [refine(i, p.transl) for i, p in enumerate(people)]
+    # The order is judged on the refined bodies (the estimates' overlaps are off by their 2D
+    # error); a person moved in depth is refined again from the moved estimate.
+    with torch.no_grad():
+        vertices = [body(p.shape, r.pose, r.transl).vertices[0].numpy()
+                    for p, r in zip(people, results, strict=True)]
+    shifts, pairs = order_by_occlusion(vertices, camera, owned, cfg.depth_order)
+    bodies["depth_order"] = _pairs_record(people, shifts, pairs)
+    for i, shift in enumerate(shifts):
+        if shift.any():
+            results[i] = refine(i, people[i].transl + torch.from_numpy(shift).float()[None])
     entries = {int(p["id"]): p for p in bodies["people"]}
-    for person in people:
+    for person, result in zip(people, results, strict=True):
         entry = entries[person.id]
-        own = owned[ids.index(person.id)]
-        cover = own & cover_any
-        targets = SilhouetteTargets(masks.background, cover,
-                                    [(own & pixels, vertices) for pixels, vertices in parts])
-        result = refine_to_silhouette(body, person.shape, person.pose, person.transl, camera,
-                                      targets, cfg.fit)
         entry["estimate"] = {"pose": entry["pose"], "transl": entry["transl"]}
         entry["pose"] = result.pose[0].double().tolist()
         entry["transl"] = result.transl[0].double().tolist()
@@ -134,7 +162,7 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_refinement", version="4",  # 2: parts; 3: only the people kept; 4: off-frame unseen
+    name="body_refinement", version="5",  # 4: off-frame unseen; 5: occlusion order
     inputs=("estimated_bodies", "garment_masks", "person_masks"),
     outputs={"bodies": "json"},
     config_cls=BodyRefinementConfig, run=run,
