@@ -22,12 +22,17 @@ Outputs:
 - ``render_check`` (json, format ``smplicit-render-check/1``): per person its layers, per
   garment ``iou``, ``flagged``, ``reason``, pixel counts, the person's ``mean_iou``; the
   image's ``mean_iou`` (over all scored garments), ``num_garments``, ``num_flagged``,
-  ``flags``, ``side_view`` and ``front_view`` (``rendered``, ``error``).
+  ``flags``, ``side_view`` and ``front_view`` (``rendered``, ``error``), and ``floor``:
+  the shared floor's height along world up and each person's contact with it (their lowest
+  body or shoe vertex; ``gap_mm`` > 0 floats above the floor the people share, < 0 sinks
+  below it; ``smplicit.body.floor_contact``).
 - ``overlay`` (png): the image with the re-rendered layers blended in, one colour per garment
   class (``stages.mesh_export.LAYER_COLORS``; the body in skin colour), and a dark line along
   each person's re-rendered outline.
 - ``side_view`` (png): a Mitsuba RGB render of all layers from a camera turned by
-  ``side_view_angle_deg`` about the vertical. If it raises (no usable Mitsuba, fx != fy, ...),
+  ``side_view_angle_deg`` about the vertical, standing on the shared floor, with a marker at
+  each person's contact point (green within ``contact_tolerance_mm`` of the floor, red
+  beyond: that person stands at a depth the others' feet contradict). If it raises (no usable Mitsuba, fx != fy, ...),
   the error goes into the json and a placeholder of the image's size is written instead; the
   stage does not fail for it. No people or no layers: empty results, the image as overlay, a
   placeholder side view.
@@ -49,6 +54,7 @@ import numpy as np
 import torch
 
 from pipeline import Stage
+from smplicit.body.floor_contact import FloorContact, floor_contacts
 from smplicit.camera import Camera
 from smplicit.clusters import GARMENT_CLASSES
 from smplicit.formats.label_maps import GarmentMasks
@@ -63,11 +69,12 @@ from smplicit.render import (
     render_side_view,
 )
 from smplicit.render.render import srgb_to_linear
+from smplicit.render.shapes import sphere_mesh
 from stages.mesh_export import LAYER_CLASS, LAYER_COLORS, LAYERS, Layered, layered_from_npz
 
 __all__ = ["RENDER_CHECK_FORMAT", "STAGE", "FitLabels", "RenderCheckConfig", "check_fit",
-           "label_fit", "overlay_image", "placeholder_image", "run", "scene_meshes",
-           "thumbnail_image"]
+           "contact_markers", "floor_report", "label_fit", "overlay_image",
+           "placeholder_image", "run", "scene_floor", "scene_meshes", "thumbnail_image"]
 
 log = logging.getLogger("stages.render_check")
 
@@ -93,6 +100,9 @@ class RenderCheckConfig:
     thumbnail_size: int = 256
     """Longer side of the ``thumbnail``, pixels: a report card shows it at this size, small
     enough that a page of 50 loads fast, large enough to see which garment went wrong."""
+    contact_tolerance_mm: float = 30.0
+    """A person's contact point further than this from the shared floor is drawn red in the
+    side view (a sole's thickness and a bent knee stay within it)."""
 
 
 @dataclass(frozen=True)
@@ -315,14 +325,45 @@ def _picture(meshes: list[RenderMesh], camera: Camera, what: str, info: dict[str
     return picture, info
 
 
+def scene_floor(layered: Layered, up: np.ndarray) -> tuple[float | None, list[FloorContact]]:
+    """The shared floor along ``up`` and each person's contact with it: their lowest body or
+    shoe vertex (``smplicit.body.floor_contact``)."""
+    standing = {pid: np.concatenate([layers[k][0] for k in ("body", "shoes") if k in layers]
+                                    or [np.zeros((0, 3))])
+                for pid, layers in layered.items()}
+    return floor_contacts(standing, up)
+
+
+def floor_report(height: float | None, contacts: list[FloorContact], up: np.ndarray
+                 ) -> dict[str, Any]:
+    """The json ``floor`` entry: height (metres along ``up``), up, contacts per person."""
+    return {"height_m": height, "up": [float(x) for x in up],
+            "contacts": [{"person": c.person, "point": list(c.point),
+                          "gap_mm": round(c.gap_mm, 1)} for c in contacts]}
+
+
+def contact_markers(contacts: list[FloorContact], tolerance_mm: float,
+                    radius: float = 0.025) -> list[RenderMesh]:
+    """A small sphere at each contact point: green within ``tolerance_mm`` of the floor,
+    red beyond (linear RGB)."""
+    return [sphere_mesh(f"p{c.person}/contact", c.point, radius,
+                        (0.05, 0.6, 0.1) if abs(c.gap_mm) <= tolerance_mm else (0.8, 0.02, 0.02),
+                        rings=8, segments=16)
+            for c in contacts]
+
+
 def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
-               up: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+               up: np.ndarray, floor: float | None, contacts: list[FloorContact],
+               ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Mitsuba RGB render of all layers from the side camera, on the shared floor, with
+    each person's contact marker."""
+    markers = contact_markers(contacts, cfg.contact_tolerance_mm)
     return _picture(meshes, camera, "side view",
                     {"angle_deg": cfg.side_view_angle_deg, "spp": cfg.rgb_spp},
-                    lambda: render_side_view(meshes, camera, cfg.side_view_angle_deg,
+                    lambda: render_side_view(meshes + markers, camera, cfg.side_view_angle_deg,
                                              RenderSettings(spp=cfg.rgb_spp,
                                                             background=(1.0, 1.0, 1.0)),
-                                             ground=GroundPlane(up=tuple(up))))
+                                             ground=GroundPlane(height=floor, up=tuple(up))))
 
 
 def _front_view(meshes: list[RenderMesh], camera: Camera,
@@ -340,6 +381,9 @@ def _check_config(cfg: RenderCheckConfig) -> None:
         raise ValueError(f"render_check.overlay_alpha: expected [0, 1], got {cfg.overlay_alpha}")
     if int(cfg.rgb_spp) < 1:
         raise ValueError(f"render_check.rgb_spp: expected >= 1, got {cfg.rgb_spp}")
+    if not cfg.contact_tolerance_mm >= 0.0:
+        raise ValueError(f"render_check.contact_tolerance_mm: expected >= 0, got "
+                         f"{cfg.contact_tolerance_mm}")
     if int(cfg.thumbnail_size) < 1:
         raise ValueError(f"render_check.thumbnail_size: expected >= 1 pixel, got "
                          f"{cfg.thumbnail_size}")
@@ -389,8 +433,10 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     labels = label_fit(meshes, owners, camera)
     report = check_fit(labels, masks, regions, people, layered, cfg.iou_threshold, matched,
                        instance_ids)
-    side, side_info = _side_view(meshes, camera, cfg, scene_up(inputs["bodies"]))
-    report["side_view"] = side_info
+    up = scene_up(inputs["bodies"])
+    floor, contacts = scene_floor(layered, up)
+    report["floor"] = floor_report(floor, contacts, up)
+    side, report["side_view"] = _side_view(meshes, camera, cfg, up, floor, contacts)
     front, report["front_view"] = _front_view(meshes, camera, cfg)
     report["front_view"]["vertex_colors"] = bool(colors)
     overlay = overlay_image(image, labels, cfg.overlay_alpha)
@@ -400,8 +446,8 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
 
 STAGE = Stage(
     # 2: small dropped regions left out of the IoU; 3: people's pixels from person_masks;
-    # 4: thumbnail; 5: vertex colours, front view
-    name="render_check", version="5",
+    # 4: thumbnail; 5: vertex colours, front view; 6: floor contacts
+    name="render_check", version="6",
     inputs=("image", "bodies", "garment_masks", "instances", "person_masks", "layered_meshes"),
     outputs={"render_check": "json", "overlay": "png", "side_view": "png",
              "front_view": "png", "thumbnail": "jpeg"},

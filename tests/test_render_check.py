@@ -593,3 +593,54 @@ def test_the_front_view_shows_the_vertex_colours_and_clay_without_them():
         centre = picture[20:28, 28:36].reshape(-1, 3).astype(int).mean(0)
         is_red = centre[0] > 2 * centre[1] and centre[0] > 2 * centre[2]
         assert is_red == expect_red, centre  # clay upper is blue
+
+
+def test_floor_contacts_find_the_person_off_the_shared_floor():
+    from smplicit.body.floor_contact import floor_contacts
+
+    rng = np.random.default_rng(0)
+    people = {pid: rng.uniform([-0.3, 0.0, -0.2], [0.3, 1.7, 0.2], (200, 3)) + [x, 0, 0]
+              for pid, x in ((1, -1.0), (2, 0.0), (3, 1.0))}
+    for v in people.values():
+        v[0, 1] = 0.0  # each one's sole on y = 0
+    people[3][:, 1] += 0.1  # person 3 floats 10 cm above the others' floor
+    for up, sign in (((0.0, 1.0, 0.0), 1.0), ((0.0, -2.0, 0.0), -1.0)):  # and a y-down frame
+        stand = {pid: v * [1, sign, 1] for pid, v in people.items()}
+        floor, contacts = floor_contacts(stand, np.array(up))
+        assert floor == pytest.approx(0.0, abs=1e-12)
+        gaps = {c.person: c.gap_mm for c in contacts}
+        assert gaps == pytest.approx({1: 0.0, 2: 0.0, 3: 100.0})
+        assert contacts[2].point == pytest.approx(tuple(stand[3][0]))
+    assert floor_contacts({1: np.zeros((0, 3))}, np.array([0.0, 1.0, 0.0])) == (None, [])
+
+
+def test_the_report_gives_each_persons_floor_contact_and_the_side_view_stands_on_it(
+        monkeypatch, exact_run):
+    from smplicit.render import render_side_view
+
+    floor = exact_run["render_check"]["floor"]
+    assert floor["height_m"] == pytest.approx(0.0, abs=1e-6)  # the scene's soles are at y 0
+    assert [c["person"] for c in floor["contacts"]] == [1, 2]
+    assert all(abs(c["gap_mm"]) < 0.01 for c in floor["contacts"])
+    # Person 2 lifted 12 cm: with two people the shared floor is halfway, each 6 cm off it.
+    lifted = scene_layers()
+    for layer, m in lifted[2].items():
+        lifted[2][layer] = RenderMesh(m.name, m.vertices + np.float32([0, 0.12, 0]), m.faces)
+    seen = {}
+
+    def spy(meshes, camera, angle, settings, ground):
+        seen.update(names=[m.name for m in meshes], ground=ground)
+        return render_side_view(meshes, camera, angle, settings, ground=ground)
+
+    monkeypatch.setattr(render_check, "render_side_view", spy)
+    out = render_check.run(make_inputs(fit=lifted), RenderCheckConfig())
+    contacts = out["render_check"]["floor"]["contacts"]
+    assert [c["gap_mm"] for c in contacts] == pytest.approx([-60.0, 60.0], abs=0.1)
+    assert out["render_check"]["side_view"]["rendered"] is True
+    assert seen["ground"].height == pytest.approx(0.06, abs=1e-6)
+    assert seen["names"][-2:] == ["p1/contact", "p2/contact"]
+    markers = render_check.contact_markers(
+        [render_check.FloorContact(1, (0, 0, 0), 10.0),
+         render_check.FloorContact(2, (0, 0, 0), -45.0)], tolerance_mm=30.0)
+    assert markers[0].color[1] > markers[0].color[0]  # within the tolerance: green
+    assert markers[1].color[0] > markers[1].color[1]  # beyond it: red
