@@ -372,4 +372,27 @@ def test_smoke_suite_end_to_end(tmp_path):
     for entry in results["conditions"].values():
         assert all(s >= RESERVED_SEED_START for s in entry["seeds"])
         assert entry["metrics"]["iou_heldout_90"] is not None
+    pictures = sorted((tmp_path / "exact" / "views").glob("*_views.png"))
+    assert len(pictures) == len(results["conditions"]["exact"]["seeds"])
     assert (tmp_path / "results.md").read_text().startswith("# Benchmark, suite `smoke`")
+
+
+def test_the_views_picture_puts_the_truth_beside_the_fit_in_group_colours():
+    from smplicit.benchmark.pictures import code_picture, views_picture
+    from smplicit.benchmark.views import OWNERS
+    from smplicit.layered import LAYER_COLORS
+
+    true_codes = np.full((40, 30), -1, np.int64)
+    true_codes[10:30, 5:15] = 1 * 8 + OWNERS.index("hair")  # person 1's hair
+    true_codes[10:30, 15:25] = 2 * 8 + OWNERS.index("body")  # person 2's body beside it
+    fit_codes = np.full((40, 30), -1, np.int64)  # the fit missed both
+    picture = code_picture(true_codes)
+    assert tuple(picture[20, 8]) == LAYER_COLORS["hair"]
+    assert tuple(picture[20, 20]) == LAYER_COLORS["body"]
+    assert tuple(picture[0, 0]) == (255, 255, 255)
+    assert (picture[20, 15] < 40).all()  # the line where the person changes
+    both = views_picture([("input", true_codes, fit_codes), ("held-out 90", true_codes,
+                                                              fit_codes)], gap=4)
+    assert both.shape == (40 + 4 + 40, 30 + 4 + 30, 3)
+    assert tuple(both[20, 8]) == LAYER_COLORS["hair"]  # truth on the left
+    assert tuple(both[20, 34 + 8]) == (255, 255, 255)  # the empty fit on the right

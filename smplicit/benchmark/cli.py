@@ -115,7 +115,7 @@ def run_condition(suite: Suite, spec: ConditionSpec, root: Path, body, threads: 
         log.info("%s: pipeline done in %.0f s (exit %d); scoring", spec.name, pipeline.seconds,
                  pipeline.returncode)
         score = score_condition(data.truth, run_dir, body, spec.alignment,
-                                suite.heldout_angles, suite.samples)
+                                suite.heldout_angles, suite.samples, pictures=root / "views")
         _timings(run_dir, pipeline, score.metrics)
         if data.corruption:
             score.metrics["parse_changed_fraction"] = float(np.mean(

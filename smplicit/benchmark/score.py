@@ -73,17 +73,34 @@ def _view_metrics(name: str, rows: list[tuple[str, GroupIoU]], metrics: dict) ->
         metrics[f"{name}/{g}"] = _mean(r.iou for _, r in rows if r.group == g)
 
 
+def _write_views_picture(path: Path, codes: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """The input view and the held-out views as the alignment scores them (not translated)."""
+    from smplicit.benchmark.pictures import views_picture
+    from smplicit.fileio import write_artifact
+
+    rows = [(k.replace("_truth", "").replace("heldout_", "held-out "), *v)
+            for k, v in codes.items() if not k.endswith("_translated")]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_artifact(path, "png", views_picture(rows))
+
+
 def score_condition(truth: Path, run: Path, body, alignment: str, angles: tuple[float, ...],
                     samples: int, missing_mm: float = MISSING_PENALTY_MM,
-                    min_pixels: int = MIN_PIXELS) -> ConditionScore:
-    """Every figure of one condition but its timings (``truth``: native folder with gt/)."""
+                    min_pixels: int = MIN_PIXELS, pictures: Path | None = None,
+                    ) -> ConditionScore:
+    """Every figure of one condition but its timings (``truth``: native folder with gt/).
+    ``pictures``: a folder for each image's ``<item>_views.png``, the truth beside the fit in
+    the input view and the held-out ones (``smplicit.benchmark.pictures``)."""
     out = ConditionScore()
     evaluations, view_rows = [], {}
     for item in items_of(truth):
         ev = evaluate_item(truth, run, item, body, alignment, samples)
         evaluations.append(ev)
-        for view, rows in score_views(ev, angles, min_pixels).items():
+        codes = {}
+        for view, rows in score_views(ev, angles, min_pixels, codes).items():
             view_rows.setdefault(view, []).extend((item, r) for r in rows)
+        if pictures is not None:
+            _write_views_picture(pictures / f"{item}_views.png", codes)
         out.unmeshed += meshing_failures(run, item)
     garments = summarise_garments(evaluations, missing_mm)
     m = out.metrics

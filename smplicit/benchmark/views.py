@@ -28,6 +28,7 @@ from smplicit.evaluate_scenes import (
 __all__ = [
     "BODY",
     "MIN_PIXELS",
+    "OWNERS",
     "GroupIoU",
     "fit_scene",
     "group_ious",
@@ -42,7 +43,8 @@ BODY = "body"
 MIN_PIXELS = 20
 """Fewest visible pixels, on either side, for a (person, group) to be scored: fewer are a
 sliver at an occluder's edge, not a garment one could see."""
-_OWNERS = (BODY, *GROUPS)
+OWNERS = (BODY, *GROUPS)
+"""What a code map's ``code % 8`` indexes: the body, then the layer groups."""
 
 
 @dataclass(frozen=True)
@@ -97,13 +99,13 @@ def fit_scene(people: dict[int, dict]) -> LabelledMeshes:
 
 def label_view(scene: LabelledMeshes, camera: Camera) -> np.ndarray:
     """(H, W) int64 codes of each pixel's nearest surface: ``person * 8 + owner index``
-    (``_OWNERS``), -1 for background."""
+    (``OWNERS``), -1 for background."""
     meshes, owners = scene
     if not meshes:
         return np.full((camera.height, camera.width), -1, np.int64)
     from smplicit.render import render_index
 
-    codes = np.array([pid * 8 + _OWNERS.index(o) for pid, o in owners] + [-1], np.int64)
+    codes = np.array([pid * 8 + OWNERS.index(o) for pid, o in owners] + [-1], np.int64)
     return codes[render_index(meshes, camera).mesh_index]
 
 
@@ -119,23 +121,31 @@ def group_ious(true_codes: np.ndarray, fit_codes: np.ndarray,
         nt, nf = int(t.sum()), int(f.sum())
         if max(nt, nf) < min_pixels:
             continue
-        out.append(GroupIoU(int(code) // 8, _OWNERS[int(code) % 8],
+        out.append(GroupIoU(int(code) // 8, OWNERS[int(code) % 8],
                             float((t & f).sum() / (t | f).sum()), nt, nf))
     return out
 
 
-def score_views(ev: ItemEvaluation, angles: tuple[float, ...],
-                min_pixels: int = MIN_PIXELS) -> dict[str, list[GroupIoU]]:
+def score_views(ev: ItemEvaluation, angles: tuple[float, ...], min_pixels: int = MIN_PIXELS,
+                codes: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+                ) -> dict[str, list[GroupIoU]]:
     """The view IoUs of one image: ``input_truth`` (the fit as the run posed it, with the
     run's camera, against the truth with the true camera), then per held-out angle A
     ``heldout_A`` (each person after its alignment, ``ev.transforms``) and
-    ``heldout_A_translated`` (then moved onto its true body by the mean vertex offset)."""
+    ``heldout_A_translated`` (then moved onto its true body by the mean vertex offset).
+    ``codes``, when given, receives each view's (true, fitted) code maps (H, W)."""
     truth = ev.truth
     true_scene = truth_scene(truth)
     out = {}
+    codes = {} if codes is None else codes
+
+    def score(key: str, true_codes: np.ndarray, fit_codes: np.ndarray) -> None:
+        codes[key] = (true_codes, fit_codes)
+        out[key] = group_ious(true_codes, fit_codes, min_pixels)
+
     if ev.camera is not None:
-        out["input_truth"] = group_ious(label_view(true_scene, truth.camera),
-                                        label_view(fit_scene(ev.fitted), ev.camera), min_pixels)
+        score("input_truth", label_view(true_scene, truth.camera),
+              label_view(fit_scene(ev.fitted), ev.camera))
     aligned = {pid: ev.aligned(pid) for pid in ev.transforms}
     translated = {pid: transform_layers(layers, translation_onto(
         layers[BODY][0], truth.people[pid].body_vertices)) for pid, layers in aligned.items()}
@@ -144,7 +154,6 @@ def score_views(ev: ItemEvaluation, angles: tuple[float, ...],
         camera = heldout_camera(truth.camera, centre, angle)
         true_codes = label_view(true_scene, camera)
         key = f"heldout_{angle:g}"
-        out[key] = group_ious(true_codes, label_view(fit_scene(aligned), camera), min_pixels)
-        out[key + "_translated"] = group_ious(true_codes, label_view(fit_scene(translated),
-                                                                     camera), min_pixels)
+        score(key, true_codes, label_view(fit_scene(aligned), camera))
+        score(key + "_translated", true_codes, label_view(fit_scene(translated), camera))
     return out
