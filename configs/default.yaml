@@ -95,7 +95,8 @@ fit_garments:                 # fit one SMPLicit code per garment of every perso
     stop_tolerance: 0.01      # Relative improvement that counts, for stop_patience
     lr: 0.05                  # Initial learning rate of z (the original: 0.01)
     final_lr: 0.0003          # Learning rate reached at the last iteration (exponential decay)
-    lambda_z: 0.001           # Weight of |z|^2
+    lambda_z: 0.001           # Weight of the code's prior (prior)
+    prior: zero               # What lambda_z pulls the code towards: zero (|z|^2, the paper's...
     negative_weight: 1.0      # Weight of the background / other-class term
     objective: silhouette     # silhouette (per-ray minima hinged at the meshed iso level) or...
     mesh_resolution: 128      # Meshing grid of the garments (keep equal to mesh_layers.resolution)
@@ -123,6 +124,7 @@ fit_garments:                 # fit one SMPLicit code per garment of every perso
     nearest_refresh: 10       # A full nearest-point pass every this many iterations after the race
     race_refresh: 3           # The same in the first race_iterations iterations (the race...
     race_starts: 2            # The best-ranked starts run Adam side by side (one batch, on the...
+    race_prototypes: false    # Where nothing is searched or regressed, race the race_starts...
     race_iterations: 10       # Iterations of the race; then each garment goes on from its best...
     offset_max: 0.0           # Metres a garment may move in its canonical frame
     offset_keep_ratio: 1.0    # The fit with the offset is kept only when its final data term is...
@@ -130,7 +132,7 @@ fit_garments:                 # fit one SMPLicit code per garment of every perso
     offset_prior: 0.001       # Weight of |theta|^2 (theta = atanh(delta / offset_max))
     seed: 0                   # Seed of the sample points
     per_class:                # Per garment class (upper, coat, pants, skirt, hair, shoes)
-      hair: {negative_weight: 2.0, offset_max: 0.05, offset_keep_ratio: 0.62}
+      hair: {negative_weight: 2.0, offset_max: 0.05, offset_keep_ratio: 0.62, prior: start, race_prototypes: true, race_starts: 3}
       upper: {offset_max: 0.03}
       skirt: {start: search, screen_keep: 16, race_starts: 4}
 

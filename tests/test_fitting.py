@@ -456,3 +456,68 @@ def test_a_garment_stops_once_its_loss_settles(anny_body):
     assert early.loss < 1.1 * full.loss
     with pytest.raises(ValueError, match="race_refresh"):
         FitConfig(race_refresh=0)
+
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("length", [1.0, 0.0])
+def test_a_head_of_long_hair_seen_from_the_front_is_fitted_long(anny_body, length):
+    """The benchmark's synthetic hair (a sheet down the back at length 1, a cap at 0) seen
+    from the front, the person turned 30 degrees (straight on, the sheet hides behind the
+    back and nothing tells its length): the fit ends within 5 cm of the true hair's lowest
+    point, long hair long and short hair short. Measured: -0.2 cm for both."""
+    import math
+
+    from smplicit.synth.garment_params import HairParams
+    from smplicit.synth.garments import garment_to_posed, make_garment
+
+    model = SMPLicit(anny_body)
+    shape, pose = anny_body.default_shape(1), torch.zeros(1, 24, 3)
+    pose[0, 16, 2], pose[0, 17, 2] = -0.9, 0.9  # arms lowered
+    with torch.no_grad():
+        posed = anny_body(shape, pose)
+    hair = make_garment(anny_body, shape, "hair", HairParams(length=length, volume=0.6))
+    hair_vertices = garment_to_posed(anny_body, hair, shape, pose)
+    a = math.radians(30.0)
+    camera = Camera.look_at((1.4 * math.sin(a), 0.35, 1.4 * math.cos(a)), (0.0, 0.3, 0.0),
+                            fov_y_deg=45, width=160, height=160)
+    meshes = [RenderMesh("body", posed.vertices[0].numpy(), anny_body.faces.numpy()),
+              RenderMesh("hair", hair_vertices, hair.faces)]
+    index, body_only = render_index(meshes, camera), render_index(meshes[:1], camera)
+    garment = index.mesh_index == 1
+    assert garment.sum() > 150
+    target = GarmentTarget("hair", "hair", positive=garment, negative=~garment)
+    fit = fit_person(model, shape, posed, [target], camera, body_only.depth,
+                     index.mesh_index == 0, FitConfig())[0][0]
+    code = GarmentCode("hair", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
+    fitted = model.pose_mesh(model.mesh_canonical(code, shape, resolution=128), shape, pose)
+    gap = float(fitted.vertices[:, 1].min() - hair_vertices[:, 1].min())
+    assert abs(gap) < 0.05, (fit.init, gap)
+
+
+def test_the_code_prior_pulls_towards_zero_the_latent_mean_or_each_start():
+    from smplicit.fitting import CodePrior
+
+    latents = {"z_cut_mean": torch.tensor([0.2, -0.1]), "z_cut_std": torch.tensor([0.1, 0.5]),
+               "z_style_mean": torch.tensor([0.3]), "z_style_std": torch.tensor([0.2])}
+    starts_cut, starts_style = torch.tensor([[0.0, 0.0], [1.0, 1.0]]), torch.tensor([[0.0], [2.0]])
+    z_cut, z_style = torch.tensor([[0.2, 0.4], [1.1, 1.0]]), torch.tensor([[0.1], [2.0]])
+    zero = CodePrior.of(latents, starts_cut, starts_style, "zero")
+    torch.testing.assert_close(zero.penalty(z_cut, z_style),
+                               (z_cut**2).sum(1) + (z_style**2).sum(1))
+    latent = CodePrior.of(latents, starts_cut, starts_style, "latent")
+    torch.testing.assert_close(latent.penalty(z_cut, z_style), torch.tensor(
+        [0.0 + 1.0 + 1.0, 81.0 + 4.84 + 72.25]))
+    start = CodePrior.of(latents, starts_cut, starts_style, "start")
+    torch.testing.assert_close(start.penalty(z_cut, z_style), torch.tensor(
+        [4.0 + 0.64 + 0.25, 1.0 + 0.0 + 0.0]))
+    torch.testing.assert_close(start.select(1).penalty(z_cut[1:], z_style[1:]),
+                               torch.tensor([1.0]))
+    starts_cut.add_(5.0)  # the prior keeps the starts as they were, not the live tensors
+    torch.testing.assert_close(start.select(1).penalty(z_cut[1:], z_style[1:]),
+                               torch.tensor([1.0]))
+    # Weights without latent statistics (official checkpoints): every kind is |z|^2.
+    bare = CodePrior.of({}, None, starts_style, "start")
+    torch.testing.assert_close(bare.penalty(None, z_style), (z_style**2).sum(1))
+    with pytest.raises(ValueError, match="prior"):
+        FitConfig(prior="mean")

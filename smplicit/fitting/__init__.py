@@ -50,6 +50,7 @@ from smplicit.fitting.decoder import (
     _trunk_constants,
 )
 from smplicit.fitting.objective import (
+    CodePrior,
     _data_term,
     _hinges,
     _loss,
@@ -86,6 +87,7 @@ __all__ = [
     "REACH",
     "_TRUNK_CONSTANTS",
     "BodyDepth",
+    "CodePrior",
     "FitConfig",
     "GarmentFit",
     "GarmentTarget",

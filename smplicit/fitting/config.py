@@ -31,7 +31,14 @@ class FitConfig:
     """Learning rate reached at the last iteration (exponential decay). The original
     decays to 3e-4 as well."""
     lambda_z: float = 1e-3
-    """Weight of |z|^2."""
+    """Weight of the code's prior (``prior``)."""
+    prior: str = "zero"
+    """What ``lambda_z`` pulls the code towards: ``zero`` (|z|^2, the paper's Eq. 2),
+    ``latent`` (the sum of ((z - mean) / std)^2 over the cluster's latent statistics) or
+    ``start`` (((z - start) / std)^2: each code stays near the start the ranking chose from
+    the view, a whole plausible garment, where the image says nothing); |z|^2 for weights
+    without statistics. For hair, zero is a short cut: |z|^2 shortens hair where the image
+    cannot see its length."""
     negative_weight: float = 1.0
     """Weight of the background / other-class term."""
     objective: str = "silhouette"
@@ -122,6 +129,9 @@ class FitConfig:
     race_starts: int = 2
     """The best-ranked starts run Adam side by side (one batch, on the rays they were ranked
     on); a start's initial score predicts its final loss badly, so a short race decides."""
+    race_prototypes: bool = False
+    """Where nothing is searched or regressed, race the ``race_starts`` best of the mean and
+    the prototypes too, rather than go on from the best-ranked one alone."""
     race_iterations: int = 10
     """Iterations of the race; then each garment goes on from its best start alone."""
     offset_max: float = 0.0
@@ -144,7 +154,8 @@ class FitConfig:
     """Seed of the sample points."""
     per_class: dict[str, dict[str, Any]] = dataclasses.field(
         default_factory=lambda: {
-            "hair": {"negative_weight": 2.0, "offset_max": 0.05, "offset_keep_ratio": 0.62},
+            "hair": {"negative_weight": 2.0, "offset_max": 0.05, "offset_keep_ratio": 0.62,
+                     "prior": "start", "race_prototypes": True, "race_starts": 3},
             "upper": {"offset_max": 0.03},
             "skirt": {"start": "search", "screen_keep": 16, "race_starts": 4}})
     """Per garment class (upper, coat, pants, skirt, hair, shoes), values that replace the
@@ -153,7 +164,10 @@ class FitConfig:
     with more ``iterations`` goes on alone once the others have stopped. Giving it replaces
     the whole mapping (keep hair's entry). Hair weighs its negative pixels double: its
     positive ones are few (100-500 pixels a head) and the fitted hair spread past them, beside
-    the face.
+    the face. Hair's length behind the back is mostly hidden: its three starts (the mean,
+    short and long hair) race, and each stays near its start (``prior: start``) where the
+    view says nothing; |z|^2 shortened long hair (zero is a short cut), and no prior at all
+    let unseen hair grow.
 
     Skirts are searched (the brute force as it was tuned): their start regressor is the
     weakest (``python benchmarks/bench_start_regressor.py --cluster skirt``).
@@ -168,6 +182,8 @@ class FitConfig:
     def __post_init__(self) -> None:
         for name in ("search_dtype", "nearest_dtype"):
             check_dtype_name(getattr(self, name), name)
+        if self.prior not in ("zero", "latent", "start"):
+            raise ValueError(f"prior must be 'zero', 'latent' or 'start', got {self.prior!r}")
         if self.start not in ("search", "regress"):
             raise ValueError(f"start must be 'search' or 'regress', got {self.start!r}")
         if self.nearest_window < 0 or self.nearest_refresh < 1 or self.race_refresh < 1:

@@ -1,7 +1,10 @@
 """The fit's objective: per-ray minima of |C|, the data term of B codes (``_loss``), each
-ray's nearest point and the data term evaluated only there (``_data_term``)."""
+ray's nearest point and the data term evaluated only there (``_data_term``), and the codes'
+prior (``CodePrior``)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 
@@ -10,6 +13,49 @@ from smplicit.fitting.decoder import _point_features, _trunk
 from smplicit.fitting.problem import _Problem
 from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 from smplicit.precision import resolve_dtype
+
+
+@dataclass(frozen=True)
+class CodePrior:
+    """The codes' prior: ``penalty`` is the sum of ((z - mean) * scale)^2 over z_cut and
+    z_style. The paper's |z|^2 is mean 0, scale 1; ``latent`` is the cluster's latent mean and
+    1 / std; ``start`` is each code's own start, scaled by 1 / std (``FitConfig.prior``)."""
+
+    cut_mean: torch.Tensor | None  # (n_z_cut,) or (B, n_z_cut); None without z_cut
+    cut_scale: torch.Tensor | None  # (n_z_cut,)
+    style_mean: torch.Tensor  # (n_z_style,) or (B, n_z_style)
+    style_scale: torch.Tensor  # (n_z_style,)
+
+    @staticmethod
+    def of(latents: dict[str, torch.Tensor], z_cut: torch.Tensor | None, z_style: torch.Tensor,
+           kind: str) -> CodePrior:
+        """The prior of ``kind`` (``zero``, ``latent`` or ``start``) for the B starting codes
+        z_cut (B, n_z_cut) or None, z_style (B, n_z_style). Without latent statistics in
+        ``latents`` (official weights) every kind is ``zero``."""
+        def part(name: str, z: torch.Tensor | None):
+            if z is None:
+                return None, None
+            n = z.shape[1]
+            if kind == "zero" or f"{name}_mean" not in latents:
+                return torch.zeros(n), torch.ones(n)
+            scale = 1.0 / latents[f"{name}_std"].float().clamp_min(1e-6)
+            mean = latents[f"{name}_mean"].float() if kind == "latent" else z.detach().clone()
+            return mean, scale
+
+        return CodePrior(*part("z_cut", z_cut), *part("z_style", z_style))
+
+    def select(self, b: int) -> CodePrior:
+        """The prior of start ``b`` alone (a race's winner)."""
+        pick = lambda m: m if m is None or m.dim() == 1 else m[b:b + 1]
+        return CodePrior(pick(self.cut_mean), self.cut_scale, pick(self.style_mean),
+                         self.style_scale)
+
+    def penalty(self, z_cut: torch.Tensor | None, z_style: torch.Tensor) -> torch.Tensor:
+        """(B,) for codes z_cut (B, n_z_cut) or None, z_style (B, n_z_style)."""
+        out = (((z_style - self.style_mean) * self.style_scale) ** 2).sum(1)
+        if z_cut is not None:
+            out = out + (((z_cut - self.cut_mean) * self.cut_scale) ** 2).sum(1)
+        return out
 
 
 def _offsets(problem: _Problem, delta: torch.Tensor, index: torch.Tensor | None = None,

@@ -12,7 +12,7 @@ import torch
 from smplicit.body import BodyOutput
 from smplicit.camera import Camera
 from smplicit.fitting.config import FitConfig
-from smplicit.fitting.objective import _data_term, _nearest, _window
+from smplicit.fitting.objective import CodePrior, _data_term, _nearest, _window
 from smplicit.fitting.problem import BodyDepth, GarmentTarget, _Problem, build_problem
 from smplicit.fitting.starts import _best_starts, _candidates, _regressed, _stack, _subset
 from smplicit.model import GarmentCode, SMPLicit
@@ -53,6 +53,7 @@ class _GarmentState:
     init_loss: float
     race: _Problem  # the rays the starts race on (the problem itself without a race)
     cfg: FitConfig  # the fitting parameters of its class (``FitConfig.for_class``)
+    prior: CodePrior  # what lambda_z pulls the codes towards (``FitConfig.prior``)
     theta: torch.Tensor | None = None  # (B, 3) offsets, delta = offset_max * tanh(theta)
     nearest: torch.Tensor | None = None  # (B, R) each ray's nearest point, the last step's
     stopped: bool = False  # its loss settled (``FitConfig.stop_patience``): no more steps
@@ -102,6 +103,7 @@ class _GarmentState:
         if self.theta is not None:
             self.theta = self.theta[b:b + 1].detach().requires_grad_(True)
         self.names = self.names[b:b + 1]
+        self.prior = self.prior.select(b)
         self.last = self.last[b:b + 1]
         self.nearest = None  # they were the race's rays
         self.opt = self.optimizer()
@@ -135,9 +137,7 @@ class _GarmentState:
                                                               c.nearest_window))
         data = _data_term(self.net, on, self.z_cut, self.z_style, c, self.delta(),
                           nearest=self.nearest)  # (B,) per start
-        reg = (self.z_style**2).sum(1) + ((self.z_cut**2).sum(1) if self.z_cut is not None
-                                          else 0.0)
-        total = total + (data + c.lambda_z * reg).sum()
+        total = total + (data + c.lambda_z * self.prior.penalty(self.z_cut, self.z_style)).sum()
         if self.theta is not None:
             total = total + c.offset_prior * (self.theta**2).sum()
         self.last = data.detach().numpy()
@@ -191,8 +191,10 @@ class _Garment:
                                               seed=seed + 1)
         codes = [self.candidates[i] for i in self.starts]
         z_cut, z_style = _stack(codes)
+        prior = CodePrior.of(model.cluster(self.target.cluster).latents, z_cut, z_style,
+                             c.prior)
         self.runs = [_GarmentState(problem, net, z_cut, z_style, [k.name for k in codes],
-                                   init_loss, problem if len(codes) == 1 else ranking, c)]
+                                   init_loss, problem if len(codes) == 1 else ranking, c, prior)]
         if c.offset_max > 0 and len(codes) == 1:  # no race: the twin starts now
             self.runs.append(self.runs[0].twin())
 

@@ -23,7 +23,7 @@ def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: in
     coat; otherwise the mean, the prototypes and, for ``cfg.search_clusters``, the
     ``regressed`` code where there is one (``cfg.start: regress``), else ``cfg.search_codes``
     draws from the latent statistics (seeded). Also whether there is more than one start
-    worth racing (sleeve variants, draws or the regressed code)."""
+    worth racing (sleeve variants, draws, the regressed code, or ``cfg.race_prototypes``)."""
     weights = model.cluster(target.cluster)
     if target.garment_class == "coat" and "open-jacket" in weights.prototypes:
         jacket = model.prototype("open-jacket")
@@ -48,7 +48,7 @@ def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: in
             code = model.sample(target.cluster, generator=gen)
             cands.append(GarmentCode(code.cluster, code.z_cut, code.z_style, f"search{i}"))
         return cands, True
-    return cands, False
+    return cands, cfg.race_prototypes and len(cands) > 1
 
 
 def _regressed(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
