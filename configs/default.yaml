@@ -132,7 +132,13 @@ fit_garments:                 # fit one SMPLicit code per garment of every perso
     offset_prior: 0.001       # Weight of |theta|^2 (theta = atanh(delta / offset_max))
     seed: 0                   # Seed of the sample points
     per_class:                # Per garment class (upper, coat, pants, skirt, hair, shoes)
-      hair: {negative_weight: 2.0, offset_max: 0.05, offset_keep_ratio: 0.62, prior: start, race_prototypes: true, race_starts: 3}
+      hair:
+        negative_weight: 2.0
+        offset_max: 0.05
+        offset_keep_ratio: 0.62
+        prior: start
+        race_prototypes: true
+        race_starts: 3
       upper: {offset_max: 0.03}
       skirt: {start: search, screen_keep: 16, race_starts: 4}
 

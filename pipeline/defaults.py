@@ -122,6 +122,19 @@ def _line(depth: int, key: str, value: str, comment: str) -> str:
     return f"{text.ljust(start)}# {one_line(comment, room)}"
 
 
+def _mapping(value: Mapping, depth: int) -> list[str]:
+    """One line per key of a mapping at ``depth``: its value in flow style where that fits
+    the width, else the value's own keys on lines below."""
+    lines = []
+    for k, v in value.items():
+        line = _line(depth, yaml_scalar(k), _flow(v), "")
+        if isinstance(v, Mapping) and v and len(line) > WIDTH:
+            lines += [_line(depth, yaml_scalar(k), "", "")] + _mapping(v, depth + 1)
+        else:
+            lines.append(line)
+    return lines
+
+
 def _section(cfg: Any, depth: int) -> list[str]:
     """The lines of a config dataclass's fields, one level under its key."""
     docs = field_docs(type(cfg))
@@ -134,8 +147,7 @@ def _section(cfg: Any, depth: int) -> list[str]:
             lines += _section(value, depth + 1)
         elif isinstance(value, Mapping) and value:
             lines.append(_line(depth, f.name, "", doc))
-            lines += [_line(depth + 1, yaml_scalar(k), _flow(v), "")
-                      for k, v in to_dict(value).items()]
+            lines += _mapping(to_dict(value), depth + 1)
         else:
             lines.append(_line(depth, f.name, _flow(to_dict(value)), doc))
     return lines
