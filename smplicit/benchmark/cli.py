@@ -15,7 +15,7 @@ import numpy as np
 from smplicit.benchmark.data import generate_condition
 from smplicit.benchmark.report import compare, load_results, markdown
 from smplicit.benchmark.run import fit_seconds_per_person, machine_info, run_pipeline
-from smplicit.benchmark.score import score_condition
+from smplicit.benchmark.score import Scoring, score_condition
 from smplicit.benchmark.suites import RESERVED_SEED_START, SUITES, ConditionSpec, Suite
 from smplicit.benchmark.views import MIN_PIXELS
 from smplicit.evaluate_scenes import MISSING_PENALTY_MM
@@ -114,8 +114,9 @@ def run_condition(suite: Suite, spec: ConditionSpec, root: Path, body, threads: 
                               f"{pipeline.console})")
         log.info("%s: pipeline done in %.0f s (exit %d); scoring", spec.name, pipeline.seconds,
                  pipeline.returncode)
-        score = score_condition(data.truth, run_dir, body, spec.alignment,
-                                suite.heldout_angles, suite.samples, pictures=root / "views")
+        score = score_condition(data.truth, run_dir, body,
+                                Scoring(spec.alignment, suite.heldout_angles, suite.samples),
+                                pictures=root / "views")
         _timings(run_dir, pipeline, score.metrics)
         if data.corruption:
             score.metrics["parse_changed_fraction"] = float(np.mean(

@@ -25,7 +25,7 @@ from smplicit.evaluate_scenes import (
     summarise_garments,
 )
 
-__all__ = ["ConditionScore", "meshing_failures", "score_condition"]
+__all__ = ["ConditionScore", "Scoring", "meshing_failures", "score_condition"]
 
 
 @dataclass
@@ -84,13 +84,26 @@ def _write_views_picture(path: Path, codes: dict[str, tuple[np.ndarray, np.ndarr
     write_artifact(path, "png", views_picture(rows))
 
 
-def score_condition(truth: Path, run: Path, body, alignment: str, angles: tuple[float, ...],
-                    samples: int, missing_mm: float = MISSING_PENALTY_MM,
-                    min_pixels: int = MIN_PIXELS, pictures: Path | None = None,
-                    ) -> ConditionScore:
+@dataclass(frozen=True)
+class Scoring:
+    """How a condition is scored: the fit's alignment to the truth (``none``, ``similarity``,
+    ...), the held-out view angles, surface samples per garment, what a missing garment
+    counts in the 3D mean, and the fewest pixels a view scores."""
+
+    alignment: str
+    angles: tuple[float, ...]
+    samples: int
+    missing_mm: float = MISSING_PENALTY_MM
+    min_pixels: int = MIN_PIXELS
+
+
+def score_condition(truth: Path, run: Path, body, scoring: Scoring,
+                    pictures: Path | None = None) -> ConditionScore:
     """Every figure of one condition but its timings (``truth``: native folder with gt/).
     ``pictures``: a folder for each image's ``<item>_views.png``, the truth beside the fit in
     the input view and the held-out ones (``smplicit.benchmark.pictures``)."""
+    alignment, angles, samples = scoring.alignment, scoring.angles, scoring.samples
+    missing_mm, min_pixels = scoring.missing_mm, scoring.min_pixels
     out = ConditionScore()
     evaluations, view_rows = [], {}
     for item in items_of(truth):
