@@ -1,7 +1,7 @@
 """Images per minute of whole pipeline runs: 1 local worker, 2 local workers, Ray local.
 
     python benchmarks/bench_batch.py [--images 8] [--seed 700] [--max-people 3]
-        [--runs serial,pool,ray] [--work /tmp/bench_batch]
+        [--runs serial,pool,ray] [--work DIR]
 
 Makes ``--images`` synthetic scenes once (``smplicit.synth.scenes``, a development seed), then
 runs ``run_pipeline.py`` on them from scratch once per row, in a subprocess, and prints a
@@ -27,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import time
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,7 +79,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=700, help="development seeds only (< 1000)")
     ap.add_argument("--max-people", type=int, default=3)
     ap.add_argument("--runs", default="serial,serial1,pool,ray")
-    ap.add_argument("--work", type=Path, default=Path("/tmp/bench_batch"))
+    ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "bench_batch")
     args = ap.parse_args()
     data = make_scenes(args.work, args.images, args.seed, args.max_people)
     print(f"cpu: {os.cpu_count()} cores; {args.images} images, up to {args.max_people} "

@@ -1,12 +1,13 @@
 """Time synthetic scene generation: N images of 512x384 (issue 3 bar: 10 images <= 5 min).
 
-Usage: python benchmarks/bench_scenes.py [--num 10] [--out /tmp/bench_scenes]
+Usage: python benchmarks/bench_scenes.py [--num 10] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+import tempfile
 from pathlib import Path
 
 from smplicit.body import build_body_model
@@ -16,7 +17,7 @@ from smplicit.synth.scenes import SceneConfig, generate_scene, write_scene
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--num", type=int, default=10)
-    ap.add_argument("--out", type=Path, default=Path("/tmp/bench_scenes"))
+    ap.add_argument("--out", type=Path, default=Path(tempfile.gettempdir()) / "bench_scenes")
     args = ap.parse_args()
     body = build_body_model()
     cfg = SceneConfig()

@@ -1,7 +1,7 @@
 """A Ray run killed twice, then resumed: is every image accounted for, and nothing redone?
 
     python benchmarks/kill_resume.py [--images 200] [--seed 800] [--max-people 1]
-        [--work /tmp/kill_resume] [--executor ray] [--workers 2] [OVERRIDE ...]
+        [--work DIR] [--executor ray] [--workers 2] [OVERRIDE ...]
 
 1. Makes ``--images`` synthetic scenes (``smplicit.synth.scenes``, a development seed).
 2. Starts ``run_pipeline.py --executor ray --workers 2`` and SIGKILLs the driver once half the
@@ -28,6 +28,7 @@ import signal
 import subprocess
 import sys
 import time
+import tempfile
 from collections import Counter
 from pathlib import Path
 
@@ -68,7 +69,7 @@ def main() -> None:
     ap.add_argument("--images", type=int, default=200)
     ap.add_argument("--seed", type=int, default=800, help="development seeds only (< 1000)")
     ap.add_argument("--max-people", type=int, default=1)
-    ap.add_argument("--work", type=Path, default=Path("/tmp/kill_resume"))
+    ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "kill_resume")
     ap.add_argument("--executor", default="ray")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("overrides", nargs="*")
