@@ -29,8 +29,8 @@ from scipy import ndimage
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT)]
 
-from smplicit import image_ops  # noqa: E402
-from stages.cloth_segmentation import to_frame  # noqa: E402
+from smplicit import image_ops
+from stages.cloth_segmentation import to_frame
 
 
 def cpu_header() -> str:
@@ -121,7 +121,7 @@ class Table:
         self.rows: list[tuple[str, ...]] = []
 
     def add(self, op, size, tool, ms1, msd, check):
-        fmt = lambda ms: "-" if ms is None else f"{ms:.2f}"  # noqa: E731
+        fmt = lambda ms: "-" if ms is None else f"{ms:.2f}"
         self.rows.append((op, size, tool, fmt(ms1), fmt(msd), check))
 
     def print(self):
@@ -155,7 +155,7 @@ def bench_distance(table, size, mask, repeats, defaults, with_kornia):
     bg = ~mask
     ref = ndimage.distance_transform_edt(bg)
     u8 = bg.view(np.uint8)
-    raw = lambda: cv2.distanceTransform(u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)  # noqa: E731
+    raw = lambda: cv2.distanceTransform(u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     checks = []
     for n in (1, None):  # OpenCV's float32 result differs in its last bit with the threads
         set_threads(n, defaults)
@@ -176,10 +176,10 @@ def bench_distance(table, size, mask, repeats, defaults, with_kornia):
         table.add("EDT", size, "kornia.contrib.distance_transform",
                   *timed(lambda: distance_transform(image), max(repeats // 3, 1), defaults),
                   diff(ref, approx))
-    ind = lambda: ndimage.distance_transform_edt(bg, return_indices=True)  # noqa: E731
+    ind = lambda: ndimage.distance_transform_edt(bg, return_indices=True)
     table.add("EDT + nearest index", size, "scipy return_indices",
               *timed(ind, repeats, defaults), "-")
-    lab = lambda: cv2.distanceTransformWithLabels(  # noqa: E731
+    lab = lambda: cv2.distanceTransformWithLabels(
         u8, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
     dist5 = lab()[0]
     table.add("EDT + nearest index", size, "cv2 WithLabels (mask 5: approximate)",
@@ -205,9 +205,9 @@ def bench_morphology(table, size, mask, repeats, defaults, with_kornia):
                          defaults), "-")
         kernel = se.astype(np.uint8)
         if grow:
-            fn = lambda k=kernel, it=it: cv2.dilate(u8, k, iterations=it)  # noqa: E731
+            fn = lambda k=kernel, it=it: cv2.dilate(u8, k, iterations=it)
         else:  # scipy erodes from outside the image (border_value 0)
-            fn = lambda k=kernel, it=it: cv2.erode(  # noqa: E731
+            fn = lambda k=kernel, it=it: cv2.erode(
                 u8, k, iterations=it, borderType=cv2.BORDER_CONSTANT, borderValue=0)
         table.add(name, size, "cv2.dilate/erode", *timed(fn, repeats, defaults),
                   diff(ref, fn().view(bool)))
@@ -217,7 +217,7 @@ def bench_morphology(table, size, mask, repeats, defaults, with_kornia):
             image = torch.from_numpy(mask.astype(np.float32))[None, None]
             kop = km.dilation if grow else km.erosion
             k = torch.from_numpy(se.astype(np.float32))
-            fn = lambda kop=kop, k=k: kop(image, k)  # noqa: E731
+            fn = lambda kop=kop, k=k, image=image: kop(image, k)
             table.add(name, size, "kornia.morphology",
                       *timed(fn, max(repeats // 3, 1), defaults), diff(ref, fn()[0, 0] > 0.5))
 
@@ -227,15 +227,15 @@ def bench_components(table, size, mask, repeats, defaults, with_kornia):
     eight = np.ones((3, 3), bool)
 
     def scipy_cc():
-        regions, count = ndimage.label(mask, structure=eight)
+        regions, _ = ndimage.label(mask, structure=eight)
         return regions, np.bincount(regions.ravel())
 
     regions, sizes = scipy_cc()
     table.add("label 8-conn + sizes", size, "scipy label + bincount",
               *timed(scipy_cc, repeats, defaults), f"{len(sizes) - 1} regions")
-    fn = lambda: cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8,  # noqa
+    fn = lambda: cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8,
                                                   ltype=cv2.CV_32S)
-    count, labels, stats, _ = fn()
+    _, labels, stats, _ = fn()
     same = diff(regions, labels)
     same += ", sizes " + diff(sizes, stats[:, cv2.CC_STAT_AREA])
     table.add("label 8-conn + sizes", size, "cv2.connectedComponentsWithStats",
@@ -263,8 +263,8 @@ def bench_decode(table, size, labels, repeats, defaults):
     buf = io.BytesIO()
     pal.save(buf, format="PNG")
     palette_png = np.frombuffer(buf.getvalue(), np.uint8)
-    pil = lambda data: np.array(Image.open(io.BytesIO(data.tobytes())))  # noqa: E731
-    cvd = lambda data: cv2.imdecode(data, cv2.IMREAD_UNCHANGED)  # noqa: E731
+    pil = lambda data: np.array(Image.open(io.BytesIO(data.tobytes())))
+    cvd = lambda data: cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     table.add("decode PNG labels (L)", size, "PIL", *timed(lambda: pil(grey), repeats, defaults),
               "-")
     table.add("decode PNG labels (L)", size, "cv2.imdecode UNCHANGED",
@@ -279,8 +279,8 @@ def bench_decode(table, size, labels, repeats, defaults):
     buf = io.BytesIO()
     Image.fromarray(rgb).save(buf, format="JPEG", quality=90)
     jpeg = np.frombuffer(buf.getvalue(), np.uint8)
-    pil_rgb = lambda: np.array(Image.open(io.BytesIO(jpeg.tobytes())).convert("RGB"))  # noqa
-    cv_rgb = lambda: cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)  # noqa
+    pil_rgb = lambda: np.array(Image.open(io.BytesIO(jpeg.tobytes())).convert("RGB"))
+    cv_rgb = lambda: cv2.cvtColor(cv2.imdecode(jpeg, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     table.add("decode JPEG photo", size, "PIL .convert('RGB')", *timed(pil_rgb, repeats, defaults),
               "-")
     table.add("decode JPEG photo", size, "cv2.imdecode + BGR->RGB",
@@ -295,10 +295,10 @@ def bench_decode(table, size, labels, repeats, defaults):
               *timed(lambda: to_frame(labels, "labels", (w, h), frame), repeats, defaults), "-")
     for name, flag in (("cv2.resize NEAREST_EXACT", cv2.INTER_NEAREST_EXACT),
                        ("cv2.resize NEAREST", cv2.INTER_NEAREST)):
-        fn = lambda flag=flag: cv2.resize(labels, frame, interpolation=flag)  # noqa: E731
+        fn = lambda flag=flag: cv2.resize(labels, frame, interpolation=flag)
         table.add("resize labels nearest", fsize, name, *timed(fn, repeats, defaults),
                   diff(ref, fn()))
-    fn = lambda: np.asarray(Image.fromarray(labels).resize(frame, Image.Resampling.NEAREST))  # noqa
+    fn = lambda: np.asarray(Image.fromarray(labels).resize(frame, Image.Resampling.NEAREST))
     table.add("resize labels nearest", fsize, "PIL NEAREST", *timed(fn, repeats, defaults),
               diff(ref, fn()))
 
@@ -329,7 +329,7 @@ def bench_differentiable(table, size, mask, repeats, defaults):
     except ImportError:
         return
     image = torch.from_numpy(psi)[None, None]
-    fn = lambda: gaussian_blur2d(image, (7, 7), (0.7, 0.7), border_type="reflect")  # noqa: E731
+    fn = lambda: gaussian_blur2d(image, (7, 7), (0.7, 0.7), border_type="reflect")
     table.add("gaussian blur sigma 0.7", size, "kornia gaussian_blur2d (float64)",
               *timed(fn, repeats, defaults),
               diff(ndimage.gaussian_filter(psi, 0.7), fn()[0, 0].numpy()))

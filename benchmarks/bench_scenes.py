@@ -6,8 +6,8 @@ Usage: python benchmarks/bench_scenes.py [--num 10] [--out DIR]
 from __future__ import annotations
 
 import argparse
-import time
 import tempfile
+import time
 from pathlib import Path
 
 from smplicit.body import build_body_model

@@ -27,8 +27,8 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 import tempfile
+import time
 from collections import Counter
 from pathlib import Path
 
