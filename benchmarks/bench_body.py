@@ -1,7 +1,7 @@
 """Body-layer timings on this CPU: model build, posing one body, skinning 100k points.
 
 Usage: python benchmarks/bench_body.py [--model anny] [--points 100000] [--repeats 5]
-Bars (issue 2): posing one body and skinning 100k points each <= 0.5 s after warm-up.
+Goal: posing one body and skinning 100k points each <= 0.5 s after warm-up.
 """
 
 from __future__ import annotations

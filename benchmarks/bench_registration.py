@@ -7,7 +7,7 @@ registered (``stages.body_registration``). Error = mean distance of the register
 vertices / 24 joints to the known body's, both through the same projection and lift.
 
 Usage: python benchmarks/bench_registration.py [--trials 5] [--noise-deg 5] [--no-vertices]
-Bars (issue 6): vertices <= 15 mm, joints <= 20 mm.
+Goal: vertices <= 15 mm, joints <= 20 mm.
 """
 
 from __future__ import annotations

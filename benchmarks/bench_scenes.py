@@ -1,4 +1,4 @@
-"""Time synthetic scene generation: N images of 512x384 (issue 3 bar: 10 images <= 5 min).
+"""Time synthetic scene generation: N images of 512x384 (goal: 10 images <= 5 min).
 
 Usage: python benchmarks/bench_scenes.py [--num 10] [--out DIR]
 """

@@ -5,7 +5,7 @@ Per garment: the K cluster vertices of its body (for P_beta), its body-occlusion
 M points with their true unsigned distance to the garment surface (open3d's exact
 point-to-triangle distance), clipped at the 10 mm cut-off and stored in network units.
 Points: a fraction uniform in the cluster's box, the rest Gaussian around surface samples at a
-fine and a coarse sigma (fine sampling near the surface matters most, see issue 4's trial).
+fine and a coarse sigma (fine sampling near the surface matters most).
 
 A user's own garments (canonical-pose meshes with their body shape) enter through
 :func:`samples_from_meshes`; the folder format is in :func:`load_garment_folder`.

@@ -76,7 +76,7 @@ def test_lifted_points_project_onto_the_prediction():
 
 @pytest.mark.parametrize("with_vertices", [True, False])
 def test_anny_registration_recovers_a_known_body(anny_body, one_thread, with_vertices):
-    """The issue's bar: a FrankMocap-format pickle made from a known Anny body (weak
+    """The registration goal: a FrankMocap-format pickle made from a known Anny body (weak
     perspective, FrankMocap's pose with 5 degrees of noise per joint, zero betas) ->
     mean vertex distance <= 15 mm and joints <= 20 mm (joints alone: joints <= 20 mm)."""
     shape, pose, transl, rng = _known_body(anny_body, 1)

@@ -1,4 +1,4 @@
-"""Evaluating a trained garment cluster on garments it never saw (issue 4's bars).
+"""Evaluating a trained garment cluster on garments it never saw.
 
 Held-out garments are procedural garments with seeds >= 1000 on fresh random bodies
 (training uses ``make_training_set(..., seed=0)``, one stream from ``default_rng(0)``).
