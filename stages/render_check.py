@@ -34,8 +34,8 @@ Outputs:
   each person's contact point (green within ``contact_tolerance_mm`` of the floor, red
   beyond: that person stands at a depth the others' feet contradict). If it raises (no
   usable Mitsuba, fx != fy, ...), the error goes into the json and a placeholder of the
-  image's size is written instead; the stage does not fail for it. No people or no layers: empty results, the image as overlay, a
-  placeholder side view.
+  image's size is written instead; the stage does not fail for it. No people or no layers:
+  empty results, the image as overlay, a placeholder side view.
 - ``front_view`` (png): the same render through the image's camera, on white: the fit as the
   photo saw it. Both views use the layers' vertex colours where ``layered_meshes`` has them
   (``mesh_layers.color_source``, ``use_colors``), else one flat colour per layer (clay).
