@@ -22,9 +22,9 @@ and ``refinement: {outside_px, cover_px, parts_px: [before, after], parts_refine
 pixel distances of the image terms, the parts' summed; how many parts were out of place and
 refined), and ``depth_order``: the pairs the pixels order (``front``, ``behind`` ids, overlap
 ``cells`` each owns, ``gap_m`` the bodies' depth gap before, negative when it was wrong,
-``moved_m`` how far each was moved). ``iterations: 0`` passes the estimates through. Only the people ``person_masks``
-kept are in ``people``; the others are listed in ``left_out`` (``id``, ``detection_index``,
-``reason``) and every later stage ignores them.
+``moved_m`` how far each was moved). ``iterations: 0`` passes the estimates through. Only
+the people ``person_masks`` kept are in ``people``; the others are listed in ``left_out``
+(``id``, ``detection_index``, ``reason``) and every later stage ignores them.
 """
 
 from __future__ import annotations
@@ -140,10 +140,12 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
     results = [refine(i, p.transl) for i, p in enumerate(people)]
     # The order is judged on the refined bodies (the estimates' overlaps are off by their 2D
     # error); a person moved in depth is refined again from the moved estimate.
-    with torch.no_grad():
-        vertices = [body(p.shape, r.pose, r.transl).vertices[0].numpy()
-                    for p, r in zip(people, results, strict=True)]
-    shifts, pairs = order_by_occlusion(vertices, camera, owned, cfg.depth_order)
+    shifts, pairs = np.zeros((len(people), 3)), []
+    if cfg.depth_order.enabled and len(people) > 1:  # else nothing to order: no posing
+        with torch.no_grad():
+            vertices = [body(p.shape, r.pose, r.transl).vertices[0].numpy()
+                        for p, r in zip(people, results, strict=True)]
+        shifts, pairs = order_by_occlusion(vertices, camera, owned, cfg.depth_order)
     bodies["depth_order"] = _pairs_record(people, shifts, pairs)
     for i, shift in enumerate(shifts):
         if shift.any():
