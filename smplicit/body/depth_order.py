@@ -14,8 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
-from smplicit.camera import Camera
+from smplicit.camera import Camera, project_points
 
 __all__ = ["DepthOrderConfig", "OrderedPair", "order_by_occlusion"]
 
@@ -58,11 +59,10 @@ def _depth_cells(vertices: np.ndarray, camera: Camera, cell: int) -> np.ndarray:
     """Nearest depth of ``vertices`` (V, 3), world, per image cell: (H / cell, W / cell),
     inf where no vertex projects."""
     rows, cols = -(-camera.height // cell), -(-camera.width // cell)
-    p = vertices @ camera.R_array.T + camera.t_array
-    z = p[:, 2]
+    uv, z = project_points(torch.from_numpy(np.asarray(vertices, np.float64))[None], camera)
+    uv, z = uv[0].numpy(), z[0].numpy()
     ok = z > 1e-6
-    u = camera.fx * p[ok, 0] / z[ok] + camera.cx
-    v = camera.fy * p[ok, 1] / z[ok] + camera.cy
+    u, v = uv[ok, 0], uv[ok, 1]
     inside = (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     r = (v[inside] // cell).astype(int)
     c = (u[inside] // cell).astype(int)
