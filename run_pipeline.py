@@ -70,7 +70,7 @@ def parse_args(argv):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from smplicit.precision import probe_precision
+    from smplicit.core.precision import probe_precision
     from stages.discover import DiscoveryError, discover
     from stages.graph import build_graph, check_configs
     from stages.report import write_report

@@ -1,4 +1,4 @@
-"""Time ``python -m smplicit.edit`` on a reconstruction: one process per edit, as a user runs it.
+"""Time ``python -m smplicit.cli.edit`` on a reconstruction, one process per edit as a user runs it.
 
     python benchmarks/bench_edit.py RECON_DIR [--out DIR] [--repeat 2]
 
@@ -57,7 +57,7 @@ def main() -> int:
         for k in range(args.repeat):
             target = out / f"{name.replace(' ', '_')}-{k}"
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "smplicit.edit", str(args.recon), "--out",
+            subprocess.run([sys.executable, "-m", "smplicit.cli.edit", str(args.recon), "--out",
                             str(target), *cli], check=True, capture_output=True)
             wall = time.perf_counter() - t0
             report = json.loads((target / "edit.json").read_text())

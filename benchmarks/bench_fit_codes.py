@@ -23,10 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from smplicit.body import build_body_model
-from smplicit.clusters import get_spec
+from smplicit.core.clusters import get_spec
+from smplicit.core.model import WEIGHTS_DIR, ClusterWeights
 from smplicit.evaluation.held_out import cluster_model, held_out_garments
-from smplicit.model import WEIGHTS_DIR, ClusterWeights
-from smplicit.train import ClusterModel, CodeFitConfig, CodeStart, fit_codes
+from smplicit.training.cluster import ClusterModel, CodeFitConfig, CodeStart, fit_codes
 
 
 def main() -> None:

@@ -44,7 +44,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
-from smplicit.precision import probe_precision
+from smplicit.core.precision import probe_precision
 
 CONFIGS = ("auto", "float32", "bfloat16", "baseline", "search", "regress")
 _PERSON_LINE = re.compile(r"person (\d+): (\d+) garments fitted in ([\d.]+) s")
@@ -139,8 +139,8 @@ def bench_case(repeats: int, configs: list[str]) -> None:
     import test_fitting as cases
 
     from smplicit.body import build_body_model
+    from smplicit.core.model import SMPLicit
     from smplicit.fitting import FitConfig, fit_person
-    from smplicit.model import SMPLicit
 
     body = build_body_model()
     model = SMPLicit(body)

@@ -29,7 +29,7 @@ from scipy import ndimage
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT)]
 
-from smplicit import image_ops
+from smplicit.geometry import image_ops
 from stages.cloth_segmentation import to_frame
 
 

@@ -36,9 +36,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
-from smplicit.model import BAND_COARSE, CanonicalMeshing, SMPLicit, project_to_surface
-from smplicit.network import UDF_UNITS_PER_METRE
-from smplicit.precision import probe_precision, resolve_dtype
+from smplicit.core.model import BAND_COARSE, CanonicalMeshing, SMPLicit, project_to_surface
+from smplicit.core.network import UDF_UNITS_PER_METRE
+from smplicit.core.precision import probe_precision, resolve_dtype
 
 
 def main() -> None:
@@ -107,7 +107,7 @@ def compare_shell(model: SMPLicit, shape: torch.Tensor, resolution: int) -> None
     """``project_shell`` (a step along the shell's normals, then one field step) against two
     field steps: the field's mean value at the projected vertices (lower is nearer the
     learned surface), and the seconds each takes."""
-    from smplicit.model import project_shell
+    from smplicit.core.model import project_shell
 
     for name in model.prototype_names():
         code = model.prototype(name)
@@ -130,7 +130,7 @@ def compare_grid(model: SMPLicit, shape: torch.Tensor, resolution: int, cluster:
     """The delivered meshes of a cluster's prototypes and 6 random codes on its own grid
     (``grid_resolution``) and on the common one, against twice the common one: Chamfer
     (mm), vertices and seconds."""
-    from smplicit.metrics import chamfer_mm
+    from smplicit.evaluation.metrics import chamfer_mm
 
     gen = torch.Generator().manual_seed(5)
     codes = [model.prototype(n) for n in model.prototype_names()
@@ -153,8 +153,8 @@ def compare_grid(model: SMPLicit, shape: torch.Tensor, resolution: int, cluster:
 def compare_band(model: SMPLicit, shape: torch.Tensor, resolution: int, n: int,
                  precision: str) -> None:
     """Band meshes vs the dense one, on the shell ``mesh_canonical`` extracts."""
-    from smplicit.meshing import UDFMeshing, mesh_udf, mesh_udf_dense
-    from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+    from smplicit.core.meshing import UDFMeshing, mesh_udf, mesh_udf_dense
+    from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 
     gen = torch.Generator().manual_seed(7)
     codes = [model.prototype(name) for name in model.prototype_names()]

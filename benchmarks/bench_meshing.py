@@ -32,9 +32,9 @@ from test_meshing import UPPER_BOX, CountingField, chamfer, tshirt_udf
 from test_network import make_case
 from timing import best_time  # benchmarks/timing.py: the script's own folder is on sys.path
 
-from smplicit.meshing import UDFMeshing, mesh_udf, mesh_udf_dense
-from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, DecoderConfig
-from smplicit.udf_eval import FoldedDecoder
+from smplicit.core.meshing import UDFMeshing, mesh_udf, mesh_udf_dense
+from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, DecoderConfig
+from smplicit.core.udf_eval import FoldedDecoder
 
 ISO = 0.008 * UDF_UNITS_PER_METRE  # an 8 mm shell: above half the grid spacing on every axis
 

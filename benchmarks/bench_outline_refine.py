@@ -24,8 +24,8 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from timing import best_time  # benchmarks/timing.py (the script's folder is on sys.path)
 
-from smplicit.camera import Camera
-from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
+from smplicit.fitting.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
+from smplicit.geometry.camera import Camera
 from smplicit.render import RenderMesh, render_index
 
 

@@ -21,11 +21,11 @@ import torch
 
 from smplicit.body import build_body_model
 from smplicit.body.joints import JOINT
-from smplicit.camera import Camera
 from smplicit.formats.frankmocap import image_points_to_camera, weak_perspective_to_image
+from smplicit.geometry.camera import Camera
 from smplicit.synth.original_layout import camera_frame_body, frankmocap_entry
 from smplicit.synth.poses import sample_pose
-from smplicit.train_data import SHAPE_HI, SHAPE_LO
+from smplicit.training.data import SHAPE_HI, SHAPE_LO
 from stages import body_input, body_registration
 
 

@@ -33,14 +33,20 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     from smplicit.body import build_body_model
-    from smplicit.model import SMPLicit
-    from smplicit.start_regressor import (
+    from smplicit.core.model import SMPLicit
+    from smplicit.core.start_regressor import (
         LATTICE,
         ClusterStart,
         load_start_regressor,
         read_network,
     )
-    from smplicit.train_start import StartTrainConfig, _occlude, coverage, probe_values, random_view
+    from smplicit.training.starts import (
+        StartTrainConfig,
+        _occlude,
+        coverage,
+        probe_values,
+        random_view,
+    )
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cluster", default="upper")

@@ -20,8 +20,8 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]  # the tests' builders and their
 
 from test_network import make_case
 
-from smplicit.network import DecoderConfig
-from smplicit.udf_eval import DEFAULT_CHUNK, FoldedDecoder, udf_literal
+from smplicit.core.network import DecoderConfig
+from smplicit.core.udf_eval import DEFAULT_CHUNK, FoldedDecoder, udf_literal
 
 
 def points_per_second(fn, n_points: int, repeats: int) -> float:

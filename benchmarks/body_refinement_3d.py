@@ -25,8 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from smplicit.body import build_body_model
 from smplicit.body.silhouette_fit import SilhouetteFitConfig
-from smplicit.camera import Camera
-from smplicit.fileio import read_artifact
+from smplicit.formats.fileio import read_artifact
+from smplicit.geometry.camera import Camera
 from stages import body_refinement
 
 INPUTS = {"estimated_bodies": "body_registration/estimated_bodies.json",

@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import smplicit.benchmark.data as benchmark_data
-from smplicit.benchmark import cli
+from smplicit.benchmark import conditions
 from smplicit.benchmark.suites import SUITES
 from smplicit.body import build_body_model
 
@@ -42,7 +42,7 @@ def main() -> None:
     suite = SUITES["standard"]
     suite = replace(suite, overrides=(*suite.overrides, *args.set))
     spec = replace(suite.condition(args.condition), images=args.images)
-    entry = cli.run_condition(suite, spec, args.out, build_body_model(), threads=0)
+    entry = conditions.run_condition(suite, spec, args.out, build_body_model(), threads=0)
     metrics = {k: round(v, 4) for k, v in entry.get("metrics", {}).items()
                if isinstance(v, float)}
     print(json.dumps(metrics, indent=0))

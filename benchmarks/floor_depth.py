@@ -28,7 +28,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from smplicit.body import build_body_model
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 
 UP = np.array([0.0, 1.0, 0.0])  # the synthetic scenes' floor normal
 

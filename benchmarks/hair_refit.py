@@ -25,11 +25,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from smplicit.camera import image_camera
+from smplicit.evaluation.metrics import chamfer_mm
 from smplicit.evaluation.scenes.truth import load_truth
 from smplicit.fitting import FitConfig, fit_person
 from smplicit.formats.label_maps import GarmentMasks
-from smplicit.metrics import chamfer_mm
+from smplicit.geometry.camera import image_camera
 from smplicit.render import RenderMesh, render_index
 from stages.common import garment_model, person_bodies
 from stages.fit_garments import FitGarmentsConfig, garment_targets

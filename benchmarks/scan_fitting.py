@@ -41,7 +41,7 @@ PAIRS = [(u, low) for low in ("short", "long", "skirt") for u in ("short", "long
 
 def score_scan(model, scan, cfg) -> dict:
     """Fit one synthetic scan and score every garment against the truth."""
-    from smplicit.metrics import point_to_surface_mm, sample_surface
+    from smplicit.evaluation.metrics import point_to_surface_mm, sample_surface
     from smplicit.scan.fit import fit_scan
     from smplicit.scan.io import Scan
     from smplicit.synth.scans import SCAN_LABELS
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from smplicit.body import build_body_model
-    from smplicit.model import SMPLicit
+    from smplicit.core.model import SMPLicit
     from smplicit.scan.fit import ScanFitConfig
     from smplicit.synth.scans import make_scan
 

@@ -1,7 +1,7 @@
-"""The pipeline's artifact kinds and atomic writes: ``smplicit.fileio``, which the library
+"""The pipeline's artifact kinds and atomic writes: ``smplicit.formats.fileio``, which the library
 shares (the runner, the cache and the stages import them from here)."""
 
-from smplicit.fileio import (
+from smplicit.formats.fileio import (
     JPEG_QUALITY,
     KINDS,
     ArtifactError,

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 train() {  # cluster steps garments body-fraction probe-fraction opening-fraction
-  python -m smplicit.train --cluster "$1" --out "runs/$1" --steps "$2" --n-garments "$3" \
+  python -m smplicit.cli.train --cluster "$1" --out "runs/$1" --steps "$2" --n-garments "$3" \
     --body-fraction "$4" --probe-fraction "$5" --opening-fraction "$6" \
     --export "smplicit/weights/$1.pt"
 }

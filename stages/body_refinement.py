@@ -45,9 +45,9 @@ from smplicit.body.silhouette_fit import (
     SilhouetteTargets,
     refine_to_silhouette,
 )
-from smplicit.camera import image_camera
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.label_maps import SKIN_PARTS, GarmentMasks
+from smplicit.geometry.camera import image_camera
 from stages.common import person_bodies
 
 __all__ = ["STAGE", "BodyRefinementConfig", "run"]

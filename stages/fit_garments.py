@@ -36,11 +36,11 @@ import numpy as np
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
-from smplicit.camera import image_camera
-from smplicit.clusters import GARMENT_MODELS
+from smplicit.core.clusters import GARMENT_MODELS
+from smplicit.core.model import GarmentModelConfig
 from smplicit.fitting import FitConfig, GarmentTarget, fit_person
 from smplicit.formats.label_maps import GarmentMasks
-from smplicit.model import GarmentModelConfig
+from smplicit.geometry.camera import image_camera
 from stages.common import garment_model, person_bodies
 
 __all__ = ["STAGE", "FitGarmentsConfig", "garment_targets", "run"]

@@ -1,7 +1,7 @@
 """Layered meshes of the fitted people: GLB/OBJ export.
 
 The ``layered_meshes`` format (npz, written by the meshing stage, read by ``render_check``)
-is ``smplicit.layered``'s, re-exported here with ``LAYERS`` and ``LAYER_COLORS``: for every
+is ``smplicit.formats.layered``'s, re-exported here with ``LAYERS`` and ``LAYER_COLORS``: for every
 person id P and layer L, ``p{P}__{L}__v`` float32 (V, 3) world-frame vertices, metres, and
 ``p{P}__{L}__f`` int32 (F, 3) faces; in memory a ``Layered`` dict.
 
@@ -19,9 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.clusters import GARMENT_CLASSES
-from smplicit.gltf import SkinData, glb_bytes
-from smplicit.layered import (
+from smplicit.core.clusters import GARMENT_CLASSES
+from smplicit.formats.layered import (
     LAYER_COLORS,
     LAYERS,
     Layered,
@@ -29,8 +28,9 @@ from smplicit.layered import (
     layered_to_npz,
     normalise_layered,
 )
-from smplicit.layered import check_layer as _check_layer
-from smplicit.layered import check_mesh as _check_mesh
+from smplicit.formats.layered import check_layer as _check_layer
+from smplicit.formats.layered import check_mesh as _check_mesh
+from smplicit.gltf import SkinData, glb_bytes
 
 __all__ = [
     "LAYERS",

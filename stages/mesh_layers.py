@@ -1,31 +1,31 @@
 """Stage ``mesh_layers``: mesh every fitted garment, resolve the layers, pose them.
 
 Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers come first);
-steps 1-4 are ``smplicit.dressing`` (the editor uses them too):
+steps 1-4 are ``smplicit.geometry.dressing`` (the editor uses them too):
 
 1. ``SMPLicit.mesh_canonical``: the garment's iso-shell in its cluster's canonical pose on
    this person's body, projected onto the learned surface, small components and the
    second sheet of a closed shell dropped (optionally Laplacian-smoothed).
-2. Layer resolution in that canonical pose (``smplicit.layers``): the garment is pushed out
+2. Layer resolution in that canonical pose (``smplicit.geometry.layers``): the garment is pushed out
    of this person's canonical body to ``clearance_mm``, and out of its inner garment layers
    (a coat out of the upper garment, a skirt out of the pants) to their offset +
    ``clearance_mm``. Done before posing, so the closest-vertex skinning keeps it.
 3. ``SMPLicit.pose_mesh``: into the world frame of the ``bodies`` camera.
-4. Tops over bottoms, posed (``smplicit.layers``, step 3): over the torso and legs, the pants
-   and skirt pulled in under the upper garment and coat, then the upper and the coat pushed
+4. Tops over bottoms, posed (``smplicit.geometry.layers``, step 3): over the torso and legs, the
+   pants and skirt pulled in under the upper garment and coat, then the upper and the coat pushed
    out over what is left in the way (the coat also over the moved upper). The fit ends a
    top's hem where it sees the bottom; the bottom's waistband runs on unseen under it and
    must not show through.
 
-5. Outlines onto the pixels (``smplicit.outline_refine``, ``outline``): with every person's
+5. Outlines onto the pixels (``smplicit.fitting.outline_refine``, ``outline``): with every person's
    layers in the scene, each garment's visible outline is moved across the view, a few pixels
    at most, onto the outline of its pixels (``GarmentMasks.target_pixels``, the fit's
    targets), the rest of the mesh following smoothly. The codes fit the shapes the model
    knows, on a body a few pixels off; this takes up the last pixels along the outlines.
    ``outline.rounds: 0`` leaves the meshes as the codes give them (and skips step 6).
 6. The body inside again: where an outline moved a garment into its (posed) body, the
-   vertices are pushed back out to ``clearance_mm`` (``smplicit.layers.push_outside``). A body
-   a few pixels off would otherwise show through the garment that now sits on its pixels.
+   vertices are pushed back out to ``clearance_mm`` (``smplicit.geometry.layers.push_outside``). A
+   body a few pixels off would otherwise show through the garment that now sits on its pixels.
 7. Vertex colours (``color_source: image``, ``smplicit.render.vertex_colors``): each vertex
    seen in the photo (depth test against every person's layers, on its class's parse
    pixels, away from edges) takes the image's colour there; hidden ones are filled from the
@@ -52,8 +52,8 @@ posed),
 ``working_camera``, the masks' (``cloth_segmentation.max_side``), body model, per person shape,
 pose, transl and every garment's z (and offset), meshing settings and weight hashes: what
 rebuilds the meshes up to step 5, which needs the masks too; per garment ``outline``:
-``smplicit.outline_refine.OutlineStats``; ``empty_layers``; ``vertex_colors``: per person and
-layer what step 7 saw and how it filled the rest); debug ``outline_steps`` (png:
+``smplicit.fitting.outline_refine.OutlineStats``; ``empty_layers``; ``vertex_colors``: per person
+and layer what step 7 saw and how it filled the rest); debug ``outline_steps`` (png:
 step 5's first round, each outline vertex at its pixel, green stepping out, red in).
 
 The garment weights are files, not inputs; the cache key sees them through their content
@@ -72,19 +72,19 @@ import numpy as np
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
-from smplicit.camera import image_camera
-from smplicit.dressing import (
+from smplicit.core.model import GarmentModelConfig, SMPLicit
+from smplicit.core.precision import check_dtype_name, resolved_name
+from smplicit.fitting.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
+from smplicit.formats.label_maps import GarmentMasks
+from smplicit.geometry.camera import image_camera
+from smplicit.geometry.dressing import (
     SPREAD_EDGES,
     DressConfig,
     PersonLayers,
     body_inside_again,
 )
-from smplicit.dressing import mesh_person as dress_person
-from smplicit.formats.label_maps import GarmentMasks
+from smplicit.geometry.dressing import mesh_person as dress_person
 from smplicit.gltf import skin_for_layers, srgb_to_linear
-from smplicit.model import GarmentModelConfig, SMPLicit
-from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
-from smplicit.precision import check_dtype_name, resolved_name
 from smplicit.render.vertex_colors import (
     VertexColorConfig,
     layer_label_ids,
@@ -122,7 +122,7 @@ class MeshLayersConfig:
     """Step 5: the garments' outlines moved onto their pixels (``rounds: 0`` turns it off)."""
     band_dtype: str = "auto"
     """Precision of step 1's narrow-band evaluation and of the projection's first step:
-    ``auto`` (bfloat16 where this CPU runs it faster, ``smplicit.precision``), ``float32`` or
+    ``auto`` (bfloat16 where this CPU runs it faster, ``smplicit.core.precision``), ``float32`` or
     ``bfloat16``. The projection's last step is float32 whatever this says."""
     projection_grad_dtype: str = "auto"
     """Precision of the projection's backward pass (same choices)."""
@@ -147,14 +147,14 @@ class MeshLayersConfig:
                 for name in ("band_dtype", "projection_grad_dtype")}
 
     def dress(self) -> DressConfig:
-        """The meshing and layering settings of steps 1-4 (``smplicit.dressing``)."""
+        """The meshing and layering settings of steps 1-4 (``smplicit.geometry.dressing``)."""
         return DressConfig(self.resolution, self.clearance_mm, self.smooth_iterations,
                            self.band_dtype, self.projection_grad_dtype)
 
 
 def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, Any]],
                 cfg: MeshLayersConfig) -> PersonLayers:
-    """Steps 1-4 for one person (``smplicit.dressing.mesh_person``)."""
+    """Steps 1-4 for one person (``smplicit.geometry.dressing.mesh_person``)."""
     return dress_person(model, person, garments, cfg.dress())
 
 

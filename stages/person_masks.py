@@ -53,8 +53,8 @@ from scipy.optimize import linear_sum_assignment
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
-from smplicit.camera import image_camera
 from smplicit.formats.label_maps import GarmentMasks
+from smplicit.geometry.camera import image_camera
 from stages.common import person_bodies
 
 __all__ = ["STAGE", "Ownership", "PersonMasksConfig", "assign_pixels", "find_repeats",

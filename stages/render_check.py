@@ -55,10 +55,10 @@ import torch
 
 from pipeline import Stage
 from smplicit.body.floor_contact import FloorContact, floor_contacts
-from smplicit.camera import Camera
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.label_maps import GarmentMasks
-from smplicit.layered import LayerColors, colors_from_npz
+from smplicit.formats.layered import LayerColors, colors_from_npz
+from smplicit.geometry.camera import Camera
 from smplicit.render import (
     GroundPlane,
     RenderMesh,
@@ -121,7 +121,8 @@ def scene_meshes(layered: Layered, colors: LayerColors | None = None
                  ) -> tuple[list[RenderMesh], list[tuple[int, str]]]:
     """One ``RenderMesh`` per non-empty layer (people by id, layers in ``LAYERS`` order),
     coloured by layer (linear RGB) or by its vertex colours where ``colors`` has them (sRGB
-    uint8, ``smplicit.layered.colors_from_npz``), and the (person id, layer) each comes from."""
+    uint8, ``smplicit.formats.layered.colors_from_npz``), and the (person id, layer) each comes
+    from."""
     meshes, owners = [], []
     colors = colors or {}
     for person in sorted(layered):
@@ -366,7 +367,7 @@ def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
                                              ground=GroundPlane(height=floor, up=tuple(up))))
 
 
-def _front_view(meshes: list[RenderMesh], camera: Camera,
+def render_front_view(meshes: list[RenderMesh], camera: Camera,
                 cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
     """Mitsuba RGB render of all layers through the image's camera, on white."""
     return _picture(meshes, camera, "front view", {"spp": cfg.rgb_spp},
@@ -437,7 +438,7 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     floor, contacts = scene_floor(layered, up)
     report["floor"] = floor_report(floor, contacts, up)
     side, report["side_view"] = _side_view(meshes, camera, cfg, up, floor, contacts)
-    front, report["front_view"] = _front_view(meshes, camera, cfg)
+    front, report["front_view"] = render_front_view(meshes, camera, cfg)
     report["front_view"]["vertex_colors"] = bool(colors)
     overlay = overlay_image(image, labels, cfg.overlay_alpha)
     return {"render_check": report, "overlay": overlay, "side_view": side, "front_view": front,

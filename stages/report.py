@@ -40,7 +40,7 @@ from pipeline import RunSummary, StageStatus
 from pipeline.artifacts import atomic_write_bytes, read_artifact
 from pipeline.cache import MANIFEST_NAME, Manifest, ManifestError
 from pipeline.item_job import artifact_path
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 from stages.body_refinement import STAGE as REFINED_STAGE
 from stages.body_registration import STAGE as BODIES_STAGE
 from stages.fit_garments import STAGE as FIT_STAGE

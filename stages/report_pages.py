@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 from urllib.parse import quote
 
 from pipeline.artifacts import atomic_write_bytes
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 
 if TYPE_CHECKING:  # stages.report imports this module
     from stages.report import ItemReport

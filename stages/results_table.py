@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from pipeline.artifacts import atomic_write_bytes
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 from stages.fit_garments import STAGE as FIT_STAGE
 
 if TYPE_CHECKING:  # stages.report imports this module

@@ -16,7 +16,8 @@ from smplicit.benchmark.suites import (
     SUITES,
     seed_block,
 )
-from smplicit.evaluate_scenes import (
+from smplicit.evaluation.metrics import ChamferResult
+from smplicit.evaluation.scenes import (
     MISSING_PENALTY_MM,
     GarmentMatch,
     ItemEvaluation,
@@ -30,7 +31,6 @@ from smplicit.evaluate_scenes import (
     summarise_garments,
     umeyama,
 )
-from smplicit.metrics import ChamferResult
 
 
 def _rotation(axis, degrees: float) -> np.ndarray:
@@ -134,8 +134,8 @@ def test_similarity_alignment_recovers_a_known_transform():
 
 
 def test_camera_change_keeps_camera_coordinates():
-    from smplicit.camera import Camera
-    from smplicit.evaluate_scenes import camera_change
+    from smplicit.evaluation.scenes import camera_change
+    from smplicit.geometry.camera import Camera
 
     true = Camera.look_at((0.3, 1.4, 4.0), (0.1, 0.85, 0.0), fov_y_deg=45, width=64, height=48)
     assumed = Camera(500.0, 500.0, 32, 24, 64, 48, np.eye(3), np.zeros(3))  # FrankMocap's
@@ -222,7 +222,7 @@ def test_corruption_merges_a_whole_garment_per_person():
 
 def test_the_heldout_camera_is_the_image_camera_turned_90_degrees():
     from smplicit.benchmark.views import heldout_camera
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
 
     camera = Camera.look_at((0.3, 1.4, 4.0), (0.1, 0.85, 0.0), fov_y_deg=45, width=64,
                             height=48)
@@ -363,7 +363,7 @@ def test_results_markdown_and_compare(tmp_path):
 
 @pytest.mark.slow
 def test_smoke_suite_end_to_end(tmp_path):
-    from smplicit.benchmark.cli import main
+    from smplicit.cli.benchmark import main
 
     code = main(["--suite", "smoke", "--out", str(tmp_path)])
     results = json.loads((tmp_path / "results.json").read_text())
@@ -380,7 +380,7 @@ def test_smoke_suite_end_to_end(tmp_path):
 def test_the_views_picture_puts_the_truth_beside_the_fit_in_group_colours():
     from smplicit.benchmark.pictures import code_picture, views_picture
     from smplicit.benchmark.views import OWNERS
-    from smplicit.layered import LAYER_COLORS
+    from smplicit.formats.layered import LAYER_COLORS
 
     true_codes = np.full((40, 30), -1, np.int64)
     true_codes[10:30, 5:15] = 1 * 8 + OWNERS.index("hair")  # person 1's hair

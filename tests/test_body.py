@@ -13,7 +13,7 @@ from conftest import assert_close
 from smplicit.body import BodyConfig, build_body_model, canonical_pose
 from smplicit.body.joints import JOINT, PART_NAMES
 from smplicit.body.lbs import axis_angle_to_matrix, rotation_between
-from smplicit.safe_pickle import UnsafePickleError, load_pickle
+from smplicit.formats.safe_pickle import UnsafePickleError, load_pickle
 
 
 def realistic_pose(batch: int = 1) -> torch.Tensor:
@@ -222,9 +222,9 @@ def test_building_anny_prints_no_warp_notice_without_a_cuda_driver():
     import subprocess
     import sys
 
-    from smplicit.body.anny_backend import _has_cuda_driver
+    from smplicit.body.anny_backend import has_cuda_driver
 
-    if _has_cuda_driver():
+    if has_cuda_driver():
         pytest.skip("this machine has a CUDA driver: warp's own start-up is left alone")
     code = ("import sys; from smplicit.body import build_body_model; build_body_model(); "
             "print('built', file=sys.stderr)")

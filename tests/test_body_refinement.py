@@ -12,7 +12,7 @@ from smplicit.body.silhouette_fit import (
     SilhouetteTargets,
     refine_to_silhouette,
 )
-from smplicit.camera import Camera, project_points
+from smplicit.geometry.camera import Camera, project_points
 from smplicit.render.render import render_index
 from smplicit.render.scene import RenderMesh
 from smplicit.synth.poses import sample_pose

@@ -10,7 +10,7 @@ import pytest
 import torch
 from conftest import assert_close
 
-from smplicit.camera import Camera, project_points, world_to_camera
+from smplicit.geometry.camera import Camera, project_points, world_to_camera
 
 
 def _rotation(seed: int) -> np.ndarray:

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from smplicit.body.depth_order import DepthOrderConfig, order_by_occlusion
-from smplicit.camera import Camera, project_points
+from smplicit.geometry.camera import Camera, project_points
 from smplicit.render.render import render_index
 from smplicit.render.scene import RenderMesh
 from smplicit.synth.poses import sample_pose

@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from smplicit import editing
-from smplicit.camera import Camera
-from smplicit.dressing import DressConfig
-from smplicit.generate import make_pose
-from smplicit.model import SMPLicit
+from smplicit.core.model import SMPLicit
+from smplicit.editing.outfit import make_pose
+from smplicit.geometry.camera import Camera
+from smplicit.geometry.dressing import DressConfig
 
 DRESS = DressConfig(resolution=64, band_dtype="float32", projection_grad_dtype="float32")
 
@@ -146,7 +146,7 @@ def test_a_taller_body_takes_its_garments_with_it(model, recon, remesh):
 
 def test_the_cli_writes_an_editable_reconstruction_and_refuses_bad_edits(recon, tmp_path,
                                                                           capsys):
-    from smplicit.edit import main
+    from smplicit.cli.edit import main
 
     out = tmp_path / "edited"
     assert main([str(recon), "--out", str(out), "--remove", "1:coat", "--spp", "1",

@@ -13,7 +13,7 @@ import torch
 import trimesh
 from conftest import assert_close
 
-from smplicit.model import WEIGHTS_DIR, SMPLicit
+from smplicit.core.model import WEIGHTS_DIR, SMPLicit
 from smplicit.scan.io import Scan, load_joints, load_labels, load_scan
 from smplicit.scan.targets import (
     TargetConfig,
@@ -186,7 +186,7 @@ def _small_config(**changes):
 def test_a_garment_is_recovered_from_a_scan_of_its_own_mesh(model, anny_body, one_thread):
     """A code that is no prototype (halfway between the T-shirt and the long sleeves),
     meshed by the model on a known posed body: its scan gives back its surface."""
-    from smplicit.metrics import chamfer_mm
+    from smplicit.evaluation.metrics import chamfer_mm
     from smplicit.scan.body import BodyFit
     from smplicit.scan.outfit import fit_outfit, mesh_posed
 
@@ -273,7 +273,7 @@ def test_the_body_fit_finds_the_pose_of_a_scan(anny_body, one_thread):
 @pytest.mark.slow
 @needs_weights
 def test_the_cli_fits_an_unlabelled_scan_and_writes_its_outputs(tmp_path, anny_body):
-    from smplicit.fit_scan import main
+    from smplicit.cli.fit_scan import main
 
     scan = make_scan(anny_body, 14, "long", "long", ScanConfig(surface_points=40000))
     np.savez(tmp_path / "scan.npz", points=scan.points)  # no labels

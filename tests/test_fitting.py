@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from smplicit.camera import Camera
+from smplicit.core.model import WEIGHTS_DIR, GarmentCode, SMPLicit
 from smplicit.fitting import FitConfig, GarmentTarget, fit_person
-from smplicit.model import WEIGHTS_DIR, GarmentCode, SMPLicit
+from smplicit.geometry.camera import Camera
 from smplicit.render.render import render_index
 from smplicit.render.scene import RenderMesh
 
@@ -141,11 +141,11 @@ def test_the_start_search_finds_a_cut_that_adam_from_the_mean_misses(anny_body):
 
 
 def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
-    """``_data_term`` evaluates with gradient only each ray's nearest point; value and
+    """``data_term`` evaluates with gradient only each ray's nearest point; value and
     gradient must equal those of the loss over every point. With ``nearest_dtype: bfloat16``
     (``auto``'s choice where bfloat16 is native) only the choice of those points is made in
     bfloat16: close, not equal (a near tie can pick another point)."""
-    from smplicit.fitting import _data_term, _loss, _stack, _trunk
+    from smplicit.fitting import data_term, decoder_trunk, fit_loss, stack_codes
 
     model = SMPLicit(anny_body)
     cfg = FitConfig(nearest_dtype="float32")
@@ -153,11 +153,11 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     net = model.cluster("upper").decoder
     gen = torch.Generator().manual_seed(3)
     codes = [model.sample("upper", generator=gen) for _ in range(3)]
-    fast_cut, fast_style = _stack(codes)
-    fast = _data_term(net, problem, fast_cut, fast_style, cfg)
+    fast_cut, fast_style = stack_codes(codes)
+    fast = data_term(net, problem, fast_cut, fast_style, cfg)
     fast.sum().backward()
-    full_cut, full_style = _stack(codes)
-    full = _loss(_trunk(net, problem.cluster_verts, full_cut, full_style, problem.features),
+    full_cut, full_style = stack_codes(codes)
+    full = fit_loss(decoder_trunk(net, problem.cluster_verts, full_cut, full_style, problem.features),
                  problem, cfg)
     full.sum().backward()
     assert float(full.min()) > 0  # the codes differ from the truth: there is a gradient
@@ -165,8 +165,8 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     torch.testing.assert_close(fast_style.grad, full_style.grad, rtol=1e-4, atol=1e-8)
     torch.testing.assert_close(fast_cut.grad, full_cut.grad, rtol=1e-4, atol=1e-8)
     assert float(full_style.grad.abs().max()) > 0
-    bf_cut, bf_style = _stack(codes)
-    bf = _data_term(net, problem, bf_cut, bf_style, replace(cfg, nearest_dtype="bfloat16"))
+    bf_cut, bf_style = stack_codes(codes)
+    bf = data_term(net, problem, bf_cut, bf_style, replace(cfg, nearest_dtype="bfloat16"))
     bf.sum().backward()
     assert bf.dtype == torch.float32
     torch.testing.assert_close(bf, full.detach(), rtol=0.03, atol=1e-6)
@@ -178,36 +178,36 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
 
 
 def test_the_windowed_nearest_pass_finds_the_nearest_inside_its_window(anny_body):
-    """Between full passes ``_nearest`` looks only at the samples around each ray's last
+    """Between full passes ``nearest_points`` looks only at the samples around each ray's last
     nearest point (``nearest_window``): with a window as long as a ray it is the full pass; a
     step of Adam later, a window of 3 finds the full pass's point on nearly every ray."""
-    from smplicit.fitting import _data_term, _nearest, _stack, _window
+    from smplicit.fitting import data_term, nearest_points, ray_window, stack_codes
 
     model = SMPLicit(anny_body)
     cfg = FitConfig(nearest_dtype="float32")
     problem = _upper_problem(model, anny_body, model.prototype("t-shirt"), cfg)
     net = model.cluster("upper").decoder
     gen = torch.Generator().manual_seed(4)
-    z_cut, z_style = _stack([model.sample("upper", generator=gen) for _ in range(2)])
-    full = _nearest(net, problem, z_cut, z_style, cfg)
-    everything = _window(problem, full, cfg.samples_per_ray)
+    z_cut, z_style = stack_codes([model.sample("upper", generator=gen) for _ in range(2)])
+    full = nearest_points(net, problem, z_cut, z_style, cfg)
+    everything = ray_window(problem, full, cfg.samples_per_ray)
     assert len(everything) == len(problem.pixel)
-    assert torch.equal(_nearest(net, problem, z_cut, z_style, cfg, candidates=everything), full)
-    window = _window(problem, full, 3)
+    assert torch.equal(nearest_points(net, problem, z_cut, z_style, cfg, candidates=everything), full)
+    window = ray_window(problem, full, 3)
     # 7 samples a ray at most, two codes' windows merged; hidden samples are already dropped.
     assert len(window) < 0.75 * len(problem.pixel)
-    data = _data_term(net, problem, z_cut, z_style, cfg, nearest=full)
+    data = data_term(net, problem, z_cut, z_style, cfg, nearest=full)
     data.sum().backward()
     with torch.no_grad():  # one Adam-sized step
         z_style -= 0.02 * z_style.grad.sign()
         z_cut -= 0.02 * z_cut.grad.sign()
-    moved_full = _nearest(net, problem, z_cut, z_style, cfg)
-    moved_window = _nearest(net, problem, z_cut, z_style, cfg, candidates=window)
+    moved_full = nearest_points(net, problem, z_cut, z_style, cfg)
+    moved_window = nearest_points(net, problem, z_cut, z_style, cfg, candidates=window)
     assert float((moved_full != full).float().mean()) > 0.01  # the step moved some points
     assert float((moved_window == moved_full).float().mean()) > 0.95
-    torch.testing.assert_close(_data_term(net, problem, z_cut, z_style, cfg,
+    torch.testing.assert_close(data_term(net, problem, z_cut, z_style, cfg,
                                           nearest=moved_window),
-                               _data_term(net, problem, z_cut, z_style, cfg), rtol=0.05,
+                               data_term(net, problem, z_cut, z_style, cfg), rtol=0.05,
                                atol=1e-6)
 
 
@@ -215,19 +215,19 @@ def test_the_windowed_nearest_pass_finds_the_nearest_inside_its_window(anny_body
 def test_the_two_stage_search_keeps_the_best_starts(anny_body):
     """All codes screened on a small share of the rays, the best ``screen_keep`` ranked on
     the search's share: the best start is the one ranking every code there finds."""
-    from smplicit.fitting import _best_starts, _subset
+    from smplicit.fitting import best_starts, problem_subset
 
     model = SMPLicit(anny_body)
     cfg = FitConfig(nearest_dtype="float32", search_dtype="float32", race_starts=4,
                     screen_keep=16)
     problem = _upper_problem(model, anny_body, model.prototype("top"), cfg)
-    ranking = _subset(problem, cfg.search_ray_fraction, seed=1)
+    ranking = problem_subset(problem, cfg.search_ray_fraction, seed=1)
     net = model.cluster("upper").decoder
     gen = torch.Generator().manual_seed(6)
     codes = [model.mean_code("upper")] + [model.sample("upper", generator=gen)
                                           for _ in range(47)]
-    one_stage, _ = _best_starts(net, problem, ranking, codes, replace(cfg, screen_ray_fraction=0))
-    two_stage, _ = _best_starts(net, problem, ranking, codes, cfg, seed=2)
+    one_stage, _ = best_starts(net, problem, ranking, codes, replace(cfg, screen_ray_fraction=0))
+    two_stage, _ = best_starts(net, problem, ranking, codes, cfg, seed=2)
     assert len(two_stage) == cfg.race_starts and two_stage[0] == one_stage[0]
     assert len(set(two_stage) & set(one_stage)) >= 3, (one_stage, two_stage)
 
@@ -236,7 +236,7 @@ def test_the_two_stage_search_keeps_the_best_starts(anny_body):
 def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
     """The search ranks its codes in bfloat16 (``search_dtype``); the order must be float32's
     where it matters: the same best code and nearly the same ranking."""
-    from smplicit.fitting import _losses
+    from smplicit.fitting import start_losses
 
     model = SMPLicit(anny_body)
     cfg = FitConfig()
@@ -244,8 +244,8 @@ def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
     net = model.cluster("upper").decoder
     gen = torch.Generator().manual_seed(5)
     codes = [model.sample("upper", generator=gen) for _ in range(24)]
-    exact = _losses(net, problem, codes, replace(cfg, search_dtype="float32"))
-    fast = _losses(net, problem, codes, replace(cfg, search_dtype="bfloat16"))
+    exact = start_losses(net, problem, codes, replace(cfg, search_dtype="float32"))
+    fast = start_losses(net, problem, codes, replace(cfg, search_dtype="bfloat16"))
     assert fast.dtype == torch.float32 and exact.std() > 0.1 * exact.mean()  # codes differ
     assert int(fast.argmin()) == int(exact.argmin())
     ranks = lambda x: x.argsort().argsort().double()
@@ -257,14 +257,14 @@ def test_the_bfloat16_screening_orders_codes_as_float32_does(anny_body):
 def test_the_paper_objective_scores_each_code(anny_body):
     """``objective: paper`` (Eq. 2 as written) gives one finite, positive term per code, and
     the true code scores better than a different cut."""
-    from smplicit.fitting import _losses
+    from smplicit.fitting import start_losses
 
     model = SMPLicit(anny_body)
     truth = model.prototype("t-shirt")
     cfg = replace(FitConfig(), objective="paper")
     problem = _upper_problem(model, anny_body, truth, cfg)
     net = model.cluster("upper").decoder
-    scores = _losses(net, problem, [truth, model.prototype("long-sleeves")], cfg)
+    scores = start_losses(net, problem, [truth, model.prototype("long-sleeves")], cfg)
     assert scores.shape == (2,) and bool(torch.isfinite(scores).all()) and float(scores.min()) > 0
     assert float(scores[0]) < float(scores[1])
 
@@ -321,7 +321,7 @@ def _hair_case(model, anny_body, truth, offset):
     """Hair ``truth`` moved by ``offset`` (3,) metres in its canonical frame, seen from in
     front of the head and a little above: (shape, camera, garment mask, body-visible, depth,
     posed)."""
-    from smplicit.model import GarmentMesh
+    from smplicit.core.model import GarmentMesh
 
     shape, pose = anny_body.default_shape(1), torch.zeros(1, 24, 3)
     camera = Camera.look_at((0.0, 0.5, 0.8), (0.0, 0.42, 0.0), fov_y_deg=40, width=128,
@@ -369,10 +369,17 @@ def test_an_offset_moves_the_hair_back_onto_its_pixels(anny_body):
 
 
 def test_the_nearest_point_pass_carries_the_offsets_gradient(anny_body):
-    """With offsets the point branch runs on the shifted points: ``_data_term``'s value and
+    """With offsets the point branch runs on the shifted points: ``data_term``'s value and
     its gradient to the offsets equal those of the loss over every point; mirrored points
     (the right shoe) move by the mirror image."""
-    from smplicit.fitting import _data_term, _loss, _offsets, _point_features, _stack, _trunk
+    from smplicit.fitting import (
+        data_term,
+        decoder_trunk,
+        fit_loss,
+        offset_points,
+        point_branch_features,
+        stack_codes,
+    )
 
     model = SMPLicit(anny_body)
     cfg = FitConfig(nearest_dtype="float32")  # exact: the points picked in float32
@@ -382,13 +389,13 @@ def test_the_nearest_point_pass_carries_the_offsets_gradient(anny_body):
     deltas = []
     for full in (False, True):
         delta = torch.tensor([[0.01, -0.02, 0.005], [-0.01, 0.015, 0.0]], requires_grad=True)
-        z_cut, z_style = _stack(codes)
+        z_cut, z_style = stack_codes(codes)
         if full:
-            features = _point_features(problem.point_mlp, _offsets(problem, delta))
-            value = _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, features),
+            features = point_branch_features(problem.point_mlp, offset_points(problem, delta))
+            value = fit_loss(decoder_trunk(net, problem.cluster_verts, z_cut, z_style, features),
                           problem, cfg)
         else:
-            value = _data_term(net, problem, z_cut, z_style, cfg, delta)
+            value = data_term(net, problem, z_cut, z_style, cfg, delta)
         value.sum().backward()
         deltas.append((value.detach(), delta.grad))
     torch.testing.assert_close(deltas[0][0], deltas[1][0], rtol=1e-5, atol=1e-7)
@@ -396,7 +403,7 @@ def test_the_nearest_point_pass_carries_the_offsets_gradient(anny_body):
     assert float(deltas[0][1].abs().max()) > 0
     mirrored = problem.mirrored.clone()
     mirrored[:5] = True
-    shifted = _offsets(replace(problem, mirrored=mirrored), torch.tensor([[0.1, 0.2, 0.3]]))[0]
+    shifted = offset_points(replace(problem, mirrored=mirrored), torch.tensor([[0.1, 0.2, 0.3]]))[0]
     torch.testing.assert_close(shifted[:5] - problem.canon_points[:5],
                                torch.tensor([0.1, -0.2, -0.3]).expand(5, 3))
     torch.testing.assert_close(shifted[5:] - problem.canon_points[5:],
@@ -428,14 +435,14 @@ def test_a_raced_garment_twins_with_the_offset_after_its_race(anny_body):
 
 
 def test_settled_needs_a_plateau_after_enough_values():
-    from smplicit.fitting import _settled
+    from smplicit.fitting import has_settled
 
     falling = [1.0 * 0.95**i for i in range(20)]  # 5 % an iteration: never settled
-    assert not any(_settled(falling[:n], 8, 0.01) for n in range(len(falling) + 1))
+    assert not any(has_settled(falling[:n], 8, 0.01) for n in range(len(falling) + 1))
     flat = [1.0] * 12 + [0.995] * 8
-    assert not _settled(flat[:12], 8, 0.01)  # too few values before the last 8
-    assert _settled(flat, 8, 0.01)  # 0.5 % in 8 iterations
-    assert not _settled(flat[:12] + [0.98] * 8, 8, 0.01)  # 2 %
+    assert not has_settled(flat[:12], 8, 0.01)  # too few values before the last 8
+    assert has_settled(flat, 8, 0.01)  # 0.5 % in 8 iterations
+    assert not has_settled(flat[:12] + [0.98] * 8, 8, 0.01)  # 2 %
 
 
 def test_a_garment_stops_once_its_loss_settles(anny_body):

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from smplicit.body.joints import PART
-from smplicit.meshing import vertex_adjacency
+from smplicit.core.meshing import vertex_adjacency
 from smplicit.synth import (
     CLUSTER_POSE,
     PROTOTYPES,

@@ -18,7 +18,8 @@ import trimesh
 
 from smplicit.body import SMPL_JOINT_NAMES, SMPL_PARENTS
 from smplicit.body.lbs import axis_angle_to_matrix
-from smplicit.generate import make_pose
+from smplicit.core.model import SMPLicit
+from smplicit.editing.outfit import make_pose
 from smplicit.gltf import (
     LAYER_COLORS,
     SkinData,
@@ -27,7 +28,6 @@ from smplicit.gltf import (
     srgb_to_linear,
     top_weights,
 )
-from smplicit.model import SMPLicit
 from stages.mesh_export import LAYER_COLORS as STAGE_LAYER_COLORS
 from stages.mesh_export import export_bundle, person_glb
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from smplicit.image_ops import distance_to_zero, distance_to_zero_reference
+from smplicit.geometry.image_ops import distance_to_zero, distance_to_zero_reference
 
 
 def test_distances_equal_scipys_on_random_masks():

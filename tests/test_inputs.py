@@ -22,8 +22,7 @@ from PIL import Image
 
 from pipeline import Graph, Item, Runner, RunOptions, Stage, StageStatus, read_artifact
 from pipeline.cache import ABSENT_INPUT, Manifest
-from smplicit.camera import Camera, project_points
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.body_estimates import BodyEstimateError, BodyEstimates
 from smplicit.formats.frankmocap import (
     FrankMocapError,
@@ -41,7 +40,8 @@ from smplicit.formats.label_maps import (
     read_label_map,
     remove_small_regions,
 )
-from smplicit.safe_pickle import UnsafePickleError
+from smplicit.formats.safe_pickle import UnsafePickleError
+from smplicit.geometry.camera import Camera, project_points
 from stages import body_input, cloth_segmentation
 from stages.discover import ITEM_INPUTS, OPTIONAL_ITEM_INPUTS, DiscoveryError, discover
 

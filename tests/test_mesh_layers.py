@@ -19,8 +19,10 @@ import trimesh
 
 from pipeline import Graph, Item, Runner, StageStatus
 from pipeline.artifacts import read_artifact, write_artifact
-from smplicit.dressing import body_inside_again
-from smplicit.layers import (
+from smplicit.core.model import GarmentModelConfig
+from smplicit.fitting.outline_refine import OutlineConfig
+from smplicit.geometry.dressing import body_inside_again
+from smplicit.geometry.layers import (
     edge_lengths,
     layer_clearance,
     layer_offsets,
@@ -30,8 +32,6 @@ from smplicit.layers import (
     push_over_layers,
     vertex_normals,
 )
-from smplicit.model import GarmentModelConfig
-from smplicit.outline_refine import OutlineConfig
 from stages.common import garment_model
 from stages.mesh_export import layered_from_npz
 
@@ -258,9 +258,9 @@ def export_random_cluster(body, cluster: str, folder, level_shift: float | None)
     as initialised (its field lies below the iso level everywhere: no surface); else the
     output bias is moved so that the median of the field over the box is iso + level_shift
     (0: a sheet through the box; large: the field never reaches iso)."""
-    from smplicit.clusters import cluster_box
-    from smplicit.network import UDF_UNITS_PER_METRE
-    from smplicit.train import ClusterModel, TrainConfig, export_weights
+    from smplicit.core.clusters import cluster_box
+    from smplicit.core.network import UDF_UNITS_PER_METRE
+    from smplicit.training.cluster import ClusterModel, TrainConfig, export_weights
 
     torch.manual_seed(0)
     model = ClusterModel(cluster)
@@ -275,7 +275,7 @@ def export_random_cluster(body, cluster: str, folder, level_shift: float | None)
                                                  .manual_seed(0))
             z_cut = torch.zeros(1, sizes.n_z_cut) if sizes.n_z_cut else None
             udf = model.udf(cluster_verts[None], z_cut, torch.zeros(1, sizes.n_z_style), points)
-            from smplicit.model import SMPLicit  # the level the stage meshes at
+            from smplicit.core.model import SMPLicit  # the level the stage meshes at
 
             iso_mm = SMPLicit(body).mesh_iso_mm(cluster, shape, RESOLUTION)
             iso = iso_mm / 1000 * UDF_UNITS_PER_METRE
@@ -286,7 +286,7 @@ def export_random_cluster(body, cluster: str, folder, level_shift: float | None)
 
 
 def one_person_bodies(body) -> dict:
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
 
     camera = Camera.look_at((0.0, -0.3, 3.0), (0.0, -0.3, 0.0), width=128, height=96)
     return {"format": "smplicit-bodies/1", "source": "native", "image": "one.png",

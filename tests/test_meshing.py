@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from smplicit.meshing import (
+from smplicit.core.meshing import (
     MeshResult,
     UDFMeshing,
     drop_small_components,
@@ -15,8 +15,8 @@ from smplicit.meshing import (
     mesh_udf_dense,
     mirror_x,
 )
-from smplicit.network import UDF_UNITS_PER_METRE, DecoderConfig, GarmentDecoder
-from smplicit.udf_eval import FoldedDecoder
+from smplicit.core.network import UDF_UNITS_PER_METRE, DecoderConfig, GarmentDecoder
+from smplicit.core.udf_eval import FoldedDecoder
 
 UNIT_BOX = ([-0.5, -0.5, -0.5], [0.5, 0.5, 0.5])  # metres
 UPPER_BOX = ([-0.8, -0.4, -0.3], [0.8, 0.6, 0.3])  # official upper-body box, metres

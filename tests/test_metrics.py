@@ -9,7 +9,7 @@ import pytest
 import torch
 import trimesh
 
-from smplicit.metrics import (
+from smplicit.evaluation.metrics import (
     ChamferResult,
     body_vertex_error_mm,
     chamfer_mm,

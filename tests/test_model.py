@@ -10,11 +10,11 @@ import pytest
 import torch
 from conftest import assert_close
 
-from smplicit.clusters import cluster_box, get_spec
-from smplicit.model import SMPLicit
-from smplicit.network import UDF_UNITS_PER_METRE
-from smplicit.train import ClusterModel, TrainConfig, export_weights, latent_summary
-from smplicit.udf_eval import udf_literal
+from smplicit.core.clusters import cluster_box, get_spec
+from smplicit.core.model import SMPLicit
+from smplicit.core.network import UDF_UNITS_PER_METRE
+from smplicit.core.udf_eval import udf_literal
+from smplicit.training.cluster import ClusterModel, TrainConfig, export_weights, latent_summary
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -187,7 +187,7 @@ def test_reconstruct_poses_body_and_garments(model, anny_body):
 def test_generate_writes_a_layered_glb(model, anny_body, tmp_path):
     import trimesh
 
-    from smplicit.generate import assign_layers, generate, make_pose, parse_shape, write_glb
+    from smplicit.editing.outfit import assign_layers, generate, make_pose, parse_shape, write_glb
 
     shape = parse_shape("gender=0.2,height=0.7", anny_body)
     assert shape.shape == (1, 6) and shape[0, 0] == 0.2 and shape[0, 4] == 0.7
@@ -279,7 +279,7 @@ def test_shell_fraction_joins_nested_sheets_but_not_far_blobs():
 
 @pytest.mark.parametrize("inner, outer", [(2, 3), (4, 5)])  # (4, 5): 2562 inner vertices,
 def test_nested_sheets_are_dropped_and_far_components_kept(inner, outer):  # probed 1 in 5
-    from smplicit.meshing import drop_nested_sheets
+    from smplicit.core.meshing import drop_nested_sheets
 
     v, f, (n_outer, _, n_blob) = _two_sheets_and_a_blob(inner, outer)
     v2, f2 = drop_nested_sheets(v, f, gap=0.01)
@@ -298,9 +298,9 @@ def test_held_out_probes_keep_the_garment_and_probe_other_garments(anny_body):
     distance to it from other garments' surfaces (not ~0, as on itself)."""
     import numpy as np
 
-    from smplicit.clusters import get_spec
+    from smplicit.core.clusters import get_spec
     from smplicit.evaluation.held_out import held_out_garments
-    from smplicit.train_data import SamplingConfig
+    from smplicit.training.data import SamplingConfig
 
     spec = get_spec("hair")
     plain = held_out_garments(anny_body, spec, 1, 1000, SamplingConfig(points_per_garment=512))

@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from conftest import assert_close
 from torch import nn
 
-from smplicit.network import (
+from smplicit.core.network import (
     DECODER_PRESETS,
     UDF_CUTOFF,
     UDF_CUTOFF_METRES,
@@ -21,7 +21,7 @@ from smplicit.network import (
     encode_points_literal,
     official_state_dict_shapes,
 )
-from smplicit.udf_eval import FoldedDecoder, udf_literal
+from smplicit.core.udf_eval import FoldedDecoder, udf_literal
 
 UPPER_BOX = ((-0.8, -0.4, -0.3), (0.8, 0.6, 0.3))  # official upper-body box, metres
 

@@ -11,10 +11,10 @@ import torch
 
 from smplicit.body import BodyConfig, build_body_model
 from smplicit.body.base import canonical_pose
-from smplicit.model import GarmentModelConfig, SMPLicit, build_garment_model
-from smplicit.network import DecoderConfig, GarmentDecoder, official_state_dict_shapes
-from smplicit.official import OFFICIAL_CLUSTERS, load_cluster_indices
-from smplicit.safe_pickle import UnsafePickleError
+from smplicit.core.model import GarmentModelConfig, SMPLicit, build_garment_model
+from smplicit.core.network import DecoderConfig, GarmentDecoder, official_state_dict_shapes
+from smplicit.core.official import OFFICIAL_CLUSTERS, load_cluster_indices
+from smplicit.formats.safe_pickle import UnsafePickleError
 
 SLAB_MM = 20.0  # the hand-made checkpoints output distance-to-a-plane minus this
 
@@ -228,7 +228,7 @@ def test_pipeline_runs_with_smpl_and_official_checkpoints(official_files, smpl,
 def test_projection_lands_on_the_zero_level(official_files, smpl):
     """``project_to_surface`` on the slab field: points outside move onto |y - y0| = 20 mm
     (Newton on a distance converges in one step), steps are clipped, points inside stay."""
-    from smplicit.model import project_to_surface
+    from smplicit.core.model import project_to_surface
 
     ckpt, _ = official_files
     model = SMPLicit(smpl, ckpt, official=True)
@@ -247,7 +247,7 @@ def test_projection_lands_on_the_zero_level(official_files, smpl):
     # (as marching cubes winds a shell), at iso 5 mm: the first step goes 5 mm against the
     # normals, the field step is clipped at 10 mm, so it stops 1 mm short of the face (6 mm
     # without the first step, 11 mm with it the wrong way).
-    from smplicit.model import project_shell
+    from smplicit.core.model import project_shell
 
     xs = np.linspace(-0.05, 0.05, 4, dtype=np.float32)
     grid = np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2)  # (16, 2) x, z

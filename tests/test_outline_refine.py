@@ -1,12 +1,17 @@
-"""smplicit.outline_refine: garment outlines moved across the view onto their pixels."""
+"""smplicit.fitting.outline_refine: garment outlines moved across the view onto their pixels."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from smplicit.camera import Camera
-from smplicit.outline_refine import OutlineConfig, OutlineTarget, refine_outlines, signed_distance
+from smplicit.fitting.outline_refine import (
+    OutlineConfig,
+    OutlineTarget,
+    refine_outlines,
+    signed_distance,
+)
+from smplicit.geometry.camera import Camera
 from smplicit.render import RenderMesh, render_index
 
 W, H = 96, 80

@@ -60,7 +60,7 @@ def test_run_cache_and_partial_rerun(tiny_dataset, tmp_path):
     check = json.loads((item / "render_check" / "render_check.json").read_text())
     assert check["people"], check
     # The scene evaluator scores every meshed garment against the rebuilt ground truth.
-    from smplicit.evaluate_scenes import evaluate_run
+    from smplicit.evaluation.scenes import evaluate_run
 
     scores = evaluate_run(tiny_dataset, out, samples=2000)
     truth = sum(len(p["garments"]) for i in (0, 1) for p in json.loads(
@@ -155,7 +155,7 @@ def test_a_large_image_is_fitted_at_the_working_resolution(tiny_dataset, tmp_pat
     same fits, bit for bit, as the original; the image's own camera is kept for the user."""
     from PIL import Image
 
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
 
     big = tmp_path / "big"
     for sub in ("images", "cloth_segmentation", "instance_segmentation"):

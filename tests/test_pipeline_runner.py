@@ -525,7 +525,7 @@ def test_nested_config_coercion_and_significant_fields():
 def test_replacing_garment_weights_in_place_reruns_fitting_and_meshing(tmp_path):
     """fit_garments' and mesh_layers' keys hold the content of the weights they load."""
     from pipeline.cache import stage_key
-    from smplicit.model import GarmentModelConfig
+    from smplicit.core.model import GarmentModelConfig
     from stages.fit_garments import STAGE as FIT
     from stages.fit_garments import FitGarmentsConfig
     from stages.mesh_layers import STAGE as MESH

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from smplicit import precision
+from smplicit.core import precision
 from smplicit.fitting import FitConfig
 
 

@@ -12,12 +12,12 @@ import torch
 from conftest import FAST
 
 from smplicit.body.joints import JOINT
-from smplicit.camera import Camera, project_points
 from smplicit.formats.frankmocap import (
     assumed_camera,
     image_points_to_camera,
     weak_perspective_to_image,
 )
+from smplicit.geometry.camera import Camera, project_points
 from smplicit.synth.original_layout import camera_frame_body, frankmocap_entry
 from smplicit.synth.poses import sample_pose
 from stages import body_input, body_registration

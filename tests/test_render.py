@@ -15,7 +15,7 @@ from conftest import assert_close
 from scipy.ndimage import binary_erosion
 from scipy.spatial import ConvexHull
 
-from smplicit.camera import Camera, project_points
+from smplicit.geometry.camera import Camera, project_points
 from smplicit.render import variant as variant_mod
 from smplicit.render.render import (
     IndexPass,
@@ -73,7 +73,7 @@ def test_selected_variant_renders_in_this_process(variant):
     mi = variant_mod.get_mitsuba(variant)
     assert mi.variant() == variant
     if variant.startswith("llvm_"):  # the libLLVM this process loaded is the verified one
-        lib = variant_mod._loaded_llvm()
+        lib = variant_mod.loaded_llvm()
         assert lib and (variant_mod.llvm_version(lib) or 99) >= variant_mod.MIN_LLVM_VERSION
     img = render_rgb([box_mesh("cube")], _oblique_camera(), RenderSettings(spp=2, variant=variant))
     assert img.shape == (H, W, 3) and img.dtype == np.uint8
@@ -103,7 +103,7 @@ def test_fresh_process_pointed_at_a_bad_llvm_still_renders(tmp_path):
             "from smplicit.render.scene import RenderSettings; "
             "from smplicit.render.shapes import box_mesh; "
             "from smplicit.render.variant import select_variant; "
-            "from smplicit.camera import Camera; "
+            "from smplicit.geometry.camera import Camera; "
             "v = select_variant(); "
             "img = render_rgb([box_mesh('c')], Camera.look_at((1, 1, 3), (0, 0, 0), "
             "width=16, height=12), RenderSettings(spp=2)); print('VARIANT', v, img.shape)")

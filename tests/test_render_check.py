@@ -18,8 +18,8 @@ import trimesh
 
 from pipeline import ArtifactError, Graph, Item, Runner, RunOptions, Stage, StageStatus
 from pipeline.artifacts import read_artifact, sha256_file, write_artifact
-from smplicit import fileio as artifacts_mod
-from smplicit.camera import Camera
+from smplicit.formats import fileio as artifacts_mod
+from smplicit.geometry.camera import Camera
 from smplicit.render import RenderMesh, render_index
 from smplicit.render.shapes import box_mesh, sphere_mesh
 from stages import cloth_segmentation, render_check
@@ -549,7 +549,7 @@ def test_export_bundle_files_and_layered_npz_round_trip():
 def test_the_side_view_floor_lies_under_the_feet_of_camera_frame_bodies():
     """FrankMocap bodies are registered in the assumed camera's frame (y down): the floor
     goes under their feet, not over their heads."""
-    from smplicit.render.scene import GroundPlane, RenderMesh, _ground_dict
+    from smplicit.render.scene import GroundPlane, RenderMesh, ground_dict
     from stages.render_check import scene_up
 
     upright = {"people": [{"pose": [[0.0, 0.0, 0.0]] + [[0.0] * 3] * 23}]}
@@ -559,7 +559,7 @@ def test_the_side_view_floor_lies_under_the_feet_of_camera_frame_bodies():
     person = np.array([[0.0, -0.9, 5.0], [0.1, 0.8, 5.2], [-0.1, 0.0, 4.9]])  # feet at y 0.8
     mesh = RenderMesh("p", person, np.array([[0, 1, 2]]))
     for up, floor_y in (((0.0, 1.0, 0.0), -0.9), (tuple(scene_up(flipped)), 0.8)):
-        to_world = _ground_dict(GroundPlane(up=up), [mesh])["to_world"]
+        to_world = ground_dict(GroundPlane(up=up), [mesh])["to_world"]
         normal = to_world[:3, 2] / np.linalg.norm(to_world[:3, 2])
         np.testing.assert_allclose(normal, up, atol=1e-9)
         assert abs(to_world[1, 3] - floor_y) < 1e-6  # float32 vertices
@@ -578,7 +578,7 @@ def test_the_floor_of_people_standing_in_a_y_frame_is_that_axis_exactly():
 
 
 def test_the_front_view_shows_the_vertex_colours_and_clay_without_them():
-    from stages.render_check import RenderCheckConfig, _front_view, scene_meshes
+    from stages.render_check import RenderCheckConfig, render_front_view, scene_meshes
 
     sphere = sphere_mesh("s", center=(0.0, 0.0, 0.0), radius=0.3)
     layered = {1: {"upper": (sphere.vertices, sphere.faces.astype(np.int32))}}
@@ -588,7 +588,7 @@ def test_the_front_view_shows_the_vertex_colours_and_clay_without_them():
     cfg = RenderCheckConfig(rgb_spp=4)
     for colors, expect_red in (({1: {"upper": red}}, True), (None, False)):
         meshes, _ = scene_meshes(layered, colors)
-        picture, info = _front_view(meshes, camera, cfg)
+        picture, info = render_front_view(meshes, camera, cfg)
         assert info["rendered"], info
         centre = picture[20:28, 28:36].reshape(-1, 3).astype(int).mean(0)
         is_red = centre[0] > 2 * centre[1] and centre[0] > 2 * centre[2]

@@ -47,12 +47,12 @@ def reproject_labels(scene, gt, body, backend: str) -> np.ndarray:
     """Label map from the ground-truth meshes alone, with an independent ray caster."""
     from smplicit.render.render import render_index
     from smplicit.render.scene import RenderMesh
-    from smplicit.synth.scenes import _split_body
+    from smplicit.synth.scenes import split_body
 
     meshes, labels = [], []
     for person in scene.people:
         verts = body(person.shape, person.pose, person.transl).vertices[0].detach().numpy()
-        for label, v, f in _split_body(body, verts):
+        for label, v, f in split_body(body, verts):
             meshes.append(RenderMesh("skin", v, f))
             labels.append(label)
         for slot, _, posed, faces in gt[person.id]:
@@ -93,11 +93,11 @@ def test_body_estimates_follow_the_schema_and_noise(scene, tmp_path):
 def test_a_body_whose_chest_slab_holds_no_vertex_still_dresses(anny_body):
     """Seed 500 draws a body with no vertex within 1 cm of the chest joint's height near the
     midline; the upper garment's frame then takes the nearest central vertices."""
-    from smplicit.synth.garment_fitted import _slab
+    from smplicit.synth.garment_fitted import slab_vertices
 
     v = np.array([[0.0, 0.02, 0.1], [0.01, -0.03, -0.1], [0.3, 0.0, 0.0], [0.02, 0.5, 0.0]])
-    assert len(_slab(v, 0.0, 0.05)) == 3  # none within 1 cm: the 8 (here 3) nearest central
-    assert len(_slab(v, 0.0, 0.05, half_y=0.05, fewest=2)) == 2  # enough inside: those alone
+    assert len(slab_vertices(v, 0.0, 0.05)) == 3  # none within 1 cm: the 8 (here 3) nearest central
+    assert len(slab_vertices(v, 0.0, 0.05, half_y=0.05, fewest=2)) == 2  # enough inside: those alone
     scene = generate_scene("chest", 500, SceneConfig(max_people=3, spp=1, width=64, height=48),
                            anny_body)
     assert scene.people

@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from smplicit.camera import Camera
-from smplicit.model import WEIGHTS_DIR, SMPLicit
-from smplicit.start_regressor import (
+from smplicit.core.model import WEIGHTS_DIR, SMPLicit
+from smplicit.core.start_regressor import (
     LATTICE,
     StartRegressor,
     load_start_regressor,
@@ -19,6 +18,7 @@ from smplicit.start_regressor import (
     read_probes,
     save_start_regressor,
 )
+from smplicit.geometry.camera import Camera
 
 pytestmark = pytest.mark.skipif(not (WEIGHTS_DIR / "upper.pt").exists(),
                                 reason="needs the shipped upper-body weights")
@@ -44,7 +44,7 @@ def test_probes_fill_the_box_and_follow_the_pose(anny_body):
         with torch.no_grad():
             posed = anny_body(shape, pose)
         rows, cols, _, _ = probe_pixels(model, "upper", shape, posed, camera)
-        from smplicit.camera import project_points
+        from smplicit.geometry.camera import project_points
 
         uv, _ = project_points(posed.joints[:, 20:21], camera)
         assert abs(cols[probe] - uv[0, 0, 0]) < 12 and abs(rows[probe] - uv[0, 0, 1]) < 12
@@ -64,7 +64,7 @@ def test_training_fits_its_examples(anny_body):
     """A short training on a few synthetic bodies learns its own examples (the training error
     falls well below that of predicting the latent mean); what it gives on unseen bodies
     needs far more of them (the shipped regressors: 150 bodies; next test)."""
-    from smplicit.train_start import StartTrainConfig, make_examples, train_regressor
+    from smplicit.training.starts import StartTrainConfig, make_examples, train_regressor
 
     model = SMPLicit(anny_body)
     cfg = StartTrainConfig(cluster="pants", bodies=4, codes=16, steps=300, validation=0.25)
@@ -81,7 +81,7 @@ def test_training_fits_its_examples(anny_body):
 def test_shipped_regressor_reads_the_cut_on_unseen_bodies(anny_body):
     """On fresh bodies, poses, cameras and codes, the shipped upper-body regressor's z_cut is
     closer to the truth than the latent mean is."""
-    from smplicit.train_start import StartTrainConfig, body_examples
+    from smplicit.training.starts import StartTrainConfig, body_examples
 
     model = SMPLicit(anny_body)
     start = model.cluster("upper").start
@@ -125,7 +125,7 @@ def test_shipped_regressor_reads_a_rendered_garment(anny_body, truth_name):
     shipped regressor's code covers the garment better than the mean code does."""
     from test_fitting import iou, silhouettes
 
-    from smplicit.fitting import FitConfig, GarmentTarget, _regressed
+    from smplicit.fitting import FitConfig, GarmentTarget, regressed_starts
 
     model = SMPLicit(anny_body)
     shape = anny_body.default_shape(1)
@@ -136,9 +136,9 @@ def test_shipped_regressor_reads_a_rendered_garment(anny_body, truth_name):
     truth = model.prototype(truth_name)
     garment, _, _, posed = silhouettes(model, shape, pose, [truth], camera)
     target = GarmentTarget("upper", "upper", positive=garment, negative=~garment)
-    code = _regressed(model, shape, posed, camera, target, FitConfig(start="regress"))
+    code = regressed_starts(model, shape, posed, camera, target, FitConfig(start="regress"))
     assert code is not None and code.name == "regressed"
-    assert _regressed(model, shape, posed, camera, target, FitConfig(start="search")) is None
+    assert regressed_starts(model, shape, posed, camera, target, FitConfig(start="search")) is None
     got, _, _, _ = silhouettes(model, shape, pose, [code], camera)
     mean, _, _, _ = silhouettes(model, shape, pose, [model.mean_code("upper")], camera)
     assert iou(got, garment) > iou(mean, garment) + 0.03, (iou(got, garment),
@@ -153,8 +153,8 @@ def test_the_regressed_start_finds_the_crop_top_too(anny_body):
     top): starting from the regressed code and its draws reaches it as well."""
     from test_fitting import _upper_case, iou, silhouettes
 
+    from smplicit.core.model import GarmentCode
     from smplicit.fitting import FitConfig, fit_person
-    from smplicit.model import GarmentCode
 
     model = SMPLicit(anny_body)
     shape, pose, camera, garment, visible, depth, posed, target = _upper_case(

@@ -5,12 +5,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from smplicit.clusters import get_spec
+from smplicit.core.clusters import get_spec
+from smplicit.core.model import WEIGHTS_DIR, GarmentCode, SMPLicit
 from smplicit.evaluation.held_out import cluster_model, held_out_garments
 from smplicit.evaluation.reconstruction import surface_query
-from smplicit.model import WEIGHTS_DIR, GarmentCode, SMPLicit
-from smplicit.train import CodeFitConfig, CodeStart, fit_codes
-from smplicit.train_data import SamplingConfig
+from smplicit.training.cluster import CodeFitConfig, CodeStart, fit_codes
+from smplicit.training.data import SamplingConfig
 
 pytestmark = pytest.mark.skipif(not (WEIGHTS_DIR / "skirt.pt").exists(),
                                 reason="needs the shipped skirt weights")

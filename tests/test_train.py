@@ -8,10 +8,11 @@ import torch
 from conftest import assert_close
 from test_network import make_case
 
-from smplicit.clusters import get_spec
-from smplicit.model import SMPLicit
-from smplicit.network import DecoderConfig, encode_points_literal
-from smplicit.train import (
+from smplicit.core.clusters import get_spec
+from smplicit.core.model import SMPLicit
+from smplicit.core.network import DecoderConfig, encode_points_literal
+from smplicit.core.udf_eval import FoldedDecoder, udf_literal
+from smplicit.training.cluster import (
     ClusterModel,
     CodeFitConfig,
     TrainConfig,
@@ -21,13 +22,12 @@ from smplicit.train import (
     latent_summary,
     train,
 )
-from smplicit.train_data import (
+from smplicit.training.data import (
     SamplingConfig,
     body_region_points,
     make_training_set,
     udf_samples,
 )
-from smplicit.udf_eval import FoldedDecoder, udf_literal
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -219,7 +219,7 @@ def test_probe_samples_lie_around_other_garments_with_the_true_distance(anny_bod
     import numpy as np
     from scipy.spatial import cKDTree
 
-    from smplicit.train_data import probe_surface_points
+    from smplicit.training.data import probe_surface_points
 
     v = np.array([[-0.1, 0.0, 0.2], [0.1, 0.0, 0.2], [0.0, 0.2, 0.2]], np.float32)
     f = np.array([[0, 1, 2]])
@@ -270,7 +270,7 @@ def test_user_garment_folder_is_read_and_sampled_with_probes(anny_body, tmp_path
     import trimesh
 
     from smplicit.synth.garments import sample_garment
-    from smplicit.train_data import load_garment_folder, samples_from_meshes
+    from smplicit.training.data import load_garment_folder, samples_from_meshes
 
     spec = get_spec("upper")
     shape = anny_body.default_shape(1)
@@ -301,7 +301,7 @@ def test_opening_samples_lie_in_an_open_jackets_gap(anny_body):
     the front strip of ``front_gap``; a closed garment has none."""
     from smplicit.synth.garment_params import PROTOTYPES
     from smplicit.synth.garments import make_garment
-    from smplicit.train_data import opening_points, udf_samples, unsigned_distance
+    from smplicit.training.data import opening_points, udf_samples, unsigned_distance
 
     spec = get_spec("upper")
     shape = anny_body.default_shape(1)

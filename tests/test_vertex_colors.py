@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 from smplicit.render.colored import render_colored
 from smplicit.render.render import render_index, render_rgb, srgb_to_linear
 from smplicit.render.scene import LightRig, RenderMesh, RenderSettings
@@ -325,7 +325,7 @@ def test_bad_layer_arrays(flat, layer, match):
 
 
 def test_wrong_types(scene, flat):
-    with pytest.raises(TypeError, match="camera: expected a smplicit.camera.Camera"):
+    with pytest.raises(TypeError, match="camera: expected a smplicit.geometry.camera.Camera"):
         sample_vertex_colors(scene, flat, "camera")
     with pytest.raises(TypeError, match=r"layered\[0\]: expected \{layer: \(vertices, faces\)\}"):
         sample_vertex_colors({0: [1, 2]}, flat, _camera())

@@ -101,7 +101,7 @@ def _instance_variant(path: Path, variant: str) -> str:
     import numpy as np
     from PIL import Image
 
-    from smplicit.fileio import write_artifact
+    from smplicit.formats.fileio import write_artifact
 
     if variant == "none":
         path.unlink()

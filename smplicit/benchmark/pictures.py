@@ -1,7 +1,7 @@
 """Debug pictures of the scored views: the truth beside the fit, one row per view.
 
-Each pixel is coloured by the layer group of its nearest surface (``smplicit.layered``'s layer
-colours; bodies in skin), with a dark line where the person changes, from the same code maps
+Each pixel is coloured by the layer group of its nearest surface (``smplicit.formats.layered``'s
+layer colours; bodies in skin), with a dark line where the person changes, from the same code maps
 the IoUs are counted on (``views.label_view``). A held-out view shows what the input view
 cannot: hair behind the head, shoes and people in depth.
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from smplicit.benchmark.views import OWNERS
-from smplicit.layered import LAYER_COLORS
+from smplicit.formats.layered import LAYER_COLORS
 
 __all__ = ["code_picture", "views_picture"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from smplicit.evaluate_scenes import GROUPS
+from smplicit.evaluation.scenes import GROUPS
 
 __all__ = ["METRICS", "compare", "load_results", "markdown"]
 

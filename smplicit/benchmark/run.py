@@ -73,7 +73,7 @@ def machine_info(threads: int) -> dict:
     """The machine the benchmark ran on (the compute precision is added per run)."""
     import torch
 
-    from smplicit.precision import machine_fingerprint
+    from smplicit.core.precision import machine_fingerprint
 
     return {"cpu": machine_fingerprint()["cpu"], "cores": os.cpu_count(), "threads": threads or None,
             "torch": torch.__version__, "python": platform.python_version(),

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from smplicit.benchmark.views import MIN_PIXELS, GroupIoU, score_views
-from smplicit.evaluate_scenes import (
+from smplicit.evaluation.scenes import (
     GROUPS,
     MISSING_PENALTY_MM,
     body_errors,
@@ -52,7 +52,7 @@ def _mean(values) -> float | None:
 
 def meshing_failures(run: Path, item: str) -> list[dict]:
     """The garments ``fit_garments`` fitted that ``mesh_layers`` gave no mesh."""
-    from smplicit.evaluate_scenes import load_fitted
+    from smplicit.evaluation.scenes import load_fitted
 
     path = run / item / "fit_garments" / "garment_fits.json"
     if not path.is_file():
@@ -76,7 +76,7 @@ def _view_metrics(name: str, rows: list[tuple[str, GroupIoU]], metrics: dict) ->
 def _write_views_picture(path: Path, codes: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
     """The input view and the held-out views as the alignment scores them (not translated)."""
     from smplicit.benchmark.pictures import views_picture
-    from smplicit.fileio import write_artifact
+    from smplicit.formats.fileio import write_artifact
 
     rows = [(k.replace("_truth", "").replace("heldout_", "held-out "), *v)
             for k, v in codes.items() if not k.endswith("_translated")]

@@ -1,7 +1,7 @@
 """The benchmark's suites, conditions and reserved seeds.
 
 Seeds below ``DEVELOPMENT_SEED_END`` are for development and tuning; seeds from
-``RESERVED_SEED_START`` up are used by ``python -m smplicit.benchmark`` only, and never to
+``RESERVED_SEED_START`` up are used by ``python -m smplicit.cli.benchmark`` only, and never to
 choose a parameter. Each (suite, condition) owns a block of ``SEED_BLOCK`` reserved seeds;
 its scenes are the first seeds of the block that generate (a seed whose scene cannot be
 built is listed with the reason and the next one is taken), so the scenes are fixed by the
@@ -63,7 +63,7 @@ class ConditionSpec:
     """Corrupt the parses (``smplicit.synth.corrupt``); the truth stays the clean scene."""
     alignment: str = "none"
     """How fitted people are put onto the true ones before 3D and held-out scores
-    (``smplicit.evaluate_scenes.ALIGNMENTS``): ``similarity`` where bodies are not metric."""
+    (``smplicit.evaluation.scenes.ALIGNMENTS``): ``similarity`` where bodies are not metric."""
     repeats: bool = False
     """``frankmocap`` layout: every detection listed twice, as FrankMocap's body demo does."""
     jpeg_quality: int = 0

@@ -15,8 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smplicit.camera import Camera
-from smplicit.evaluate_scenes import (
+from smplicit.evaluation.scenes import (
     GROUP_OF,
     GROUPS,
     ItemEvaluation,
@@ -24,6 +23,7 @@ from smplicit.evaluate_scenes import (
     transform_layers,
     translation_onto,
 )
+from smplicit.geometry.camera import Camera
 
 __all__ = [
     "BODY",

@@ -39,7 +39,7 @@ _WARP_NOTICES = ("Warp CUDA warning: Could not find or load the NVIDIA CUDA driv
                  "available.")
 
 
-def _has_cuda_driver() -> bool:
+def has_cuda_driver() -> bool:
     for name in ("libcuda.so.1", "libcuda.so", "nvcuda.dll"):
         try:
             ctypes.CDLL(name)
@@ -56,7 +56,7 @@ def init_warp_quietly() -> None:
     other line is passed on. With a driver, warp starts as it always does."""
     import warp
 
-    if _has_cuda_driver():
+    if has_cuda_driver():
         return
     warp.config.log_level = logging.WARNING
     with tempfile.TemporaryFile() as caught:

@@ -31,7 +31,7 @@ def demo_pose() -> torch.Tensor:
 
 def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
     """Write a triangle mesh as OBJ, atomically."""
-    from smplicit.fileio import atomic_write_bytes
+    from smplicit.formats.fileio import atomic_write_bytes
 
     lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
@@ -47,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=512)
     args = ap.parse_args(argv)
 
-    from smplicit.camera import Camera
-    from smplicit.fileio import atomic_write_bytes, write_artifact
+    from smplicit.formats.fileio import atomic_write_bytes, write_artifact
+    from smplicit.geometry.camera import Camera
     from smplicit.render.render import render_rgb
     from smplicit.render.scene import RenderMesh, RenderSettings
     from smplicit.render.variant import select_variant

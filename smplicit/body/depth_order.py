@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from smplicit.camera import Camera, project_points
+from smplicit.geometry.camera import Camera, project_points
 
 __all__ = ["DepthOrderConfig", "OrderedPair", "order_by_occlusion"]
 

@@ -34,8 +34,8 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
 from smplicit.body.base import BodyModel
-from smplicit.camera import Camera, project_points
-from smplicit.image_ops import distance_to_zero
+from smplicit.geometry.camera import Camera, project_points
+from smplicit.geometry.image_ops import distance_to_zero
 
 __all__ = ["SilhouetteFitConfig", "SilhouetteFitResult", "SilhouetteTargets",
            "refine_to_silhouette"]

@@ -16,7 +16,7 @@ import torch
 
 from smplicit.body.base import BodyModel, RestBody
 from smplicit.body.joints import NUM_JOINTS, SMPL_PARENTS
-from smplicit.safe_pickle import load_pickle
+from smplicit.formats.safe_pickle import load_pickle
 
 REQUIRED_KEYS = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "f")
 

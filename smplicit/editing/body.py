@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from smplicit.clusters import GARMENT_MODELS
+from smplicit.core.clusters import GARMENT_MODELS
+from smplicit.core.model import SMPLicit
 from smplicit.editing.layering import fit_among, redress
 from smplicit.editing.scene import EditPerson, EditScene
-from smplicit.layers import LAYERS
-from smplicit.model import SMPLicit
+from smplicit.geometry.layers import LAYERS
 
 SURFACE_NEIGHBOURS = 8
 """Body vertices whose displacement a garment vertex follows when the body changes shape."""

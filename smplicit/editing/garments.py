@@ -9,11 +9,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from smplicit.clusters import GARMENT_MODELS
-from smplicit.dressing import code_record, garment_code, mesh_person
+from smplicit.core.clusters import GARMENT_MODELS
+from smplicit.core.model import GarmentCode, SMPLicit
 from smplicit.editing.layering import carry_colors, fit_among, posed_person
 from smplicit.editing.scene import EditScene, in_layer_order
-from smplicit.model import GarmentCode, SMPLicit
+from smplicit.geometry.dressing import code_record, garment_code, mesh_person
 
 NAMED_DIRECTIONS: dict[str, dict[str, str]] = {
     "upper": {"sleeve-length": "sleeve_length", "length": "torso_length",
@@ -69,7 +69,7 @@ def put_garment(model: SMPLicit, scene: EditScene, pid: int, layer: str,
 
 def latent_direction(model: SMPLicit, code: GarmentCode, name: str) -> torch.Tensor:
     """(n_z_cut,) z_cut step of direction ``name`` for a code's cluster (module doc)."""
-    from smplicit.cut_encoder import OcclusionImager
+    from smplicit.core.cut_encoder import OcclusionImager
     from smplicit.synth.garment_params import PROTOTYPES
     from smplicit.synth.garments import make_garment
 

@@ -10,9 +10,10 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel
-from smplicit.dressing import PersonBody, body_inside_again, layer_spread, mesh_person
+from smplicit.core.model import SMPLicit
 from smplicit.editing.scene import EditPerson, EditScene
-from smplicit.layers import (
+from smplicit.geometry.dressing import PersonBody, body_inside_again, layer_spread, mesh_person
+from smplicit.geometry.layers import (
     BOTTOM_LAYERS,
     INNER_LAYERS,
     OVER_LAYERS,
@@ -22,7 +23,6 @@ from smplicit.layers import (
     push_over_layers,
     vertex_normals,
 )
-from smplicit.model import SMPLicit
 
 log = logging.getLogger("smplicit.editing")
 

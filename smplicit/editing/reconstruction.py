@@ -12,13 +12,13 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyConfig
-from smplicit.camera import Camera
-from smplicit.dressing import DressConfig, code_record
+from smplicit.core.model import GarmentCode, GarmentModelConfig, SMPLicit
 from smplicit.editing.layering import redress
 from smplicit.editing.scene import PARAMETERS_FORMAT, EditPerson, EditScene, in_layer_order
-from smplicit.fileio import write_artifact
-from smplicit.layered import colors_from_npz, layered_from_npz, layered_to_npz
-from smplicit.model import GarmentCode, GarmentModelConfig, SMPLicit
+from smplicit.formats.fileio import write_artifact
+from smplicit.formats.layered import colors_from_npz, layered_from_npz, layered_to_npz
+from smplicit.geometry.camera import Camera
+from smplicit.geometry.dressing import DressConfig, code_record
 
 
 def _meshing_folder(folder: Path) -> Path:
@@ -26,7 +26,8 @@ def _meshing_folder(folder: Path) -> Path:
         if (candidate / "parameters.json").is_file():
             return candidate
     raise FileNotFoundError(f"{folder}: not a reconstruction (no mesh_layers/parameters.json; "
-                            "give an image's output folder of the pipeline or of smplicit.edit)")
+                            "give an image's output folder of the pipeline or of "
+                            "smplicit.cli.edit)")
 
 
 def _tensor(value: Any, shape: tuple[int, ...], where: str) -> torch.Tensor:

@@ -9,15 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from smplicit.clusters import get_spec
+from smplicit.core.clusters import get_spec
+from smplicit.core.model import ClusterWeights, SMPLicit
 from smplicit.evaluation.config import EvalConfig
 from smplicit.evaluation.directions import DirectionSweep, evaluate_directions
 from smplicit.evaluation.held_out import held_out_garments
 from smplicit.evaluation.json_io import json_safe
 from smplicit.evaluation.reconstruction import ReconstructionScore, evaluate_reconstruction
 from smplicit.evaluation.validity import ValidityResult, evaluate_validity
-from smplicit.model import ClusterWeights, SMPLicit
-from smplicit.train_data import SamplingConfig
+from smplicit.training.data import SamplingConfig
 
 __all__ = ["ClusterEvaluation", "evaluate_cluster"]
 

@@ -6,10 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smplicit.clusters import get_spec
+from smplicit.core.clusters import get_spec
+from smplicit.core.model import SMPLicit
 from smplicit.evaluation.config import MAIN_MEASURE, MIN_RANGE, EvalConfig
 from smplicit.evaluation.mesh_checks import coverage, delivered_mesh, mesh_raw
-from smplicit.model import SMPLicit
 
 __all__ = ["DirectionSweep", "evaluate_directions"]
 

@@ -9,11 +9,11 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel
-from smplicit.clusters import ClusterSpec
+from smplicit.core.clusters import ClusterSpec
+from smplicit.core.model import ClusterWeights
 from smplicit.evaluation.json_io import json_safe
-from smplicit.model import ClusterWeights
-from smplicit.train import ClusterModel
-from smplicit.train_data import (
+from smplicit.training.cluster import ClusterModel
+from smplicit.training.data import (
     PROBE_POOL,
     SamplingConfig,
     body_geometry,
@@ -58,7 +58,7 @@ def held_out_garments(body: BodyModel, spec: ClusterSpec, n: int, seed: int,
     ``sampling.probe_fraction > 0`` the probe surfaces are ``probe_garments`` more garments
     of the cluster on the same body, drawn from a stream of their own (so the garment is the
     one of a probe-free run)."""
-    from smplicit.cut_encoder import OcclusionImager
+    from smplicit.core.cut_encoder import OcclusionImager
     from smplicit.synth.garments import sample_garment
 
     imager = OcclusionImager(body, spec)

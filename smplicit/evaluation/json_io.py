@@ -32,6 +32,6 @@ def json_safe(obj):
 
 def write_json(path: Path, data) -> None:
     """Atomic JSON write (``name.tmp-XXXX`` in the same folder, then ``os.replace``)."""
-    from smplicit.fileio import atomic_write_bytes
+    from smplicit.formats.fileio import atomic_write_bytes
 
     atomic_write_bytes(path, json.dumps(json_safe(data), indent=1).encode())

@@ -9,10 +9,10 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel
-from smplicit.clusters import ClusterSpec
-from smplicit.meshing import drop_nested_sheets, face_components, sheets_along_largest
-from smplicit.metrics import point_to_surface_mm
-from smplicit.model import CanonicalMeshing, GarmentCode, SMPLicit
+from smplicit.core.clusters import ClusterSpec
+from smplicit.core.meshing import drop_nested_sheets, face_components, sheets_along_largest
+from smplicit.core.model import CanonicalMeshing, GarmentCode, SMPLicit
+from smplicit.evaluation.metrics import point_to_surface_mm
 
 __all__ = ["Coverage", "coverage", "delivered_mesh", "largest_component_fraction", "mesh_raw",
            "shell_fraction"]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from smplicit.model import SMPLicit
+from smplicit.core.model import SMPLicit
 
 __all__ = ["GARMENT_COLOURS", "SKIN", "render_prototypes"]
 
@@ -27,7 +27,7 @@ def render_prototypes(model: SMPLicit, path: Path, tile: int = 256, resolution: 
     one labelled grid PNG; returns the tile labels."""
     from PIL import Image, ImageDraw
 
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
     from smplicit.render import RenderMesh, RenderSettings, render_rgb
 
     shape = model.body.default_shape(1)

@@ -10,14 +10,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from smplicit.clusters import get_spec
+from smplicit.core.clusters import get_spec
+from smplicit.core.model import ClusterWeights, GarmentCode, SMPLicit
+from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 from smplicit.evaluation.config import EvalConfig
 from smplicit.evaluation.held_out import HeldOutGarment, cluster_model
 from smplicit.evaluation.mesh_checks import Coverage, coverage
-from smplicit.metrics import chamfer_mm, point_to_surface_mm
-from smplicit.model import ClusterWeights, GarmentCode, SMPLicit
-from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
-from smplicit.train import CodeFitConfig, CodeStart, SurfaceQuery, fit_codes
+from smplicit.evaluation.metrics import chamfer_mm, point_to_surface_mm
+from smplicit.training.cluster import CodeFitConfig, CodeStart, SurfaceQuery, fit_codes
 
 __all__ = ["ReconstructionScore", "evaluate_reconstruction", "surface_query"]
 

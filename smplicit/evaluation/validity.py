@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from smplicit.core.model import SMPLicit
 from smplicit.evaluation.config import EvalConfig
 from smplicit.evaluation.mesh_checks import (
     delivered_mesh,
@@ -16,7 +17,6 @@ from smplicit.evaluation.mesh_checks import (
     mesh_raw,
     shell_fraction,
 )
-from smplicit.model import SMPLicit
 
 __all__ = ["ValidityResult", "evaluate_validity"]
 

@@ -8,7 +8,7 @@ Eq. 2 (``objective: paper``): a pixel of the garment's class contributes the min
 points of |C|; a pixel of background or of another class contributes |C - d_max| for its
 points; pixels of other people and of classes that may lie over the garment (a coat over a
 T-shirt) contribute nothing; plus lambda |z|^2. The default ``silhouette`` objective hinges the
-same per-ray minima at the level that is meshed (see ``_loss`` for why).
+same per-ray minima at the level that is meshed (see ``fit_loss`` for why).
 
 Starts: Adam from a single start only refines the cut it starts from (from a T-shirt it
 never reaches a crop top: the hinges give no gradient towards a cut far away), so each
@@ -16,7 +16,7 @@ garment first ranks the mean, the prototypes and ``search_codes`` draws from the
 statistics on a share of its rays, the best ``race_starts`` run Adam side by side for
 ``race_iterations``, and the best of those goes on alone. With ``start: regress`` the hundred
 draws give way to one code read off the garment's mask by the cluster's start regressor
-(``smplicit.start_regressor``) and a few drawn around it, ranked and raced with the mean and
+(``smplicit.core.start_regressor``) and a few drawn around it, ranked and raced with the mean and
 the prototypes.
 
 The canonical points never move while z changes, so everything of the decoder that does not
@@ -36,86 +36,82 @@ Shoes: the model describes the left shoe; points of the right foot (x < 0 in the
 frame) are evaluated at their mirror image, which is how the right shoe is meshed too.
 
 Modules: ``config`` (``FitConfig``), ``problem`` (targets, rays, ``build_problem``),
-``decoder`` (the point branch once, the trunk per step), ``objective`` (``_loss``, nearest
-points, ``_data_term``), ``starts`` (candidates, ranking, the starts to race), ``person``
-(``fit_person``: the Adam loop and the fits kept).
+``decoder`` (the point branch once, the trunk per step), ``objective`` (``fit_loss``, nearest
+points, ``data_term``), ``starts`` (candidates, ranking, the starts to race), ``person``
+(``fit_person``: the Adam loop and the fits kept). After the meshing, ``outline_refine``
+moves posed garment meshes so that their visible outlines sit on their pixels.
 """
 
 from smplicit.fitting.config import FitConfig
 from smplicit.fitting.decoder import (
-    _TRUNK_CONSTANTS,
-    _point_features,
-    _point_mlp,
-    _trunk,
-    _trunk_constants,
+    decoder_trunk,
+    point_branch,
+    point_branch_features,
+    trunk_weights,
 )
 from smplicit.fitting.objective import (
     CodePrior,
-    _data_term,
-    _hinges,
-    _loss,
-    _nearest,
-    _offsets,
-    _ray_is_positive,
-    _ray_minima,
-    _window,
+    data_term,
+    fit_loss,
+    nearest_points,
+    offset_points,
+    ray_hinges,
+    ray_is_positive,
+    ray_minima,
+    ray_window,
 )
-from smplicit.fitting.person import GarmentFit, _GarmentState, _settled, fit_person
+from smplicit.fitting.person import GarmentFit, fit_person, has_settled
 from smplicit.fitting.problem import (
     REACH,
     BodyDepth,
+    FitProblem,
     GarmentTarget,
-    _canonical_depth_axis,
-    _Problem,
-    _reference_depth,
     build_problem,
+    canonical_depth_axis,
     pixel_rays,
+    reference_depth,
 )
 from smplicit.fitting.starts import (
-    _best_starts,
-    _candidates,
-    _code_tensors,
-    _losses,
-    _regressed,
-    _stack,
-    _subset,
+    best_starts,
+    code_tensors,
+    problem_subset,
+    regressed_starts,
+    stack_codes,
+    start_candidates,
+    start_losses,
 )
 
-# The private names too: tests, ``smplicit.train_start`` and ``smplicit.start_regressor``
-# import them from here, as they did from the single module this package was.
 __all__ = [
     "REACH",
-    "_TRUNK_CONSTANTS",
     "BodyDepth",
     "CodePrior",
     "FitConfig",
+    "FitProblem",
     "GarmentFit",
     "GarmentTarget",
-    "_GarmentState",
-    "_Problem",
-    "_best_starts",
-    "_candidates",
-    "_canonical_depth_axis",
-    "_code_tensors",
-    "_data_term",
-    "_hinges",
-    "_loss",
-    "_losses",
-    "_nearest",
-    "_offsets",
-    "_point_features",
-    "_point_mlp",
-    "_ray_is_positive",
-    "_ray_minima",
-    "_reference_depth",
-    "_regressed",
-    "_settled",
-    "_stack",
-    "_subset",
-    "_trunk",
-    "_trunk_constants",
-    "_window",
+    "best_starts",
     "build_problem",
+    "canonical_depth_axis",
+    "code_tensors",
+    "data_term",
+    "decoder_trunk",
+    "fit_loss",
     "fit_person",
+    "has_settled",
+    "nearest_points",
+    "offset_points",
     "pixel_rays",
+    "point_branch",
+    "point_branch_features",
+    "problem_subset",
+    "ray_hinges",
+    "ray_is_positive",
+    "ray_minima",
+    "ray_window",
+    "reference_depth",
+    "regressed_starts",
+    "stack_codes",
+    "start_candidates",
+    "start_losses",
+    "trunk_weights",
 ]

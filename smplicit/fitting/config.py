@@ -6,8 +6,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from smplicit.clusters import GARMENT_CLASSES
-from smplicit.precision import check_dtype_name, resolved_name
+from smplicit.core.clusters import GARMENT_CLASSES
+from smplicit.core.precision import check_dtype_name, resolved_name
 
 
 @dataclass(frozen=True)
@@ -19,7 +19,7 @@ class FitConfig:
     stop_patience: int = 8
     """Iterations without a ``stop_tolerance`` gain that stop a garment; 0: off. That is, a
     garment stops once its data term has improved on its best by less than ``stop_tolerance``
-    over this many iterations after its race (``_settled``; 0: always ``iterations``).
+    over this many iterations after its race (``has_settled``; 0: always ``iterations``).
     Its learning rate follows the schedule of ``iterations`` all the same.
     Measured on the development sets: 32 iterations of 50 on average, ending 1.3 % above
     the full schedule's data term (``docs/experiments.md``)."""
@@ -43,7 +43,7 @@ class FitConfig:
     """Weight of the background / other-class term."""
     objective: str = "silhouette"
     """``silhouette`` (per-ray minima hinged at the meshed iso level) or ``paper`` (Eq. 2 as
-    written: min |C| on garment pixels, |C - d_max| elsewhere); see ``_loss``."""
+    written: min |C| on garment pixels, |C - d_max| elsewhere); see ``fit_loss``."""
     mesh_resolution: int = 128
     """Meshing grid of the garments (keep equal to mesh_layers.resolution): the silhouette
     objective's threshold is the level meshed on that grid (``SMPLicit.mesh_iso_mm``)."""
@@ -77,8 +77,8 @@ class FitConfig:
     the sleeves on a sleeveless open shirt."""
     start: str = "regress"
     """How the starts of ``search_clusters`` are found: ``regress`` reads one code off the
-    garment's mask with the cluster's start regressor (``smplicit.start_regressor``, trained
-    by ``smplicit.train_start``) and ranks it, ``regress_draws`` codes around it, the mean
+    garment's mask with the cluster's start regressor (``smplicit.core.start_regressor``, trained
+    by ``smplicit.training.starts``) and ranks it, ``regress_draws`` codes around it, the mean
     and the prototypes; ``search`` ranks ``search_codes`` codes drawn from the latent
     statistics instead (the brute force: about as accurate, 1.7x slower on the demo; with
     ``screen_keep: 16`` and ``race_starts: 4`` as it was tuned; skirts by default,
@@ -104,7 +104,7 @@ class FitConfig:
     race runs on: more rays rank starts better (fewer wrong cuts picked) at more time."""
     search_dtype: str = "auto"
     """Precision of that screening: ``auto`` (bfloat16 where this CPU runs it faster,
-    ``smplicit.precision``), ``float32`` or ``bfloat16``; the race and the fit stay float32.
+    ``smplicit.core.precision``), ``float32`` or ``bfloat16``; the race and the fit stay float32.
     The screening only has to order codes: bfloat16 picked the same starts as float32 on the
     development sets (``docs/experiments.md``)."""
     nearest_dtype: str = "auto"
@@ -137,7 +137,7 @@ class FitConfig:
     offset_max: float = 0.0
     """Metres a garment may move in its canonical frame, to make up for the body estimate's
     error: ``delta = offset_max * tanh(theta)`` per axis, less its part along the camera's
-    axis (depth, which one image does not see; ``_canonical_depth_axis``); theta is fitted
+    axis (depth, which one image does not see; ``canonical_depth_axis``); theta is fitted
     with z, and mesh_layers moves the canonical mesh by delta. The garment is fitted without
     it and with it (a twin of the race's winner), and the offset kept only where it lowers
     the final data term enough (``offset_keep_ratio``). 0 keeps the garment where the body

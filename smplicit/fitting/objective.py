@@ -1,5 +1,5 @@
-"""The fit's objective: per-ray minima of |C|, the data term of B codes (``_loss``), each
-ray's nearest point and the data term evaluated only there (``_data_term``), and the codes'
+"""The fit's objective: per-ray minima of |C|, the data term of B codes (``fit_loss``), each
+ray's nearest point and the data term evaluated only there (``data_term``), and the codes'
 prior (``CodePrior``)."""
 
 from __future__ import annotations
@@ -8,11 +8,11 @@ from dataclasses import dataclass
 
 import torch
 
+from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+from smplicit.core.precision import resolve_dtype
 from smplicit.fitting.config import FitConfig
-from smplicit.fitting.decoder import _point_features, _trunk
-from smplicit.fitting.problem import _Problem
-from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
-from smplicit.precision import resolve_dtype
+from smplicit.fitting.decoder import decoder_trunk, point_branch_features
+from smplicit.fitting.problem import FitProblem
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ class CodePrior:
         return out
 
 
-def _offsets(problem: _Problem, delta: torch.Tensor, index: torch.Tensor | None = None,
+def offset_points(problem: FitProblem, delta: torch.Tensor, index: torch.Tensor | None = None,
              ) -> torch.Tensor:
     """The shifted points of B offsets delta (B, 3): (B, N, 3), or (B, R, 3) of the points
     ``index`` (B, R). Mirrored points move by the mirror image of delta."""
@@ -71,7 +71,7 @@ def _offsets(problem: _Problem, delta: torch.Tensor, index: torch.Tensor | None 
     return points - torch.where(mirrored[..., None], d * flip, d)
 
 
-def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
+def fit_loss(u: torch.Tensor, problem: FitProblem, cfg: FitConfig) -> torch.Tensor:
     """Data term for B candidate codes of one garment: u (B, N) network units -> (B,).
 
     ``paper``: Eq. 2 as written: mean over garment pixels of min |C| over the pixel's points,
@@ -84,11 +84,11 @@ def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
     field everywhere (measured: the true code scored worse than a wrong, longer garment).
     """
     n_rays = int(problem.pixel.max()) + 1
-    mins = _ray_minima(u.abs(), problem.pixel, n_rays)
-    ray_pos = _ray_is_positive(problem, n_rays)
+    mins = ray_minima(u.abs(), problem.pixel, n_rays)
+    ray_pos = ray_is_positive(problem, n_rays)
     seen = torch.isfinite(mins[0])  # rays with a point; the same for every code
     if cfg.objective != "paper":
-        return _hinges(mins[:, seen], ray_pos[seen], problem, cfg)
+        return ray_hinges(mins[:, seen], ray_pos[seen], problem, cfg)
     terms = u.new_zeros(u.shape[0])
     if (seen & ray_pos).any():
         terms = terms + mins[:, seen & ray_pos].mean(1)
@@ -98,7 +98,7 @@ def _loss(u: torch.Tensor, problem: _Problem, cfg: FitConfig) -> torch.Tensor:
     return terms
 
 
-def _ray_minima(u_abs: torch.Tensor, pixel: torch.Tensor, n_rays: int) -> torch.Tensor:
+def ray_minima(u_abs: torch.Tensor, pixel: torch.Tensor, n_rays: int) -> torch.Tensor:
     """Per-ray minima (B, n_rays) of |C| (B, N) over the points of each ray (pixel (N,));
     inf for a ray without points."""
     B = u_abs.shape[0]
@@ -106,15 +106,15 @@ def _ray_minima(u_abs: torch.Tensor, pixel: torch.Tensor, n_rays: int) -> torch.
         1, pixel.expand(B, -1), u_abs, reduce="amin", include_self=True)
 
 
-def _ray_is_positive(problem: _Problem, n_rays: int) -> torch.Tensor:
+def ray_is_positive(problem: FitProblem, n_rays: int) -> torch.Tensor:
     ray_pos = torch.zeros(n_rays, dtype=torch.bool)
     ray_pos[problem.pixel[problem.is_positive]] = True
     return ray_pos
 
 
-def _hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: _Problem,
+def ray_hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: FitProblem,
             cfg: FitConfig) -> torch.Tensor:
-    """The silhouette objective (see ``_loss``) from per-ray minima: mins (B, R) of |C|,
+    """The silhouette objective (see ``fit_loss``) from per-ray minima: mins (B, R) of |C|,
     ray_pos (R,) bool -> (B,)."""
     iso = problem.iso_mm / 1000 * UDF_UNITS_PER_METRE
     terms = mins.new_zeros(mins.shape[0])
@@ -125,13 +125,13 @@ def _hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: _Problem,
     return terms
 
 
-def _nearest(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
+def nearest_points(net, problem: FitProblem, z_cut, z_style, cfg: FitConfig,
              delta: torch.Tensor | None = None,
              candidates: torch.Tensor | None = None) -> torch.Tensor:
     """Each ray's nearest point to the garment's surface (smallest |C|) for B codes, forward
     only, in ``cfg.nearest_dtype``: (B, R) indices into the problem's points.
 
-    candidates: (M,) point indices looked at (``_window``); None looks at every point. A ray
+    candidates: (M,) point indices looked at (``ray_window``); None looks at every point. A ray
     none of whose points is a candidate gets N (the number of points)."""
     B, N = z_style.shape[0], len(problem.pixel)
     n_rays = int(problem.pixel.max()) + 1
@@ -140,19 +140,19 @@ def _nearest(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
         if delta is None:
             features = problem.features if candidates is None else problem.features[index]
         else:
-            features = _point_features(problem.point_mlp,
-                                       _offsets(problem, delta, index.expand(B, -1)))
+            features = point_branch_features(problem.point_mlp,
+                                       offset_points(problem, delta, index.expand(B, -1)))
         dtype = resolve_dtype(cfg.nearest_dtype)
-        u = _trunk(net, problem.cluster_verts, z_cut, z_style, features.to(dtype),
+        u = decoder_trunk(net, problem.cluster_verts, z_cut, z_style, features.to(dtype),
                    compute_dtype=dtype).abs()
         pixel = problem.pixel[index].expand(B, -1)
-        mins = _ray_minima(u, pixel[0], n_rays)
+        mins = ray_minima(u, pixel[0], n_rays)
         point = torch.where(u == mins.gather(1, pixel), index.expand(B, -1), N)
         return torch.full((B, n_rays), N).scatter_reduce(1, pixel, point, reduce="amin",
                                                          include_self=True)
 
 
-def _window(problem: _Problem, nearest: torch.Tensor, width: int) -> torch.Tensor:
+def ray_window(problem: FitProblem, nearest: torch.Tensor, width: int) -> torch.Tensor:
     """(M,) indices of the points at most ``width`` samples along their ray from the ray's
     nearest point of any of the B codes, nearest (B, R). A ray's points are contiguous and
     in depth order (``build_problem``), so samples along it are indices apart."""
@@ -161,27 +161,27 @@ def _window(problem: _Problem, nearest: torch.Tensor, width: int) -> torch.Tenso
     return torch.nonzero(gap <= width).squeeze(1)
 
 
-def _data_term(net, problem: _Problem, z_cut, z_style, cfg: FitConfig,
+def data_term(net, problem: FitProblem, z_cut, z_style, cfg: FitConfig,
                delta: torch.Tensor | None = None,
                nearest: torch.Tensor | None = None) -> torch.Tensor:
-    """``_loss`` of B codes (B,), with gradients to z (and to the offsets delta (B, 3), metres,
+    """``fit_loss`` of B codes (B,), with gradients to z (and to the offsets delta (B, 3), metres,
     when given). For the silhouette objective only each ray's nearest point carries a
     gradient (that of its minimum), so the nearest points are found without gradient
-    (``_nearest``, or given as ``nearest`` (B, R)) and only they are evaluated again with it:
+    (``nearest_points``, or given as ``nearest`` (B, R)) and only they are evaluated again with it:
     the same value and gradient in two thirds of the time (measured: 0.13 vs 0.19 s a step,
     3 codes, 9600 points). Without offsets the point branch is the one computed once
     (``problem.features``); with them it is run again on the shifted points."""
     if cfg.objective == "paper":
         features = (problem.features if delta is None
-                    else _point_features(problem.point_mlp, _offsets(problem, delta)))
-        return _loss(_trunk(net, problem.cluster_verts, z_cut, z_style, features), problem, cfg)
+                    else point_branch_features(problem.point_mlp, offset_points(problem, delta)))
+        return fit_loss(decoder_trunk(net, problem.cluster_verts, z_cut, z_style, features), problem, cfg)
     n_rays = int(problem.pixel.max()) + 1
     if nearest is None:
-        nearest = _nearest(net, problem, z_cut, z_style, cfg, delta)
+        nearest = nearest_points(net, problem, z_cut, z_style, cfg, delta)
     seen = nearest[0] < len(problem.pixel)  # rays with a point
     index = nearest[:, seen]
     near_features = (problem.features[index] if delta is None else
-                     _point_features(problem.point_mlp, _offsets(problem, delta, index)))
-    u_near = _trunk(net, problem.cluster_verts, z_cut, z_style, near_features)
-    return _hinges(u_near.abs(), _ray_is_positive(problem, n_rays)[seen], problem, cfg)
+                     point_branch_features(problem.point_mlp, offset_points(problem, delta, index)))
+    u_near = decoder_trunk(net, problem.cluster_verts, z_cut, z_style, near_features)
+    return ray_hinges(u_near.abs(), ray_is_positive(problem, n_rays)[seen], problem, cfg)
 

@@ -10,12 +10,18 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyOutput
-from smplicit.camera import Camera
+from smplicit.core.model import GarmentCode, SMPLicit
 from smplicit.fitting.config import FitConfig
-from smplicit.fitting.objective import CodePrior, _data_term, _nearest, _window
-from smplicit.fitting.problem import BodyDepth, GarmentTarget, _Problem, build_problem
-from smplicit.fitting.starts import _best_starts, _candidates, _regressed, _stack, _subset
-from smplicit.model import GarmentCode, SMPLicit
+from smplicit.fitting.objective import CodePrior, data_term, nearest_points, ray_window
+from smplicit.fitting.problem import BodyDepth, FitProblem, GarmentTarget, build_problem
+from smplicit.fitting.starts import (
+    best_starts,
+    problem_subset,
+    regressed_starts,
+    stack_codes,
+    start_candidates,
+)
+from smplicit.geometry.camera import Camera
 
 
 @dataclass
@@ -45,13 +51,13 @@ class _GarmentState:
     """One fit of a garment during the loop: its codes (B starts while racing, then 1), its
     Adam and its loss curve."""
 
-    problem: _Problem
+    problem: FitProblem
     net: torch.nn.Module
     z_cut: torch.Tensor | None  # (B, n_z_cut)
     z_style: torch.Tensor  # (B, n_z_style)
     names: list[str]  # (B,) where each start came from
     init_loss: float
-    race: _Problem  # the rays the starts race on (the problem itself without a race)
+    race: FitProblem  # the rays the starts race on (the problem itself without a race)
     cfg: FitConfig  # the fitting parameters of its class (``FitConfig.for_class``)
     prior: CodePrior  # what lambda_z pulls the codes towards (``FitConfig.prior``)
     theta: torch.Tensor | None = None  # (B, 3) offsets, delta = offset_max * tanh(theta)
@@ -76,7 +82,7 @@ class _GarmentState:
 
     def delta(self) -> torch.Tensor | None:
         """(B, 3) metres, or None without offsets: across the camera's axis only (depth is
-        not seen; ``_canonical_depth_axis``)."""
+        not seen; ``canonical_depth_axis``)."""
         if self.theta is None:
             return None
         delta = self.cfg.offset_max * torch.tanh(self.theta)
@@ -114,7 +120,7 @@ class _GarmentState:
         c = self.cfg
         if it >= c.iterations or self.stopped:  # this garment is done; the others go on
             return False
-        if c.stop_patience and _settled(self.curve[c.race_iterations:], c.stop_patience,
+        if c.stop_patience and has_settled(self.curve[c.race_iterations:], c.stop_patience,
                                         c.stop_tolerance):
             self.stopped = True
             return False
@@ -132,10 +138,10 @@ class _GarmentState:
             refresh = c.race_refresh if it < c.race_iterations else c.nearest_refresh
             full = (self.nearest is None or c.nearest_window == 0 or it % refresh == 0
                     or it == c.race_iterations)
-            self.nearest = _nearest(self.net, on, self.z_cut, self.z_style, c, self.delta(),
-                                    None if full else _window(on, self.nearest,
+            self.nearest = nearest_points(self.net, on, self.z_cut, self.z_style, c, self.delta(),
+                                    None if full else ray_window(on, self.nearest,
                                                               c.nearest_window))
-        data = _data_term(self.net, on, self.z_cut, self.z_style, c, self.delta(),
+        data = data_term(self.net, on, self.z_cut, self.z_style, c, self.delta(),
                           nearest=self.nearest)  # (B,) per start
         total = total + (data + c.lambda_z * self.prior.penalty(self.z_cut, self.z_style)).sum()
         if self.theta is not None:
@@ -149,7 +155,7 @@ class _GarmentState:
         return self.curve[-1] if self.curve else self.init_loss
 
 
-def _settled(curve: list[float], patience: int, tolerance: float) -> bool:
+def has_settled(curve: list[float], patience: int, tolerance: float) -> bool:
     """Whether the last ``patience`` values of a loss curve improved on the best of the (at
     least five) values before them by less than ``tolerance`` (relative)."""
     if len(curve) < patience + 5:
@@ -166,7 +172,7 @@ class _Garment:
     target: GarmentTarget
     cfg: FitConfig  # its class's (``FitConfig.for_class``)
     key: int  # crc32 of its class: its streams do not depend on the person's other garments
-    problem: _Problem | None  # None: no pixel, or no ray point left (not fitted)
+    problem: FitProblem | None  # None: no pixel, or no ray point left (not fitted)
     candidates: list[GarmentCode] = dataclasses.field(default_factory=list)
     starts: list[int] = dataclasses.field(default_factory=list)  # into candidates, best first
     runs: list[_GarmentState] = dataclasses.field(default_factory=list)
@@ -181,16 +187,16 @@ class _Garment:
         net = model.cluster(self.target.cluster).decoder
         for p in net.parameters():
             p.requires_grad_(False)
-        self.candidates, searched = _candidates(
+        self.candidates, searched = start_candidates(
             model, self.target, c, seed=seed,
-            regressed=_regressed(model, shape, posed, camera, self.target, c))
+            regressed=regressed_starts(model, shape, posed, camera, self.target, c))
         # A search ranks its codes, and the best race, on one share of the rays: the race
         # only has to tell starts apart.
-        ranking = _subset(problem, c.search_ray_fraction, seed=seed) if searched else None
-        self.starts, init_loss = _best_starts(net, problem, ranking, self.candidates, c,
+        ranking = problem_subset(problem, c.search_ray_fraction, seed=seed) if searched else None
+        self.starts, init_loss = best_starts(net, problem, ranking, self.candidates, c,
                                               seed=seed + 1)
         codes = [self.candidates[i] for i in self.starts]
-        z_cut, z_style = _stack(codes)
+        z_cut, z_style = stack_codes(codes)
         prior = CodePrior.of(model.cluster(self.target.cluster).latents, z_cut, z_style,
                              c.prior)
         self.runs = [_GarmentState(problem, net, z_cut, z_style, [k.name for k in codes],

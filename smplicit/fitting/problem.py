@@ -9,10 +9,10 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyOutput
-from smplicit.camera import Camera
+from smplicit.core.model import SMPLicit
 from smplicit.fitting.config import FitConfig
-from smplicit.fitting.decoder import _point_features, _point_mlp
-from smplicit.model import SMPLicit
+from smplicit.fitting.decoder import point_branch, point_branch_features
+from smplicit.geometry.camera import Camera
 
 # How far from the canonical body a garment's surface can be, metres (skirts flare, hair hangs).
 REACH = {"upper": 0.12, "pants": 0.12, "skirt": 0.35, "hair": 0.25, "shoes": 0.06}
@@ -47,7 +47,7 @@ class BodyDepth:
 
 
 @dataclass
-class _Problem:
+class FitProblem:
     target: GarmentTarget
     canon_points: torch.Tensor  # (N, 3)
     pixel: torch.Tensor  # (N,) int64 flat pixel index
@@ -56,7 +56,7 @@ class _Problem:
     cluster_verts: torch.Tensor  # (1, K, 3)
     uv: np.ndarray  # (N, 2) for debug pictures
     iso_mm: float  # the level this garment is meshed at
-    point_mlp: tuple[torch.Tensor, ...]  # the point branch (``_point_mlp``)
+    point_mlp: tuple[torch.Tensor, ...]  # the point branch (``point_branch``)
     mirrored: torch.Tensor  # (N,) bool: points read at their mirror image (the right shoe)
     depth_axis: torch.Tensor  # (3,) the camera's axis in the canonical frame: offsets avoid it
 
@@ -72,7 +72,7 @@ def pixel_rays(camera: Camera, rows: np.ndarray, cols: np.ndarray) -> tuple[np.n
     return -R.T @ t, d_world
 
 
-def _reference_depth(depth: np.ndarray, body_visible: np.ndarray) -> np.ndarray:
+def reference_depth(depth: np.ndarray, body_visible: np.ndarray) -> np.ndarray:
     """Per pixel, this person's body depth there, or at the nearest pixel of their body."""
     from scipy.ndimage import distance_transform_edt
 
@@ -127,7 +127,7 @@ def _ray_samples(camera: Camera, bodies: BodyDepth, rows: np.ndarray, cols: np.n
     just behind its visible surface (off the body, around the nearest body pixel's depth)."""
     depth, body_visible = bodies.depth, bodies.visible
     n_rays, S = len(rows), cfg.samples_per_ray
-    ref = _reference_depth(depth, body_visible)[rows, cols]
+    ref = reference_depth(depth, body_visible)[rows, cols]
     on_body = body_visible[rows, cols]
     near = ref - reach
     far = np.where(on_body, ref + cfg.depth_margin, ref + reach)
@@ -147,7 +147,7 @@ def _ray_samples(camera: Camera, bodies: BodyDepth, rows: np.ndarray, cols: np.n
 
 def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarget,
                   camera: Camera, bodies: BodyDepth, cfg: FitConfig,
-                  rng: np.random.Generator) -> _Problem | None:
+                  rng: np.random.Generator) -> FitProblem | None:
     """Ray samples of one garment, pulled back to the canonical pose; None without pixels.
 
     Rays go through up to ``cfg.positive_rays`` pixels of the garment and
@@ -175,7 +175,7 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     if not is_pos.any():
         return None
     # From the garment's own rays: the negative ones reach over the whole person.
-    depth_axis = _canonical_depth_axis(
+    depth_axis = canonical_depth_axis(
         pts[is_pos], torch.from_numpy(world.reshape(-1, 3)).float()[keep][is_pos], camera)
     mirrored = torch.zeros(len(pts), dtype=torch.bool)
     if target.cluster == "shoes":  # right-foot points read the left shoe's field, mirrored
@@ -184,10 +184,10 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     weights = model.cluster(target.cluster)
     cverts = model.cluster_verts(target.cluster, shape)
     uv = np.stack([cols, rows], 1)[ray.numpy()] + 0.5
-    mlp = _point_mlp(weights.decoder, cverts)
+    mlp = point_branch(weights.decoder, cverts)
     with torch.no_grad():
-        features = _point_features(mlp, pts)
-    return _Problem(
+        features = point_branch_features(mlp, pts)
+    return FitProblem(
         target=target, canon_points=pts, pixel=ray, is_positive=is_pos, features=features,
         cluster_verts=cverts, uv=uv,
         iso_mm=model.mesh_iso_mm(target.cluster, shape, cfg.mesh_resolution),
@@ -195,7 +195,7 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
     )
 
 
-def _canonical_depth_axis(canon: torch.Tensor, world: torch.Tensor, camera: Camera,
+def canonical_depth_axis(canon: torch.Tensor, world: torch.Tensor, camera: Camera,
                           ) -> torch.Tensor:
     """The camera's viewing axis in the garment's canonical frame (3,), unit: the linear map
     world ~ A canon + b fitted to the garment's points (N, 3) each (near one joint the

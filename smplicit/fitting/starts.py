@@ -8,16 +8,16 @@ import dataclasses
 import torch
 
 from smplicit.body import BodyOutput
-from smplicit.camera import Camera
+from smplicit.core.model import GarmentCode, SMPLicit
+from smplicit.core.precision import resolve_dtype
 from smplicit.fitting.config import FitConfig
-from smplicit.fitting.decoder import _trunk
-from smplicit.fitting.objective import _loss
-from smplicit.fitting.problem import GarmentTarget, _Problem
-from smplicit.model import GarmentCode, SMPLicit
-from smplicit.precision import resolve_dtype
+from smplicit.fitting.decoder import decoder_trunk
+from smplicit.fitting.objective import fit_loss
+from smplicit.fitting.problem import FitProblem, GarmentTarget
+from smplicit.geometry.camera import Camera
 
 
-def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: int,
+def start_candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: int,
                 regressed: GarmentCode | None = None) -> tuple[list[GarmentCode], bool]:
     """Starting codes of one garment: the open jacket (and its ``coat_sleeve_starts``) for a
     coat; otherwise the mean, the prototypes and, for ``cfg.search_clusters``, the
@@ -51,7 +51,7 @@ def _candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: in
     return cands, cfg.race_prototypes and len(cands) > 1
 
 
-def _regressed(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
+def regressed_starts(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
                target: GarmentTarget, cfg: FitConfig) -> GarmentCode | None:
     """The start regressor's code for a garment, where ``cfg.start`` asks for one and the
     cluster has a regressor (not for coats: they start from the open jacket)."""
@@ -64,7 +64,7 @@ def _regressed(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
     return start.predict(model, shape, posed, camera, target.positive, target.negative)
 
 
-def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
+def problem_subset(problem: FitProblem, fraction: float, seed: int) -> FitProblem:
     """The problem restricted to a random share of its rays (all of a kept ray's points)."""
     n_rays = int(problem.pixel.max()) + 1
     if fraction >= 1.0 or n_rays < 20:
@@ -74,7 +74,7 @@ def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
     keep = keep_ray[problem.pixel]
     if not (keep & problem.is_positive).any():
         return problem
-    # Renumber the kept rays densely: _loss sizes its per-ray minima by the largest index.
+    # Renumber the kept rays densely: fit_loss sizes its per-ray minima by the largest index.
     new_index = torch.cumsum(keep_ray.long(), 0) - 1
     return dataclasses.replace(
         problem, canon_points=problem.canon_points[keep], pixel=new_index[problem.pixel[keep]],
@@ -82,7 +82,7 @@ def _subset(problem: _Problem, fraction: float, seed: int) -> _Problem:
         uv=problem.uv[keep.numpy()], mirrored=problem.mirrored[keep])
 
 
-def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
+def start_losses(net, problem: FitProblem, cands: list[GarmentCode], cfg: FitConfig,
             chunk: int = 8) -> torch.Tensor:
     """Data term of each candidate code on ``problem`` (len(cands),), forward only.
 
@@ -94,13 +94,13 @@ def _losses(net, problem: _Problem, cands: list[GarmentCode], cfg: FitConfig,
     with torch.no_grad():
         features = problem.features.to(dtype)
         for i in range(0, len(cands), chunk):
-            zc, zs = _code_tensors(cands[i:i + chunk])
-            out.append(_loss(_trunk(net, problem.cluster_verts, zc, zs, features, dtype),
+            zc, zs = code_tensors(cands[i:i + chunk])
+            out.append(fit_loss(decoder_trunk(net, problem.cluster_verts, zc, zs, features, dtype),
                              problem, cfg))
     return torch.cat(out)
 
 
-def _best_starts(net, problem: _Problem, ranking: _Problem | None,
+def best_starts(net, problem: FitProblem, ranking: FitProblem | None,
                  cands: list[GarmentCode], cfg: FitConfig,
                  seed: int = 0) -> tuple[list[int], float]:
     """Indices of the starting codes, best first, and the best's data term on all the rays.
@@ -109,27 +109,27 @@ def _best_starts(net, problem: _Problem, ranking: _Problem | None,
     of every code on ``cfg.screen_ray_fraction`` of the rays, seeded by ``seed``); the race
     that follows (on the ranking rays) decides among them."""
     if ranking is None:
-        losses = _losses(net, problem, cands, cfg)
+        losses = start_losses(net, problem, cands, cfg)
         return [int(losses.argmin())], float(losses.min())
     pool = list(range(len(cands)))
     if 0 < cfg.screen_ray_fraction < cfg.search_ray_fraction and len(cands) > cfg.screen_keep:
-        screen = _subset(ranking, cfg.screen_ray_fraction / cfg.search_ray_fraction, seed)
-        pool = [int(i) for i in _losses(net, screen, cands, cfg).argsort()[:cfg.screen_keep]]
-    ranked = _losses(net, ranking, [cands[i] for i in pool], cfg).argsort()
+        screen = problem_subset(ranking, cfg.screen_ray_fraction / cfg.search_ray_fraction, seed)
+        pool = [int(i) for i in start_losses(net, screen, cands, cfg).argsort()[:cfg.screen_keep]]
+    ranked = start_losses(net, ranking, [cands[i] for i in pool], cfg).argsort()
     starts = [pool[int(i)] for i in ranked[:max(cfg.race_starts, 1)]]
-    return starts, float(_losses(net, problem, [cands[starts[0]]], cfg)[0])
+    return starts, float(start_losses(net, problem, [cands[starts[0]]], cfg)[0])
 
 
-def _code_tensors(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
+def code_tensors(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
     """(z_cut (B, n_z_cut) or None, z_style (B, n_z_style)) of B codes of one cluster."""
     z_style = torch.stack([c.z_style for c in codes])
     z_cut = None if codes[0].z_cut is None else torch.stack([c.z_cut for c in codes])
     return z_cut, z_style
 
 
-def _stack(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
-    """``_code_tensors`` as fresh leaves for Adam."""
-    z_cut, z_style = _code_tensors(codes)
+def stack_codes(codes: list[GarmentCode]) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """``code_tensors`` as fresh leaves for Adam."""
+    z_cut, z_style = code_tensors(codes)
     return (None if z_cut is None else z_cut.clone().requires_grad_(True),
             z_style.clone().requires_grad_(True))
 

@@ -1,2 +1,8 @@
-"""Input file formats as real tools write them: body estimates (native JSON, FrankMocap
-pickles) and cloth-segmentation label maps (schemes, images, per-garment masks)."""
+"""File formats: inputs as real tools write them, and what the project writes.
+
+Inputs: body estimates (``body_estimates``, native JSON; ``frankmocap`` pickles, read by the
+restricted unpickler of ``safe_pickle``) and cloth-segmentation label maps
+(``label_schemes``, ``label_images``, ``label_maps``, ``garment_masks``). Outputs: artifact
+kinds and atomic writes (``fileio``), one image's people as layered meshes and their npz
+form (``layered``).
+"""

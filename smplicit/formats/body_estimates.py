@@ -31,7 +31,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 
 FORMAT = "smplicit-body-estimates/1"
 SHAPE_SIZES = {"anny": 6, "smpl": 10}

@@ -21,8 +21,8 @@ pred_vertices_img    (6890, 3)      image-space vertices, pixels; optional
 
 Image-space vertices follow from model-space ones by ``weak_perspective_to_image``; the reader
 uses it when ``pred_vertices_img`` is missing but ``pred_vertices_smpl`` is present. Pickles
-are read with the restricted unpickler (``smplicit.safe_pickle``): only numpy arrays and plain
-containers load. This module reads and validates, and lifts image-space points to a metric
+are read with the restricted unpickler (``smplicit.formats.safe_pickle``): only numpy arrays and
+plain containers load. This module reads and validates, and lifts image-space points to a metric
 pinhole camera (``assumed_camera``, ``image_points_to_camera``); fitting a body model to them
 is ``smplicit.body.registration``.
 """
@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.safe_pickle import RestrictedUnpickler, UnsafePickleError
+from smplicit.formats.safe_pickle import RestrictedUnpickler, UnsafePickleError
 
 __all__ = [
     "CROP_SIZE",
@@ -175,7 +175,7 @@ def assumed_camera(image_size: tuple[int, int], focal_factor: float):
     down +Z (OpenCV axes, as FrankMocap's model space: x right, y down). A long focal keeps
     the perspective of the lifted bodies close to FrankMocap's orthographic one.
     """
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
 
     width, height = (int(v) for v in image_size)
     if not (math.isfinite(focal_factor) and focal_factor > 0):

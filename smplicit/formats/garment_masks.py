@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.label_images import check_label_values
 from smplicit.formats.label_schemes import GROUPS, SKIN_PARTS, LabelMapError, LabelScheme
 

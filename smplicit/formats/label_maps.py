@@ -10,7 +10,7 @@ The parts live in modules of their own:
   and occluded pixels marked unknown.
 
 The garment classes themselves (``GARMENT_CLASSES``, ``GARMENT_MODELS``) belong to the garment
-models, in ``smplicit.clusters``.
+models, in ``smplicit.core.clusters``.
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 
 __all__ = [
     "GROUPS",

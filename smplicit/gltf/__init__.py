@@ -1,6 +1,6 @@
 """Binary glTF (GLB) of a layered person: one mesh per layer, optionally skinned and coloured.
 
-The one GLB writer of the project (``stages.mesh_export.person_glb``, ``smplicit.generate``
+The one GLB writer of the project (``stages.mesh_export.person_glb``, ``smplicit.editing.outfit``
 and the editors call it). ``glb_bytes`` is a pure function: the same arguments give the same
 bytes.
 
@@ -31,6 +31,7 @@ translation. The posed meshes stay in the ``layered_meshes`` npz and the OBJ fil
 moved after posing are carried exactly too (``skin_for_layers(posed=...)``).
 """
 
+from smplicit.formats.layered import LAYER_COLORS
 from smplicit.gltf.materials import DEFAULT_COLOR, rgba, srgb_to_linear
 from smplicit.gltf.skin import (
     SkinData,
@@ -41,7 +42,6 @@ from smplicit.gltf.skin import (
     top_weights,
 )
 from smplicit.gltf.writer import glb_bytes
-from smplicit.layered import LAYER_COLORS
 
 __all__ = [
     "DEFAULT_COLOR",

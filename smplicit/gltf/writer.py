@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from smplicit.body.joints import NUM_JOINTS, SMPL_JOINT_NAMES, SMPL_PARENTS
+from smplicit.formats.layered import LAYER_COLORS
 from smplicit.gltf.buffers import (
     ARRAY_BUFFER,
     ELEMENT_ARRAY_BUFFER,
@@ -20,7 +21,6 @@ from smplicit.gltf.buffers import (
 )
 from smplicit.gltf.materials import DEFAULT_COLOR, rgba, vertex_color_data
 from smplicit.gltf.skin import SkinData, SkinnedLayer
-from smplicit.layered import LAYER_COLORS
 
 GENERATOR = "smplicit-pipeline"
 _RIGID_TOL = 1e-4  # |R^T R - I| of a joint's local rotation: float32 transforms reach 1e-6

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 from smplicit.render.render import render_rgb, srgb_to_linear
 from smplicit.render.scene import GroundPlane, LightRig, RenderMesh, RenderSettings
 

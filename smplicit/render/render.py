@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 from smplicit.render.scene import (
     GroundPlane,
     LightRig,

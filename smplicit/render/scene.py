@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 
 
 def _vec3(name: str, value: Any, lo: float | None = None, hi: float | None = None) -> tuple:
@@ -302,7 +302,7 @@ def _light_dict(light: PointLight | DirectionalLight) -> dict:
             "irradiance": _rgb(light.irradiance)}
 
 
-def _ground_dict(ground: GroundPlane, meshes: list[RenderMesh]) -> dict:
+def ground_dict(ground: GroundPlane, meshes: list[RenderMesh]) -> dict:
     up = np.asarray(_vec3("ground up", ground.up))
     if np.linalg.norm(up) < 1e-9:
         raise ValueError("GroundPlane.up: a zero vector")
@@ -351,7 +351,7 @@ def build_mitsuba_scene(
         scene["sky"] = {"type": "constant", "radiance": _rgb(lights.env_radiance)}
         scene.update({f"light_{i}": _light_dict(li) for i, li in enumerate(lights.lights)})
     if ground is not None:
-        g = _ground_dict(ground, meshes)
+        g = ground_dict(ground, meshes)
         g["to_world"] = to_transform(g["to_world"].tolist())
         scene["ground"] = g
     return mi.load_dict(scene), shapes

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import trimesh
 
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 from smplicit.render.scene import RenderMesh
 
 

@@ -65,7 +65,7 @@ def llvm_version(path: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def _loaded_llvm() -> str | None:
+def loaded_llvm() -> str | None:
     """The libLLVM already mapped into this process (Linux), None if none or unknown."""
     try:
         with open("/proc/self/maps") as fh:
@@ -174,7 +174,7 @@ def _probe_main() -> None:
     """Subprocess body of `probe_variant`: both render passes on a tiny scene."""
     import numpy as np
 
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
     from smplicit.render.render import render_index, render_rgb
     from smplicit.render.scene import GroundPlane, RenderMesh, RenderSettings
 
@@ -198,7 +198,7 @@ def _is_jit(variant: str) -> bool:
 def _check_jit_variant(variant: str, use_disk_cache: bool) -> tuple[bool, str]:
     if variant.startswith("llvm_"):
         if "drjit" in sys.modules:  # libLLVM is already chosen for this process
-            lib = _loaded_llvm()
+            lib = loaded_llvm()
             if lib is None:
                 return False, "drjit was imported before this module; no libLLVM is mapped"
             ver = llvm_version(lib)

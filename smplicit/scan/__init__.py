@@ -8,7 +8,7 @@
 Modules: ``fit`` (config, result, ``fit_scan``, outputs), ``io`` (reading scans, labels,
 joints), ``search`` and ``body`` (body), ``assign`` (labels), ``outfit``, ``garment``,
 ``targets``, ``cut``, ``pull`` (codes), ``joint`` (joint stage), ``surface`` (surface step,
-distances), ``cli`` (``python -m smplicit.scan``, also ``python -m smplicit.fit_scan``).
+distances), ``cli`` (``python -m smplicit.cli.fit_scan``, also ``python -m smplicit.cli.fit_scan``).
 See ``docs/scan_fitting.md``.
 
 The names below are loaded on first use, so that importing a light submodule (``io``, the

@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 
 from smplicit.body import BodyModel
 from smplicit.body.joints import JOINT, PART
-from smplicit.layers import vertex_normals
+from smplicit.geometry.layers import vertex_normals
 from smplicit.synth.scans import SCAN_LABELS
 
 UNLABELLED = -1

@@ -19,9 +19,9 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from smplicit.cut_encoder import OcclusionImager
-from smplicit.layers import vertex_normals
-from smplicit.model import GarmentCode, SMPLicit
+from smplicit.core.cut_encoder import OcclusionImager
+from smplicit.core.model import GarmentCode, SMPLicit
+from smplicit.geometry.layers import vertex_normals
 
 
 @dataclass(frozen=True)

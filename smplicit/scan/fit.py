@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from smplicit.model import GarmentCode, GarmentMesh, SMPLicit
+from smplicit.core.model import GarmentCode, GarmentMesh, SMPLicit
 from smplicit.scan.assign import UNLABELLED, AssignConfig, assign_labels
 from smplicit.scan.body import BodyFit, BodyFitConfig, BodyStart, fit_body, refine_body
 from smplicit.scan.cut import CoverageConfig
@@ -275,7 +275,7 @@ def write_scan_fit(result: ScanFitResult, out: Path) -> list[Path]:
     when the surface step ran), ``scan_fit.json`` and ``labels.npy``, each atomically."""
     import io
 
-    from smplicit.generate import Outfit, write_glb
+    from smplicit.editing.outfit import Outfit, write_glb
 
     out = Path(out)
     written = []

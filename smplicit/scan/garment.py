@@ -33,10 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from smplicit.model import GarmentCode, SMPLicit
-from smplicit.network import UDF_UNITS_PER_METRE
+from smplicit.core.model import GarmentCode, SMPLicit
+from smplicit.core.network import UDF_UNITS_PER_METRE
+from smplicit.core.udf_eval import FoldedDecoder
 from smplicit.scan.targets import GarmentPoints, SceneIndex, TargetConfig, garment_targets
-from smplicit.udf_eval import FoldedDecoder
 
 
 @dataclass(frozen=True)

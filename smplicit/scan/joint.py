@@ -21,11 +21,11 @@ import torch
 
 from smplicit.body.lbs import apply_transforms, blend_transforms
 from smplicit.body.skinning import relative_transforms
-from smplicit.model import GarmentCode, SMPLicit
-from smplicit.network import UDF_UNITS_PER_METRE
+from smplicit.core.model import GarmentCode, SMPLicit
+from smplicit.core.network import UDF_UNITS_PER_METRE
+from smplicit.core.udf_eval import FoldedDecoder
 from smplicit.scan.body import BodyFit, BodyObjective, shape_maps
 from smplicit.scan.garment import QuerySet, frozen, mirror_left
-from smplicit.udf_eval import FoldedDecoder
 
 
 @dataclass(frozen=True)

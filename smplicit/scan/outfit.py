@@ -17,9 +17,9 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyOutput
-from smplicit.clusters import GARMENT_CLASSES, GARMENT_MODELS
-from smplicit.layers import vertex_normals
-from smplicit.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
+from smplicit.core.clusters import GARMENT_CLASSES, GARMENT_MODELS
+from smplicit.core.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
+from smplicit.geometry.layers import vertex_normals
 from smplicit.scan.body import BodyFit, BodyObjective
 from smplicit.scan.cut import cut_start
 from smplicit.scan.garment import (
@@ -78,7 +78,7 @@ def canonical_scan(model: SMPLicit, points: np.ndarray, fit: BodyFit, kind: str,
 
 def mesh_posed(model: SMPLicit, code: GarmentCode, fit: BodyFit, resolution: int) -> GarmentMesh:
     """Posed mesh of a code (both shoes as one mesh), as ``SMPLicit.reconstruct``."""
-    from smplicit.meshing import MeshResult, mirror_x
+    from smplicit.core.meshing import MeshResult, mirror_x
 
     canon = model.mesh_canonical(code, fit.shape, resolution)
     if code.cluster == "shoes" and len(canon.vertices):
@@ -173,7 +173,7 @@ class GarmentProblem:
 def reassign(labels: np.ndarray, points: np.ndarray, meshes: dict[str, GarmentMesh]) -> np.ndarray:
     """Labels (N,) of points (N, 3) with the upper and lower garments' points redrawn: each
     to the garment whose fitted posed surface is nearer."""
-    from smplicit.metrics import point_to_surface_mm
+    from smplicit.evaluation.metrics import point_to_surface_mm
 
     names = [c for c in ("upper", "pants", "skirt") if c in meshes and len(meshes[c].faces)]
     if len(names) < 2:

@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from smplicit.model import GarmentCode
-from smplicit.network import UDF_UNITS_PER_METRE
+from smplicit.core.model import GarmentCode
+from smplicit.core.network import UDF_UNITS_PER_METRE
+from smplicit.core.udf_eval import FoldedDecoder
 from smplicit.scan.garment import TrunkConstants, point_features
-from smplicit.udf_eval import FoldedDecoder
 
 
 @dataclass(frozen=True, eq=False)

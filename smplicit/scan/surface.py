@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import sparse
 
-from smplicit.layers import vertex_normals
-from smplicit.meshing import vertex_adjacency
-from smplicit.metrics import point_to_surface_mm, sample_surface
+from smplicit.core.meshing import vertex_adjacency
+from smplicit.evaluation.metrics import point_to_surface_mm, sample_surface
+from smplicit.geometry.layers import vertex_normals
 from smplicit.scan.targets import GarmentPoints
 
 

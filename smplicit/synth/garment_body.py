@@ -11,8 +11,8 @@ import torch
 
 from smplicit.body import BodyModel, BodyOutput
 from smplicit.body.joints import JOINT
-from smplicit.layers import vertex_normals
-from smplicit.meshing import vertex_adjacency
+from smplicit.core.meshing import vertex_adjacency
+from smplicit.geometry.layers import vertex_normals
 
 # Garment vertices closer to the skin than this are pushed out to PUSH_CLEARANCE.
 MIN_CLEARANCE = 0.004

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from smplicit.layers import vertex_normals
+from smplicit.geometry.layers import vertex_normals
 from smplicit.synth.garment_body import BodyContext
 from smplicit.synth.garment_mesh import (
     clamp01,
@@ -122,7 +122,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 # -- upper body ---------------------------------------------------------------------------
 
 
-def _slab(v: np.ndarray, y: float, half_x: float, half_y: float = 0.01,
+def slab_vertices(v: np.ndarray, y: float, half_x: float, half_y: float = 0.01,
           fewest: int = 3) -> np.ndarray:
     """Vertices (n, 3) within ``half_y`` of height ``y`` and ``half_x`` of the midline; where
     fewer than ``fewest`` lie there (a body's vertices can straddle so thin a slab), the 8
@@ -158,9 +158,9 @@ class UpperFrame:
         s, r = _arm_coordinates(v, sh["left"], wr["left"])
         upper_arm = (s > 0.15) & (s < 0.35) & (r < 0.15)
         y_neck = float(ctx.joint("neck")[1])
-        slab = _slab(v, y_neck, 0.15)
+        slab = slab_vertices(v, y_neck, 0.15)
         hip, knee = ctx.joint("left_hip")[1], ctx.joint("left_knee")[1]
-        chest = _slab(v, float(ctx.joint("spine3")[1]), 0.05)
+        chest = slab_vertices(v, float(ctx.joint("spine3")[1]), 0.05)
         return cls(
             shoulder=sh,
             wrist=wr,

@@ -12,7 +12,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, cKDTree
 
-from smplicit.meshing import vertex_adjacency
+from smplicit.core.meshing import vertex_adjacency
 
 
 @dataclass

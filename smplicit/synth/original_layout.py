@@ -36,13 +36,13 @@ import torch
 from smplicit.body import BodyModel, build_body_model
 from smplicit.body.joints import JOINT
 from smplicit.body.lbs import axis_angle_to_matrix
-from smplicit.camera import Camera, project_points
 from smplicit.formats.frankmocap import (
     CROP_SIZE,
     NUM_JOINTS_IMG,
     NUM_VERTICES,
     weak_perspective_to_image,
 )
+from smplicit.geometry.camera import Camera, project_points
 
 __all__ = ["JOINTS_49", "frankmocap_entry", "frankmocap_prediction", "main",
            "write_original_layout"]
@@ -206,7 +206,7 @@ def write_original_layout(scenes: Path, out: Path, body: BodyModel | None = None
     """
     from PIL import Image
 
-    from smplicit.fileio import atomic_write_bytes
+    from smplicit.formats.fileio import atomic_write_bytes
     from smplicit.formats.label_maps import load_scheme
 
     body = body or build_body_model()

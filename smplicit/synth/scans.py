@@ -5,7 +5,7 @@ A scan is what a multi-view scanner would see of a posed body wearing procedural
 where a ring of virtual cameras sees them (so skin under a garment and the waistband under a
 top are gone, as in a real scan), moved by Gaussian noise, with a few holes (every point in
 a few random balls dropped). Each point carries a label (``SCAN_LABELS``: 0 skin, then the
-garment classes of ``smplicit.clusters.GARMENT_CLASSES``, 1 upper ... 6 shoes).
+garment classes of ``smplicit.core.clusters.GARMENT_CLASSES``, 1 upper ... 6 shoes).
 
     scan = make_scan(body, seed=20000, upper="long", lower="skirt")
     scan.points, scan.labels            # what the fit may see
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 
 SCAN_LABELS: tuple[str, ...] = ("skin", *GARMENT_CLASSES)
 """Scan point labels by id: 0 skin (any bare body), 1 upper, 2 coat, 3 pants, 4 skirt,
@@ -160,7 +160,7 @@ def visible_from(points: np.ndarray, meshes: list[tuple[np.ndarray, np.ndarray]]
 def _sample_meshes(meshes: list[tuple[np.ndarray, np.ndarray]], n: int,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """n points over several meshes by area: (n, 3) points and (n,) index of their mesh."""
-    from smplicit.metrics import sample_surface
+    from smplicit.evaluation.metrics import sample_surface
 
     areas = []
     for v, f in meshes:
@@ -182,7 +182,7 @@ def make_scan(body: BodyModel, seed: int, upper: str | None = "short",
     from smplicit.synth.garment_params import params_dict
     from smplicit.synth.garments import garment_to_posed, make_garment
     from smplicit.synth.poses import sample_pose
-    from smplicit.train_data import random_shape
+    from smplicit.training.data import random_shape
 
     _check_kinds(upper, lower)
     cfg = cfg or ScanConfig()

@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel, build_body_model
-from smplicit.camera import Camera, project_points
 from smplicit.formats.body_estimates import BodyEstimates, PersonEstimate
+from smplicit.geometry.camera import Camera, project_points
 from smplicit.synth.garment_params import params_dict
 from smplicit.synth.poses import sample_pose
 
@@ -129,7 +129,7 @@ def sample_outfit(rng: np.random.Generator, cfg: SceneConfig) -> list[str]:
 def _random_shape(body: BodyModel, rng: np.random.Generator) -> torch.Tensor:
     if body.name != "anny":
         return torch.from_numpy(rng.normal(0, 0.8, (1, body.num_shape_params))).float()
-    from smplicit.train_data import SHAPE_HI, SHAPE_LO  # the adults the garments learn on
+    from smplicit.training.data import SHAPE_HI, SHAPE_LO  # the adults the garments learn on
 
     return torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
 
@@ -153,7 +153,7 @@ def _garment(body, shape, slot, rng, under=None):
     return make_garment(body, shape, "upper", coat)
 
 
-def _split_body(body: BodyModel, vertices: np.ndarray):
+def split_body(body: BodyModel, vertices: np.ndarray):
     """Body mesh split by CIHP skin label: [(label, vertices, faces)]."""
     from smplicit.body.joints import PART_NAMES
 
@@ -253,7 +253,7 @@ def _scene_meshes(body: BodyModel, people: list[PersonTruth], spectators: list[P
     with torch.no_grad():
         for person, tone in zip(people, skin):
             verts = body(person.shape, person.pose, person.transl).vertices[0].numpy()
-            for label, v, f in _split_body(body, verts):
+            for label, v, f in split_body(body, verts):
                 meshes.append(RenderMesh(f"p{person.id}_skin{label}", v, f, tuple(tone)))
                 labels.append(label)
                 owners.append(person.id)
@@ -348,7 +348,7 @@ def write_scene(scene: Scene, root: Path, gt_meshes: bool = True) -> None:
     gt_meshes: also write the posed garment meshes as OBJ; without them the ground truth is
     the JSON index alone, from which :func:`rebuild_gt_meshes` remakes them exactly.
     """
-    from smplicit.fileio import atomic_write_bytes, write_artifact
+    from smplicit.formats.fileio import atomic_write_bytes, write_artifact
 
     n = scene.name
     write_artifact(root / "images" / f"{n}.png", "png", scene.image)

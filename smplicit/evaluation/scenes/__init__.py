@@ -1,7 +1,7 @@
 """Scoring a pipeline run on synthetic scenes against their ground truth.
 
-``python -m smplicit.evaluate_scenes --data DIR --run OUT`` (usage in
-``smplicit.evaluate_scenes``). ``DIR`` is a native-layout folder written by
+``python -m smplicit.cli.evaluate_scenes --data DIR --run OUT`` (usage in
+``smplicit.evaluation.scenes``). ``DIR`` is a native-layout folder written by
 ``smplicit.synth.scenes`` (its ``gt/NAME/index.json`` rebuilds every true posed garment
 exactly), ``OUT`` the pipeline's output for it (or for the same scenes in another layout,
 e.g. ``smplicit.synth.original_layout``).
@@ -36,5 +36,42 @@ Reported, per garment group and overall:
 Modules: ``groups`` (layer groups, the missing penalty), ``alignment`` (similarities and how a
 fitted person is put onto its truth), ``truth`` (the true scene, the run's meshes and camera),
 ``matching`` (pairing garments, one image scored), ``summary`` (the 3D figures over images),
-``bodies`` (2D body vertex errors), ``run`` (one run's figures), ``cli``.
+``bodies`` (2D body vertex errors), ``run`` (one run's figures). The command is
+``smplicit.cli.evaluate_scenes``.
 """
+
+from smplicit.evaluation.scenes.alignment import (
+    ALIGNMENTS,
+    Similarity,
+    align_person,
+    camera_change,
+    icp_similarity,
+    transform_layers,
+    translation_onto,
+    umeyama,
+)
+from smplicit.evaluation.scenes.bodies import body_errors
+from smplicit.evaluation.scenes.groups import GROUP_OF, GROUPS, MISSING_PENALTY_MM
+from smplicit.evaluation.scenes.matching import (
+    GarmentMatch,
+    ItemEvaluation,
+    evaluate_item,
+    match_person,
+)
+from smplicit.evaluation.scenes.run import evaluate_run, items_of
+from smplicit.evaluation.scenes.summary import summarise_garments
+from smplicit.evaluation.scenes.truth import (
+    ItemTruth,
+    TrueGarment,
+    TruePerson,
+    load_fitted,
+    load_truth,
+    run_camera,
+)
+
+__all__ = ["ALIGNMENTS", "GROUPS", "GROUP_OF", "MISSING_PENALTY_MM", "GarmentMatch",
+           "ItemEvaluation", "ItemTruth", "Similarity", "TrueGarment", "TruePerson",
+           "align_person", "body_errors", "camera_change", "evaluate_item", "evaluate_run",
+           "icp_similarity", "items_of", "load_fitted", "load_truth", "match_person",
+           "run_camera", "summarise_garments", "transform_layers", "translation_onto",
+           "umeyama"]

@@ -18,7 +18,7 @@ def body_errors(data: Path, run: Path, body) -> dict:
     projected with the run's camera, the true bodies with the true camera."""
     import torch
 
-    from smplicit.camera import Camera, image_camera, project_points
+    from smplicit.geometry.camera import Camera, image_camera, project_points
 
     masks = {k: None if r is None else body.region_mask(r) for k, r in BODY_REGIONS.items()}
     errors: dict[str, dict[str, list[float]]] = {"estimate": {k: [] for k in masks},

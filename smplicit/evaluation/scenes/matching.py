@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from smplicit.evaluation.metrics import ChamferResult, chamfer_mm
 from smplicit.evaluation.scenes.alignment import (
     Similarity,
     align_person,
@@ -21,7 +22,6 @@ from smplicit.evaluation.scenes.truth import (
     load_truth,
     run_camera,
 )
-from smplicit.metrics import ChamferResult, chamfer_mm
 
 __all__ = ["GarmentMatch", "ItemEvaluation", "evaluate_item", "match_person"]
 

@@ -52,7 +52,7 @@ def load_truth(data: Path, item: str, body) -> ItemTruth:
     """The true camera, bodies and garments of ``data/gt/<item>/index.json``."""
     import torch
 
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
     from smplicit.synth.scenes import rebuild_gt_meshes
 
     path = data / "gt" / item / "index.json"
@@ -74,8 +74,8 @@ def load_truth(data: Path, item: str, body) -> ItemTruth:
 
 def load_fitted(run: Path, item: str) -> dict:
     """The run's ``Layered`` meshes of ``item`` ({} when it has none)."""
-    from smplicit.fileio import read_artifact
-    from smplicit.layered import layered_from_npz
+    from smplicit.formats.fileio import read_artifact
+    from smplicit.formats.layered import layered_from_npz
 
     path = run / item / "mesh_layers" / "layered_meshes.npz"
     if not path.is_file():
@@ -85,7 +85,7 @@ def load_fitted(run: Path, item: str) -> dict:
 
 def run_camera(run: Path, item: str):
     """The camera the run posed ``item``'s people in (None when its bodies are missing)."""
-    from smplicit.camera import image_camera
+    from smplicit.geometry.camera import image_camera
 
     path = run / item / "body_refinement" / "bodies.json"
     if not path.is_file():

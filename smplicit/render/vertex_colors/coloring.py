@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from smplicit.camera import Camera
+from smplicit.geometry.camera import Camera
 from smplicit.render.vertex_colors.config import (
     BODY_LAYER,
     LayerColorRecord,

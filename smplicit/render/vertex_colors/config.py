@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 
 BODY_LAYER = "body"
 COLOR_LAYERS: tuple[str, ...] = (BODY_LAYER, *GARMENT_CLASSES)

@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.camera import Camera
-from smplicit.clusters import GARMENT_CLASSES
+from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.label_maps import LabelScheme, load_scheme
+from smplicit.geometry.camera import Camera
 from smplicit.render.vertex_colors.config import BODY_LAYER, COLOR_LAYERS
 
 
@@ -89,7 +89,7 @@ def _frame_scale(shape: tuple[int, ...], camera: Camera, what: str) -> tuple[flo
 
 def check_image(image: Any, camera: Camera) -> tuple[np.ndarray, tuple[float, float]]:
     if not isinstance(camera, Camera):
-        raise TypeError(f"camera: expected a smplicit.camera.Camera, got "
+        raise TypeError(f"camera: expected a smplicit.geometry.camera.Camera, got "
                         f"{type(camera).__name__}")
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:

@@ -8,8 +8,8 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import dijkstra
 
-from smplicit.camera import Camera
-from smplicit.meshing import vertex_adjacency
+from smplicit.core.meshing import vertex_adjacency
+from smplicit.geometry.camera import Camera
 
 
 def sample_image(image: np.ndarray, uv: np.ndarray, scale: tuple[float, float] = (1.0, 1.0),

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from smplicit.camera import Camera
-from smplicit.layers import vertex_normals
+from smplicit.geometry.camera import Camera
+from smplicit.geometry.layers import vertex_normals
 from smplicit.render.render import IndexPass, render_index
 from smplicit.render.scene import RenderMesh
 from smplicit.render.vertex_colors.config import VertexColorConfig
@@ -190,7 +190,7 @@ def visible_vertices(
     layer of any person, off the layer's rendered edge). ``layered`` as there."""
     cfg = cfg or VertexColorConfig()
     if not isinstance(camera, Camera):
-        raise TypeError(f"camera: expected a smplicit.camera.Camera, got "
+        raise TypeError(f"camera: expected a smplicit.geometry.camera.Camera, got "
                         f"{type(camera).__name__}")
     layers = check_layered(layered)
     layer_visibility(layers, camera, cfg)

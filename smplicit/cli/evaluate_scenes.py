@@ -1,6 +1,9 @@
-"""``python -m smplicit.evaluate_scenes``: score a pipeline run on synthetic scenes.
+"""``python -m smplicit.cli.evaluate_scenes``: score a pipeline run on synthetic scenes.
 
-The usage is in ``smplicit.evaluate_scenes``, the entry point.
+    python -m smplicit.cli.evaluate_scenes --data DIR --run OUT [--samples 20000]
+        [--align none|translation|similarity] [--missing-mm 100] [--json F]
+
+What is scored and where each part lives is in ``smplicit.evaluation.scenes``.
 """
 
 from __future__ import annotations
@@ -51,3 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=1))
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from smplicit.network import GarmentDecoder, encode_points_literal
+from smplicit.core.network import GarmentDecoder, encode_points_literal
 
 DEFAULT_CHUNK = 4096
 """Points per chunk of the folded evaluation (tuned on 2 cores: 2k-8k best; activations

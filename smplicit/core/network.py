@@ -19,7 +19,7 @@ Two interface differences from the official code, both deliberate: ``forward`` t
 query channels-first ``(B, 3K, N)`` and returns ``(B, 1, N)`` (the official one takes
 ``(B, N, 3K)`` and squeezes to ``(B, N)``); the weights are interchangeable.
 
-Fast evaluation (the encoding folded into fc0_query) lives in ``smplicit.udf_eval``; this
+Fast evaluation (the encoding folded into fc0_query) lives in ``smplicit.core.udf_eval``; this
 module is the literal reference.
 """
 

@@ -1,4 +1,4 @@
-"""Train a cluster's start regressor (``smplicit.start_regressor``) on synthetic data.
+"""Train a cluster's start regressor (``smplicit.core.start_regressor``) on synthetic data.
 
 Examples are made in the fit's own terms, without rendering garments: a random adult body in
 a random pose (``synth.poses``), framed as the synthetic scenes frame a person; codes drawn
@@ -7,24 +7,18 @@ from the cluster's latent statistics; and each probe pixel's value from the fit'
 meshed, which is when the re-rendering shows the garment there. Occlusion is simulated in
 training: random discs and single probes of unknown (0).
 
-CLI:
-    python -m smplicit.train_start --cluster upper [--bodies 150 --codes 16]
-        [--out smplicit/weights/start_upper.pt] [--seed 0]
+The command is ``smplicit.cli.train_start``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
-import time
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from smplicit.start_regressor import (
+from smplicit.core.start_regressor import (
     LATTICE,
     RegressorConfig,
     StartRegressor,
@@ -32,8 +26,6 @@ from smplicit.start_regressor import (
     latent_scale,
     probe_pixels,
     read_probes,
-    save_start_regressor,
-    start_file,
 )
 
 log = logging.getLogger(__name__)
@@ -75,7 +67,7 @@ class StartTrainConfig:
 
 def _single_person_camera(rng: np.random.Generator, width: int = 512, height: int = 384):
     """A camera framing one person standing at the origin, as ``synth.scenes`` frames a row."""
-    from smplicit.camera import Camera
+    from smplicit.geometry.camera import Camera
 
     fov = float(rng.uniform(38.0, 50.0))
     tan_v = np.tan(np.radians(fov) / 2)
@@ -95,7 +87,7 @@ class _View:
     rows: np.ndarray  # (P,) probe pixels
     cols: np.ndarray
     axis: np.ndarray  # (3,) camera axis, canonical frame
-    problem: object  # fitting._Problem: the rays through the probe pixels
+    problem: object  # fitting.FitProblem: the rays through the probe pixels
     ray_pixel: np.ndarray  # (R, 2) each ray's (row, col)
     size: tuple[int, int]  # (H, W)
 
@@ -139,8 +131,8 @@ def random_view(model, cluster: str, rng: np.random.Generator,
 def coverage(model, cluster: str, view: _View, codes: list, chunk: int = 16) -> np.ndarray:
     """(C, R) bool: whether each code's garment covers each of the view's rays (its smallest
     |C| along the ray below the meshed level)."""
-    from smplicit.fitting import _code_tensors, _ray_minima, _trunk
-    from smplicit.network import UDF_UNITS_PER_METRE
+    from smplicit.core.network import UDF_UNITS_PER_METRE
+    from smplicit.fitting import code_tensors, decoder_trunk, ray_minima
 
     net = model.cluster(cluster).decoder
     problem = view.problem
@@ -149,9 +141,9 @@ def coverage(model, cluster: str, view: _View, codes: list, chunk: int = 16) -> 
     out = []
     with torch.no_grad():
         for i in range(0, len(codes), chunk):
-            zc, zs = _code_tensors(codes[i:i + chunk])
-            u = _trunk(net, problem.cluster_verts, zc, zs, problem.features).abs()
-            out.append((_ray_minima(u, problem.pixel, n_rays) < iso).numpy())
+            zc, zs = code_tensors(codes[i:i + chunk])
+            u = decoder_trunk(net, problem.cluster_verts, zc, zs, problem.features).abs()
+            out.append((ray_minima(u, problem.pixel, n_rays) < iso).numpy())
     return np.concatenate(out)
 
 
@@ -170,10 +162,10 @@ def probe_values(view: _View, covered: np.ndarray) -> np.ndarray:
 
 def _standardise(model, cluster: str, codes: list) -> np.ndarray:
     """(C, D) codes in latent standard deviations from the mean."""
-    from smplicit.fitting import _code_tensors
+    from smplicit.fitting import code_tensors
 
     mean, std = latent_scale(model.cluster(cluster).latents)
-    zc, zs = _code_tensors(codes)
+    zc, zs = code_tensors(codes)
     z = torch.cat([zc, zs], 1) if zc is not None else zs
     return ((z - mean) / std).numpy()
 
@@ -254,49 +246,3 @@ def train_regressor(data: dict[str, np.ndarray], cfg: StartTrainConfig,
                    "val_mse_of_mean": float((z[val] ** 2).mean()),
                    "examples": len(z), "val_examples": int(val.sum().item())}
     return net, figures
-
-
-def main(argv: list[str] | None = None) -> None:
-    from smplicit.body import build_body_model
-    from smplicit.model import SMPLicit
-
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cluster", required=True, choices=sorted(LATTICE))
-    ap.add_argument("--bodies", type=int, default=StartTrainConfig.bodies)
-    ap.add_argument("--codes", type=int, default=StartTrainConfig.codes)
-    ap.add_argument("--steps", type=int, default=StartTrainConfig.steps)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--weights-dir", default="", help="decoder weights (default: shipped)")
-    ap.add_argument("--out", default="", help="default: start_<cluster>.pt beside the weights")
-    ap.add_argument("--examples", default="",
-                    help="npz of examples: read when it exists, else made and written there")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    cfg = StartTrainConfig(cluster=args.cluster, bodies=args.bodies, codes=args.codes,
-                           steps=args.steps, seed=args.seed)
-    model = SMPLicit(build_body_model(), weights_dir=args.weights_dir or None)
-    weights = model.cluster(cfg.cluster)
-    t0 = time.perf_counter()
-    cached = Path(args.examples) if args.examples else None
-    if cached is not None and cached.is_file():
-        with np.load(cached) as f:
-            data = dict(f)
-        bodies = int(data["body"].max()) + 1
-        cfg = StartTrainConfig(**{**asdict(cfg), "bodies": bodies,
-                                  "codes": len(data["z"]) // bodies, "regressor": cfg.regressor})
-    else:
-        data = make_examples(model, cfg)
-        if cached is not None:
-            np.savez_compressed(cached, **data)
-    t_data = time.perf_counter() - t0
-    net, figures = train_regressor(data, cfg)
-    figures.update(data_s=round(t_data, 1), train_s=round(time.perf_counter() - t0 - t_data, 1),
-                   coverage=float((data["probes"] > 0).mean()))
-    out = Path(args.out) if args.out else start_file(weights.path.parent, cfg.cluster)
-    info = {"config": asdict(cfg), "figures": figures}
-    save_start_regressor(out, cfg.cluster, net, weights.path, info)
-    print(json.dumps({"out": str(out), **figures}, indent=1))
-
-
-if __name__ == "__main__":
-    main()

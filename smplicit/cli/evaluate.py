@@ -1,6 +1,12 @@
-"""``python -m smplicit.evaluate``: evaluate trained garment clusters on held-out garments.
+"""``python -m smplicit.cli.evaluate``: evaluate trained garment clusters on held-out garments.
 
-The usage is in ``smplicit.evaluate``, the entry point.
+    python -m smplicit.cli.evaluate --cluster upper [--weights smplicit/weights/upper.pt] [--n 8]
+        [--seed 1000] [--out runs/eval_upper] [--resolutions 128,256] [--samples 40]
+        [--fixed-samples]
+    python -m smplicit.cli.evaluate --cluster all --out runs/eval_all
+    python -m smplicit.cli.evaluate --prototypes-png docs/img/prototypes_learned.png
+
+What is measured and where each part lives is in ``smplicit.evaluation``.
 """
 
 from __future__ import annotations
@@ -10,13 +16,13 @@ from pathlib import Path
 
 import torch
 
-from smplicit.clusters import CLUSTERS
+from smplicit.core.clusters import CLUSTERS
+from smplicit.core.model import SMPLicit
 from smplicit.evaluation.cluster import evaluate_cluster
 from smplicit.evaluation.config import MIN_HELD_OUT_SEED, EvalConfig
 from smplicit.evaluation.json_io import write_json
 from smplicit.evaluation.prototypes import render_prototypes
 from smplicit.evaluation.table import format_table
-from smplicit.model import SMPLicit
 
 __all__ = ["main"]
 
@@ -104,3 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         labels = render_prototypes(model, args.prototypes_png)
         print(f"wrote {args.prototypes_png} ({len(labels)} prototypes)")
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -2,7 +2,7 @@
 
 The official release (non-commercial; never shipped here) has a ``checkpoints/`` folder with
 ``upperclothes.pth``, ``pants.pth``, ``skirts.pth``, ``hair.pth``, ``shoes.pth`` (plain
-state dicts of the decoder in ``smplicit.network``) and a ``clusters/`` folder of ``.npy``
+state dicts of the decoder in ``smplicit.core.network``) and a ``clusters/`` folder of ``.npy``
 files mapping a cluster count K to the K SMPL vertex indices of P_beta. Its conventions,
 reproduced by :func:`official_spec` (box in metres, canonical frame; level on
 ``-100 * output``)::
@@ -31,9 +31,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from smplicit.clusters import ClusterSpec
-from smplicit.network import DecoderConfig, GarmentDecoder
-from smplicit.safe_pickle import RestrictedUnpickler, UnsafePickleError
+from smplicit.core.clusters import ClusterSpec
+from smplicit.core.network import DecoderConfig, GarmentDecoder
+from smplicit.formats.safe_pickle import RestrictedUnpickler, UnsafePickleError
 
 __all__ = ["OFFICIAL_CLUSTERS", "OfficialCluster", "OfficialClusterWeights",
            "load_cluster_indices", "official_spec"]
@@ -134,7 +134,7 @@ def load_cluster_indices(path: str | Path, k: int, num_vertices: int) -> np.ndar
 
 
 class OfficialClusterWeights:
-    """An official checkpoint behind the interface of ``smplicit.model.ClusterWeights``:
+    """An official checkpoint behind the interface of ``smplicit.core.model.ClusterWeights``:
     no cut encoder, no latent statistics, no prototypes (fits start from zero codes, as the
     official fitting did)."""
 

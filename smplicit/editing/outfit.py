@@ -1,7 +1,6 @@
 """Dress a body in named prototype garments and write a layered GLB.
 
-    python -m smplicit.generate --garments t-shirt,long-pants --out outfit.glb \\
-        [--shape gender=0.2,height=0.7] [--pose walk|t|a] [--seed S] [--resolution 128]
+The command is ``smplicit.cli.generate``.
 
 The GLB (``smplicit.gltf``) has one named node per layer: ``body`` and one
 per garment, named after its layer (``upper``, ``pants``, ``skirt``, ``hair``, ``shoes``;
@@ -13,7 +12,6 @@ pelvis is at (0, -0.22, 0).
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,10 +19,10 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel, canonical_pose
-from smplicit.dressing import DressConfig, PersonBody, code_record, mesh_person
-from smplicit.fileio import atomic_write_bytes
+from smplicit.core.model import GarmentCode, Reconstruction, SMPLicit
+from smplicit.formats.fileio import atomic_write_bytes
+from smplicit.geometry.dressing import DressConfig, PersonBody, code_record, mesh_person
 from smplicit.gltf import SkinData, glb_bytes, skin_for_layers
-from smplicit.model import GarmentCode, Reconstruction, SMPLicit
 
 POSES = ("t", "a", "walk")
 SECOND_LAYER = {"upper": "coat"}
@@ -86,7 +84,7 @@ def make_pose(kind: str, seed: int = 0) -> torch.Tensor:
 
 def resolve_garments(model: SMPLicit, names: list[str]) -> list[GarmentCode]:
     """Prototype codes by name, with errors that say what is known and what is missing."""
-    from smplicit.clusters import get_spec
+    from smplicit.core.clusters import get_spec
     from smplicit.synth.garment_params import PROTOTYPES
 
     if not names:
@@ -103,7 +101,7 @@ def resolve_garments(model: SMPLicit, names: list[str]) -> list[GarmentCode]:
             cluster = PROTOTYPES[name].cluster
             path = model.weights_dir / f"{get_spec(cluster).name}.pt"
             raise ValueError(f"prototype {name!r} is a {cluster} garment, but {path} does not "
-                             f"exist yet (train it: python -m smplicit.train --cluster "
+                             f"exist yet (train it: python -m smplicit.cli.train --cluster "
                              f"{cluster} --out runs/{cluster} --export {path}); known now: "
                              f"{', '.join(known) or 'none'}")
         else:
@@ -152,7 +150,7 @@ def outfit_from(rec: Reconstruction, codes: list[GarmentCode], layers: list[str]
 def generate(model: SMPLicit, names: list[str], shape: torch.Tensor, pose: torch.Tensor,
              resolution: int = 128) -> Outfit:
     """Dress the body of ``shape`` (1, S) in ``pose`` (1, 24, 3) with prototypes ``names``:
-    meshed, layered and posed as the pipeline does (``smplicit.dressing``), and skinned."""
+    meshed, layered and posed as the pipeline does (``smplicit.geometry.dressing``), and skinned."""
     codes = resolve_garments(model, names)
     layers = assign_layers(codes)
     transl = torch.zeros(1, 3)
@@ -169,33 +167,3 @@ def generate(model: SMPLicit, names: list[str], shape: torch.Tensor, pose: torch
 def write_glb(outfit: Outfit, path: Path) -> None:
     """The outfit as a GLB (``smplicit.gltf``; skinned when it has a skin), atomically."""
     atomic_write_bytes(Path(path), glb_bytes(outfit.layers, skin=outfit.skin))
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Dress a body in prototype garments (GLB).")
-    ap.add_argument("--garments", required=True, help="comma list, e.g. t-shirt,long-pants")
-    ap.add_argument("--out", type=Path, required=True, help="output .glb")
-    ap.add_argument("--shape", default=None, help="e.g. gender=0.2,height=0.7 (others 0.5)")
-    ap.add_argument("--pose", default="t", choices=POSES)
-    ap.add_argument("--seed", type=int, default=0, help="seed of the walk pose")
-    ap.add_argument("--resolution", type=int, default=128, help="meshing grid (64, 128, 256)")
-    ap.add_argument("--weights-dir", type=Path, default=None, help="default smplicit/weights")
-    args = ap.parse_args(argv)
-    model = SMPLicit(weights_dir=args.weights_dir)
-    names = [n.strip() for n in args.garments.split(",") if n.strip()]
-    try:
-        shape = parse_shape(args.shape, model.body)
-        outfit = generate(model, names, shape, make_pose(args.pose, args.seed), args.resolution)
-    except (ValueError, KeyError) as exc:
-        ap.error(str(exc).strip("'\""))
-    write_glb(outfit, args.out)
-    for name, layer in outfit.garment_layer.items():
-        v, f = outfit.layers.get(layer, (np.zeros((0, 3)), np.zeros((0, 3))))
-        note = "" if len(f) else "  (empty mesh: left out)"
-        print(f"  {layer:<6} <- {name}: {len(v)} vertices, {len(f)} faces{note}")
-    print(f"wrote {args.out} (nodes: {', '.join(outfit.layers)})")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel
-from smplicit.clusters import ClusterSpec, cluster_box
-from smplicit.cut_encoder import OcclusionImager
-from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
+from smplicit.core.clusters import ClusterSpec, cluster_box
+from smplicit.core.cut_encoder import OcclusionImager
+from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 
 # Moderate adult phenotypes (gender, age, muscle, weight, height, proportions).
 SHAPE_LO = np.array([0.0, 0.45, 0.2, 0.2, 0.2, 0.3])
@@ -96,7 +96,7 @@ class GarmentSamples:
         return len(self.points)
 
     def save(self, path: Path) -> None:
-        from smplicit.fileio import write_artifact
+        from smplicit.formats.fileio import write_artifact
 
         arrays = {k: getattr(self, k) for k in
                   ("cluster_verts", "occlusion", "points", "udf", "shape", "box_min", "box_max")}

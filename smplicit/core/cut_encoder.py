@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from smplicit.body import BodyModel
-from smplicit.clusters import ClusterSpec
+from smplicit.core.clusters import ClusterSpec
 
 U_RESOLUTION = 32
 

@@ -1,9 +1,7 @@
-"""Fit a body and its garments to a 3D scan.
+"""``python -m smplicit.cli.fit_scan``: fit a body and its garments to a 3D scan.
 
-    python -m smplicit.fit_scan SCAN [--labels LABELS] [--joints JOINTS] --out DIR
+    python -m smplicit.cli.fit_scan SCAN [--labels LABELS] [--joints JOINTS] --out DIR
         [--no-surface-step] [--resolution 128] [--joint-iterations N] [--threads N]
-
-(``python -m smplicit.scan`` takes the same arguments.)
 
 SCAN: ``.ply`` / ``.obj`` (a point cloud or a mesh; its vertices are the points) or
 ``.npz`` with ``points`` (N, 3) metres and optionally ``labels`` (N,) and ``normals``
@@ -43,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from smplicit.model import SMPLicit
+    from smplicit.core.model import SMPLicit
     from smplicit.scan.fit import ScanFitConfig, fit_scan, write_scan_fit
     from smplicit.scan.io import load_joints, load_scan
 

@@ -2,7 +2,7 @@
 
 The fit's brute-force search ranks a hundred codes per garment (``FitConfig.search_codes``);
 this replaces it with one forward pass of a regressor trained on synthetic data
-(``smplicit.train_start``), the idea ClothWild applied to SMPLicit codes.
+(``smplicit.training.starts``), the idea ClothWild applied to SMPLicit codes.
 
 Input: the garment's target pixels read at a fixed lattice of probe points in the cluster's
 canonical box (``ProbeLattice``), posed with the person's body and projected into the image:
@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from smplicit.body import BodyOutput
-from smplicit.camera import Camera, project_points
+from smplicit.geometry.camera import Camera, project_points
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,7 @@ def start_file(weights_dir: Path, cluster: str) -> Path:
 
 
 def _sha256(path: Path) -> str:
-    from smplicit.model import _file_sha256  # remembered per file within the process
+    from smplicit.core.model import _file_sha256  # remembered per file within the process
 
     return _file_sha256(Path(path))
 
@@ -103,9 +103,9 @@ def read_probes(positive: np.ndarray, negative: np.ndarray, rows: np.ndarray,
 
 def camera_axis(canon_pts: torch.Tensor, world: torch.Tensor, camera: Camera) -> torch.Tensor:
     """(3,) the camera's axis in the canonical frame, from the probes in both frames."""
-    from smplicit.fitting import _canonical_depth_axis
+    from smplicit.fitting import canonical_depth_axis
 
-    return _canonical_depth_axis(canon_pts, world, camera)
+    return canonical_depth_axis(canon_pts, world, camera)
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,7 @@ class ClusterStart:
 
     def code_from(self, z: torch.Tensor):
         """The ``GarmentCode`` (named ``regressed``) of a concatenated (z_cut, z_style) (D,)."""
-        from smplicit.model import GarmentCode
+        from smplicit.core.model import GarmentCode
 
         z_cut = z[:self.n_z_cut] if self.n_z_cut else None
         return GarmentCode(self.cluster, z_cut, z[self.n_z_cut:], "regressed")

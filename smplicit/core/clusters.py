@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from smplicit.network import DecoderConfig
+from smplicit.core.network import DecoderConfig
 
 CLUSTERS = ("upper", "pants", "skirt", "hair", "shoes")
 

@@ -42,9 +42,9 @@ from scipy import sparse
 from scipy.ndimage import gaussian_filter, map_coordinates
 from scipy.sparse.linalg import cg
 
-from smplicit.camera import Camera
-from smplicit.image_ops import distance_to_zero
-from smplicit.meshing import vertex_adjacency
+from smplicit.core.meshing import vertex_adjacency
+from smplicit.geometry.camera import Camera
+from smplicit.geometry.image_ops import distance_to_zero
 
 __all__ = ["OutlineConfig", "OutlineStats", "OutlineTarget", "refine_outlines",
            "signed_distance"]

@@ -2,7 +2,7 @@
 
 In memory a ``Layered`` dict ``{person id: {layer: (vertices, faces)}}``: vertices (V, 3)
 float32 world frame (posed; the frame of the image's camera), metres, faces (F, 3) int32.
-On disk (npz, written by the meshing stage and by ``smplicit.edit``): ``p{P}__{L}__v`` and
+On disk (npz, written by the meshing stage and by ``smplicit.cli.edit``): ``p{P}__{L}__v`` and
 ``p{P}__{L}__f`` for every person P and layer L of ``LAYERS`` that exists, and optionally
 ``p{P}__{L}__c``: (V, 3) uint8 sRGB vertex colours (``smplicit.render.vertex_colors``).
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from smplicit.layers import LAYERS
+from smplicit.geometry.layers import LAYERS
 
 __all__ = ["LAYER_COLORS", "LayerColors", "Layered", "check_layer", "check_mesh",
            "colors_from_npz", "layered_from_npz", "layered_to_npz", "normalise_layered"]

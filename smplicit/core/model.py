@@ -21,13 +21,13 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel, BodyOutput, build_body_model
-from smplicit.clusters import CLUSTERS, ClusterSpec, cluster_box, get_spec
-from smplicit.layers import vertex_normals
-from smplicit.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, GarmentDecoder
-from smplicit.precision import resolve_dtype
-from smplicit.udf_eval import FoldedDecoder
+from smplicit.core.clusters import CLUSTERS, ClusterSpec, cluster_box, get_spec
+from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE, GarmentDecoder
+from smplicit.core.precision import resolve_dtype
+from smplicit.core.udf_eval import FoldedDecoder
+from smplicit.geometry.layers import vertex_normals
 
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 WEIGHTS_FORMAT = "smplicit-cluster-weights/1"
 BAND_COARSE = 16
 """Cells per axis of the narrow band's first, dense level (``meshing.UDFMeshing.coarse``).
@@ -72,7 +72,7 @@ class CanonicalMeshing:
     ``sheet_gap``; the projection would lay it onto the first)."""
     band_dtype: str = "auto"
     """Precision of the narrow-band evaluation (``auto``, ``float32``, ``bfloat16``;
-    ``smplicit.precision``); the projection's step length is always the float32 field's."""
+    ``smplicit.core.precision``); the projection's step length is always the float32 field's."""
     projection_grad_dtype: str = "auto"
     """Precision of the projection's backward pass (same choices)."""
 
@@ -105,7 +105,7 @@ class ClusterWeights:
         self.decoder.eval()
         self.cut_encoder = None
         if payload["cut_encoder"]:
-            from smplicit.cut_encoder import CutEncoder
+            from smplicit.core.cut_encoder import CutEncoder
 
             self.cut_encoder = CutEncoder(self.spec.decoder.n_z_cut)
             self.cut_encoder.load_state_dict(payload["cut_encoder"])
@@ -120,7 +120,7 @@ class ClusterWeights:
     def start(self):
         """The cluster's start regressor (``start_regressor.ClusterStart``), or None: none
         beside the weights, or one trained for other weights."""
-        from smplicit.start_regressor import load_start_regressor
+        from smplicit.core.start_regressor import load_start_regressor
 
         return load_start_regressor(self)
 
@@ -167,7 +167,7 @@ _SHA_CACHE: dict[tuple[str, int, int], str] = {}
 def _file_sha256(path: Path) -> str:
     """sha256 of a file, remembered per (path, size, mtime) within the process (the cache
     keys of every item ask again)."""
-    from smplicit.fileio import sha256_file
+    from smplicit.formats.fileio import sha256_file
 
     st = path.stat()
     key = (str(path), st.st_size, st.st_mtime_ns)
@@ -238,7 +238,7 @@ class SMPLicit:
 
     ``SMPLicit(body, weights_dir)`` loads our open weights (``<cluster>.pt``);
     ``SMPLicit(smpl_body, checkpoints_dir, official=True, clusters_dir=...)`` loads the
-    official checkpoints and cluster files (``smplicit.official``; SMPL bodies only).
+    official checkpoints and cluster files (``smplicit.core.official``; SMPL bodies only).
     """
 
     def __init__(self, body: BodyModel | None = None, weights_dir: str | Path | None = None,
@@ -265,7 +265,7 @@ class SMPLicit:
     def cluster(self, name: str) -> ClusterWeights:
         if name not in self._clusters:
             if self.official:
-                from smplicit.official import OfficialClusterWeights
+                from smplicit.core.official import OfficialClusterWeights
 
                 get_spec(name)  # unknown names fail with the list of clusters
                 self._clusters[name] = OfficialClusterWeights(
@@ -283,7 +283,7 @@ class SMPLicit:
     def weight_files(self) -> dict[str, list[Path]]:
         """cluster -> the files its weights come from (for cache keys and provenance)."""
         if self.official:
-            from smplicit.official import OFFICIAL_CLUSTERS
+            from smplicit.core.official import OFFICIAL_CLUSTERS
 
             return {c: [self.weights_dir / OFFICIAL_CLUSTERS[c].checkpoint,
                         self.clusters_dir / OFFICIAL_CLUSTERS[c].clusters_file]
@@ -297,7 +297,7 @@ class SMPLicit:
     def available(self) -> list[str]:
         """Clusters with a weights file (other ``*.pt`` files in the folder are ignored)."""
         if self.official:
-            from smplicit.official import OFFICIAL_CLUSTERS
+            from smplicit.core.official import OFFICIAL_CLUSTERS
 
             return sorted(c for c, o in OFFICIAL_CLUSTERS.items()
                           if (self.weights_dir / o.checkpoint).is_file())
@@ -394,7 +394,7 @@ class SMPLicit:
                        opts: CanonicalMeshing = CanonicalMeshing()) -> GarmentMesh:
         """Mesh a garment in its canonical pose on the body of ``shape`` (1, S), on the
         cluster's grid at ``resolution`` (``grid_resolution``), as ``opts`` says."""
-        from smplicit.meshing import UDFMeshing, drop_nested_sheets, mesh_udf
+        from smplicit.core.meshing import UDFMeshing, drop_nested_sheets, mesh_udf
 
         band_dt = resolve_dtype(opts.band_dtype)
         grad_dt = resolve_dtype(opts.projection_grad_dtype)
@@ -475,7 +475,7 @@ class SMPLicit:
                     pose: torch.Tensor | None = None, transl: torch.Tensor | None = None,
                     resolution: int = 128) -> Reconstruction:
         """Body mesh + one posed mesh per garment. The right shoe is the left one mirrored."""
-        from smplicit.meshing import mirror_x
+        from smplicit.core.meshing import mirror_x
 
         B = shape.shape[0]
         pose = pose if pose is not None else torch.zeros(B, 24, 3)
@@ -486,7 +486,7 @@ class SMPLicit:
             canon = self.mesh_canonical(code, shape, resolution)
             meshes.append(self.pose_mesh(canon, shape, pose, transl))
             if code.cluster == "shoes" and len(canon.vertices):
-                from smplicit.meshing import MeshResult
+                from smplicit.core.meshing import MeshResult
 
                 right = mirror_x(MeshResult(canon.vertices, canon.faces, 0))
                 meshes.append(self.pose_mesh(

@@ -1,6 +1,6 @@
 """Edit a reconstruction the pipeline (or an earlier edit) wrote, without refitting.
 
-    python -m smplicit.edit RECON_DIR --out DIR EDIT [EDIT ...] [--before] [--spp 8]
+    python -m smplicit.cli.edit RECON_DIR --out DIR EDIT [EDIT ...] [--before] [--spp 8]
 
 RECON_DIR is one image's output folder (``OUT/<image>``, which holds ``mesh_layers/``) or an
 earlier edit's ``--out``. Edits are applied in the order given; P is a person id:
@@ -36,10 +36,10 @@ import numpy as np
 import torch
 
 from smplicit import editing
+from smplicit.core.model import SMPLicit
 from smplicit.editing import EditScene
-from smplicit.fileio import atomic_write_bytes, write_artifact
-from smplicit.layered import LAYER_COLORS
-from smplicit.model import SMPLicit
+from smplicit.formats.fileio import atomic_write_bytes, write_artifact
+from smplicit.formats.layered import LAYER_COLORS
 
 EDIT_KINDS = ("remove", "add", "swap", "move", "shape", "pose")
 
@@ -59,8 +59,8 @@ def _person(text: str, option: str) -> tuple[int, str]:
 
 
 def load_pose(value: str) -> torch.Tensor:
-    """(1, 24, 3) pose from a name (``smplicit.generate.POSES``) or a file."""
-    from smplicit.generate import POSES, make_pose
+    """(1, 24, 3) pose from a name (``smplicit.editing.outfit.POSES``) or a file."""
+    from smplicit.editing.outfit import POSES, make_pose
 
     if value in POSES:
         return make_pose(value)
@@ -83,7 +83,7 @@ def load_pose(value: str) -> torch.Tensor:
 
 
 def _shape(model: SMPLicit, person, text: str) -> torch.Tensor:
-    from smplicit.generate import parse_shape
+    from smplicit.editing.outfit import parse_shape
 
     names = list(getattr(model.body, "phenotype_names", ()))
     shape = person.shape.clone()

@@ -7,8 +7,8 @@ layers first):
 1. ``SMPLicit.mesh_canonical``: the garment's iso-shell in its cluster's canonical pose on this
    person's body, projected onto the learned surface (optionally Laplacian-smoothed), then
    moved by the fit's ``offset`` if it has one.
-2. Layer resolution in that canonical pose (``smplicit.layers``): out of the canonical body to
-   ``clearance_mm``, and out of its inner garment layers to their offset + ``clearance_mm``.
+2. Layer resolution in that canonical pose (``smplicit.geometry.layers``): out of the canonical body
+   to ``clearance_mm``, and out of its inner garment layers to their offset + ``clearance_mm``.
    Done before posing, so that the closest-vertex skinning keeps it.
 3. ``SMPLicit.pose_mesh``: into the world frame. Shoes: the cluster models the left shoe, the
    right one is its mirror image; both are merged into one ``shoes`` layer.
@@ -30,8 +30,11 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyOutput
-from smplicit.clusters import GARMENT_MODELS
-from smplicit.layers import (
+from smplicit.core.clusters import GARMENT_MODELS
+from smplicit.core.meshing import MeshResult, laplacian_smooth, mirror_x
+from smplicit.core.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
+from smplicit.core.network import DecoderConfig
+from smplicit.geometry.layers import (
     BOTTOM_LAYERS,
     INNER_LAYERS,
     LAYERS,
@@ -43,15 +46,12 @@ from smplicit.layers import (
     push_over_layers,
     vertex_normals,
 )
-from smplicit.meshing import MeshResult, laplacian_smooth, mirror_x
-from smplicit.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
-from smplicit.network import DecoderConfig
 
 __all__ = ["SPREAD_EDGES", "DressConfig", "PersonBody", "PersonLayers", "body_inside_again",
            "code_record", "garment_code", "garment_offset", "layer_spread", "mesh_person",
            "tops_over_bottoms"]
 
-log = logging.getLogger("smplicit.dressing")
+log = logging.getLogger("smplicit.geometry.dressing")
 
 SPREAD_EDGES = 1.5
 """An inner layer's offsets are spread over this many of its (90th-percentile) edge lengths,
@@ -69,7 +69,7 @@ class DressConfig:
     smooth_iterations: int = 0
     """Laplacian smoothing steps on each canonical garment mesh before layer resolution."""
     band_dtype: str = "auto"
-    """Precision of the meshing's narrow-band evaluation (``smplicit.precision``)."""
+    """Precision of the meshing's narrow-band evaluation (``smplicit.core.precision``)."""
     projection_grad_dtype: str = "auto"
     """Precision of the surface projection's backward pass."""
 

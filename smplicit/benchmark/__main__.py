@@ -1,3 +1,0 @@
-from smplicit.benchmark.cli import main
-
-raise SystemExit(main())
