@@ -52,7 +52,9 @@ class Stage:
         run: ``run(inputs, cfg) -> outputs``; ``inputs`` maps each input name to its loaded
             object, the result maps each output name to an object of its kind.
         debug_outputs: extra outputs (name -> kind) written only with ``--debug``; ``run``
-            may return them or not. Other stages cannot depend on them.
+            may return them or not. One that costs time to make may be returned as a
+            zero-argument callable, called only with ``--debug``; a None value is not
+            written. Other stages cannot depend on them.
         significant: config fields that enter the cache key. ``None`` means all fields except
             ``pipeline.cache.NOT_SIGNIFICANT`` and the config class's own ``NOT_SIGNIFICANT``.
         description: one line for listings.

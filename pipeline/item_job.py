@@ -297,6 +297,12 @@ def _split_outputs(stage: Stage, produced: Any) -> tuple[dict[str, Any], dict[st
     return {k: produced[k] for k in stage.outputs}, debug
 
 
+def _made(objects: Mapping[str, Any]) -> dict[str, Any]:
+    """Debug outputs with the callables called (made only when written), None left out."""
+    made = {k: v() if callable(v) else v for k, v in objects.items()}
+    return {k: v for k, v in made.items() if v is not None}
+
+
 def _write_outputs(job: ItemJob, stage: Stage, objects: Mapping[str, Any],
                    kinds: Mapping[str, str], debug: bool) -> dict[str, OutputRecord]:
     records = {}
@@ -320,8 +326,8 @@ def _execute(state: _ItemState, stage: Stage, cfg: Any, key: str) -> StageResult
         inputs = {artifact: _load_input(state, artifact) for artifact in stage.inputs}
         outputs, debug_objects = _split_outputs(stage, stage.run(inputs, cfg))
         records = _write_outputs(job, stage, outputs, stage.outputs, debug=False)
-        debug_records = (_write_outputs(job, stage, debug_objects, stage.debug_outputs, True)
-                         if job.debug else {})
+        debug_records = (_write_outputs(job, stage, _made(debug_objects), stage.debug_outputs,
+                                        True) if job.debug else {})
     except Exception as exc:  # noqa: BLE001 -- any stage error is recorded, the run goes on
         return _fail(state, stage, key, started_at, time.perf_counter() - t0, exc)
     seconds = time.perf_counter() - t0

@@ -9,7 +9,10 @@ extensions .jpg, .jpeg and .png mixed freely)::
                                                              also smpl_prediction/mocap/...)
     cloth_segmentation/NAME.png           cloth_segmentation/NAME.png
     instance_segmentation/NAME.png        instance_segmentation/NAME.png   (optional)
+    gt/NAME/index.json                    gt/NAME/index.json   (optional: synthetic truth)
 
+A synthetic set's truth (``smplicit.synth.scenes``) is passed on only for ``render_check``'s
+debug view from a turned camera; a dataset without a ``gt/`` folder costs no lookup for it.
 The layout is decided per image by which body file exists (native first). Keyword arguments
 override where each kind of file is looked for (``--body-estimates DIR`` and friends). An
 image lacking a body estimate or a cloth segmentation is listed in ``skipped`` with what is
@@ -46,15 +49,16 @@ log = logging.getLogger("stages.discover")
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png")
 ITEM_INPUTS = {"image": "image_rgb", "body_estimates": "bytes", "cloth_segmentation": "bytes",
-               "instance_segmentation": "bytes"}
+               "instance_segmentation": "bytes", "ground_truth": "json"}
 """Item inputs for ``pipeline.Graph`` (name -> kind used to load the file)."""
-OPTIONAL_ITEM_INPUTS = ("instance_segmentation",)
+OPTIONAL_ITEM_INPUTS = ("instance_segmentation", "ground_truth")
 
 NATIVE_BODY_DIR = "body_estimates"
 FRANKMOCAP_DIR = "smpl_prediction"
 FRANKMOCAP_SUFFIX = "_prediction_result.pkl"
 CLOTH_DIR = "cloth_segmentation"
 INSTANCE_DIR = "instance_segmentation"
+TRUTH_DIR, TRUTH_INDEX = "gt", "index.json"
 _LOSSY = (".jpg", ".jpeg")
 _RESERVED_NAMES = {"logs"}  # folders of OUT that an item may not take (pipeline.runner)
 
@@ -181,7 +185,8 @@ def discover(images: Path | str | Sequence[Path | str], *,
 
     Returns:
         The usable items (inputs ``image``, ``body_estimates``, ``cloth_segmentation`` and,
-        when found, ``instance_segmentation``), the skipped images with reasons, and notes.
+        when found, ``instance_segmentation`` and ``ground_truth``), the skipped images with
+        reasons, and notes.
 
     Raises:
         DiscoveryError: the folder has no images, or no image is usable (the message lists
@@ -237,6 +242,9 @@ def discover(images: Path | str | Sequence[Path | str], *,
                 note = (f"no instance segmentation ({instance_why}); people will be "
                         "separated without it")
                 notes.append((path.name, note))
+        truth = root / TRUTH_DIR / stem / TRUTH_INDEX
+        if listing.is_dir(root / TRUTH_DIR) and listing.is_file(truth):
+            inputs["ground_truth"] = truth
         items.append(Item(stem, inputs))
     if not items:
         where = folder if folder is not None else "the given paths"

@@ -39,6 +39,16 @@ Outputs:
 - ``front_view`` (png): the same render through the image's camera, on white: the fit as the
   photo saw it. Both views use the layers' vertex colours where ``layered_meshes`` has them
   (``mesh_layers.color_source``, ``use_colors``), else one flat colour per layer (clay).
+- debug, where the input folder holds the synthetic truth (``gt/NAME/index.json``, the
+  optional item input ``ground_truth``): ``unseen_view`` (png), the true scene beside the fit
+  seen through the image's camera and through it turned ``side_view_angle_deg`` about the
+  vertical through the true people (``smplicit.benchmark.pictures``: a colour per layer group,
+  a dark line between people), and ``unseen_view_scores`` (json, format
+  ``smplicit-unseen-view/1``): those views' IoUs per person and layer group, as the held-out
+  benchmark counts them without alignment (``smplicit.benchmark.unseen``; the truth is rebuilt
+  with the default body model, the one ``smplicit.synth.scenes`` makes it with).
+  What the input camera cannot see (a person's depth, hair behind the head, shoes) shows here.
+  A truth that cannot be read gives its error in the json and a placeholder picture.
 - ``thumbnail`` (jpeg): the overlay shrunk (area average) so that its longer side is
   ``thumbnail_size`` pixels, never enlarged: what the run report shows per image, so that a
   page of 50 images does not load 50 full-size PNGs.
@@ -46,6 +56,7 @@ Outputs:
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -54,6 +65,7 @@ import numpy as np
 import torch
 
 from pipeline import Stage
+from smplicit.benchmark.unseen import UNSEEN_VIEW_FORMAT, unseen_view
 from smplicit.body.floor_contact import FloorContact, floor_contacts
 from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.label_maps import GarmentMasks
@@ -411,10 +423,30 @@ def _to_frame(image: np.ndarray, frame: tuple[int, int]) -> np.ndarray:
     return np.asarray(Image.fromarray(image).resize(frame, Image.Resampling.BOX))
 
 
+def _unseen_outputs(index: dict | None, layered: Layered, bodies: dict[str, Any],
+                    angle_deg: float, size: tuple[int, int]) -> dict[str, Any]:
+    """The debug outputs, made only with ``--debug`` (callables) and only where there is a
+    truth; a truth that fails gives its error and a placeholder."""
+    if index is None:
+        return {}
+
+    @functools.cache
+    def made() -> tuple[np.ndarray, dict[str, Any]]:
+        try:
+            return unseen_view(index, layered, bodies, angle_deg)
+        except Exception as exc:  # noqa: BLE001 -- a debug view never fails the stage
+            log.warning("unseen view: %s: %s", type(exc).__name__, exc)
+            return (placeholder_image(*size, "no unseen view (see unseen_view_scores)"),
+                    {"format": UNSEEN_VIEW_FORMAT, "error": f"{type(exc).__name__}: {exc}"})
+
+    return {"unseen_view": lambda: made()[0], "unseen_view_scores": lambda: made()[1]}
+
+
 def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     """inputs: ``image`` (H, W, 3) uint8, ``bodies`` (json), ``garment_masks`` and
     ``instances`` (npz of ``cloth_segmentation``), ``person_masks`` (npz of
-    ``stages.person_masks``), ``layered_meshes`` (npz, see ``stages.mesh_export``)."""
+    ``stages.person_masks``), ``layered_meshes`` (npz, see ``stages.mesh_export``),
+    ``ground_truth`` (json, optional: a synthetic scene's truth, for the debug outputs)."""
     _check_config(cfg)
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     image = np.asarray(inputs["image"])
@@ -441,17 +473,21 @@ def run(inputs: dict[str, Any], cfg: RenderCheckConfig) -> dict[str, Any]:
     front, report["front_view"] = render_front_view(meshes, camera, cfg)
     report["front_view"]["vertex_colors"] = bool(colors)
     overlay = overlay_image(image, labels, cfg.overlay_alpha)
+    unseen = _unseen_outputs(inputs.get("ground_truth"), layered, inputs["bodies"],
+                             cfg.side_view_angle_deg, image.shape[:2])
     return {"render_check": report, "overlay": overlay, "side_view": side, "front_view": front,
-            "thumbnail": thumbnail_image(overlay, int(cfg.thumbnail_size))}
+            "thumbnail": thumbnail_image(overlay, int(cfg.thumbnail_size)), **unseen}
 
 
 STAGE = Stage(
     # 2: small dropped regions left out of the IoU; 3: people's pixels from person_masks;
-    # 4: thumbnail; 5: vertex colours, front view; 6: floor contacts
-    name="render_check", version="6",
-    inputs=("image", "bodies", "garment_masks", "instances", "person_masks", "layered_meshes"),
+    # 4: thumbnail; 5: vertex colours, front view; 6: floor contacts; 7: the synthetic truth
+    name="render_check", version="7",
+    inputs=("image", "bodies", "garment_masks", "instances", "person_masks", "layered_meshes",
+            "ground_truth"),
     outputs={"render_check": "json", "overlay": "png", "side_view": "png",
              "front_view": "png", "thumbnail": "jpeg"},
+    debug_outputs={"unseen_view": "png", "unseen_view_scores": "json"},
     config_cls=RenderCheckConfig, run=run,
     description="re-render the fitted layers; IoU per person and garment vs the input masks",
 )

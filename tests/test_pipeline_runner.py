@@ -80,9 +80,16 @@ class CountConfig:
     device: str = "cpu"  # in the global NOT_SIGNIFICANT set
 
 
+PREVIEWS_MADE: list[int] = []  # one entry per preview count's callable made
+
+
 def count(inputs, cfg: CountConfig):
     codes = inputs["shout"]["codes"]
-    preview = np.full((4, max(1, codes.size)), 255, np.uint8)
+
+    def preview():  # a debug output that costs time is given as a callable
+        PREVIEWS_MADE.append(codes.size)
+        return np.full((4, max(1, codes.size)), 255, np.uint8)
+
     return {"count": f"{codes.size} letters\n", "preview": preview}
 
 
@@ -275,6 +282,16 @@ def test_debug_outputs_only_with_debug(tmp_path, items):
     assert preview.shape == (4, 32) and preview.dtype == np.uint8
     assert {r.status for r in run(out, items, debug=True).results} == {CACHED}
     assert {r.status for r in run(out, items).results} == {CACHED}
+
+
+def test_a_debug_output_given_as_a_callable_is_made_only_with_debug(tmp_path, items):
+    out = tmp_path / "out"
+    PREVIEWS_MADE.clear()
+    run(out, items, force=True)
+    assert PREVIEWS_MADE == [] and not list(out.rglob("preview.png"))
+    run(out, items, debug=True)
+    assert sorted(PREVIEWS_MADE) == [28, 32]  # "hello bob here", "hello alice here", twice
+    assert len(list(out.rglob("debug/preview.png"))) == 2
 
 
 def test_missing_item_input_fails_that_item(tmp_path, items):

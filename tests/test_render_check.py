@@ -346,7 +346,9 @@ def test_bad_inputs_say_what_is_wrong():
 
 # -- the stage in the runner ------------------------------------------------------------------
 ITEM_INPUTS = {"image": "image_rgb", "bodies": "json", "garment_masks": "npz",
-               "instances": "npz", "person_masks": "npz", "layered_meshes": "npz"}
+               "instances": "npz", "person_masks": "npz", "layered_meshes": "npz",
+               "ground_truth": "json"}
+OPTIONAL_INPUTS = ("ground_truth",)  # none here: these scenes have no synthetic truth
 
 
 def write_item_inputs(folder: Path, inputs: dict) -> Item:
@@ -355,13 +357,16 @@ def write_item_inputs(folder: Path, inputs: dict) -> Item:
     folder.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, kind in ITEM_INPUTS.items():
+        if name in OPTIONAL_INPUTS and name not in inputs:
+            continue
         paths[name] = folder / f"{name}.{artifacts_mod.get_kind(kind).ext}"
         write_artifact(paths[name], kind, inputs[name])
     return Item(folder.name, paths)
 
 
 def check_graph() -> Graph:
-    return Graph([render_check.STAGE], item_inputs=ITEM_INPUTS)
+    return Graph([render_check.STAGE], item_inputs=ITEM_INPUTS,
+                 optional_item_inputs=OPTIONAL_INPUTS)
 
 
 def test_stage_runs_in_the_runner_and_caches(tmp_path):
@@ -488,7 +493,8 @@ def test_bundle_output_in_the_runner(tmp_path):
     graph = Graph([Stage("export", "1", ("layered_meshes",), {"exports": "bundle"}, _NoConfig,
                          _export_stage),
                    Stage("count", "1", ("exports",), {"listing": "json"}, _NoConfig,
-                         _count_stage)], item_inputs=ITEM_INPUTS)
+                         _count_stage)], item_inputs=ITEM_INPUTS,
+                  optional_item_inputs=OPTIONAL_INPUTS)
     out = tmp_path / "out"
     first = Runner(graph, out, [item]).run()
     assert first.ok, first.table()

@@ -13,7 +13,7 @@ import numpy as np
 from smplicit.benchmark.views import OWNERS
 from smplicit.formats.layered import LAYER_COLORS
 
-__all__ = ["code_picture", "views_picture"]
+__all__ = ["code_picture", "scored_views_picture", "views_picture"]
 
 _GROUP_LAYER = {"body": "body", "upper+coat": "upper", "pants": "pants", "skirt": "skirt",
                 "hair": "hair", "shoes": "shoes"}
@@ -59,3 +59,11 @@ def views_picture(rows: list[tuple[str, np.ndarray, np.ndarray]], gap: int = 4) 
     padded = [np.pad(t, ((0, gap), (0, width - t.shape[1]), (0, 0)), constant_values=128)
               for t in tiles]
     return np.concatenate(padded, 0)[:-gap]
+
+
+def scored_views_picture(codes: dict[str, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """``views_picture`` of ``score_views``' code maps: the input view and the held-out views
+    as the alignment scores them (the translated variants left out)."""
+    rows = [(k.replace("_truth", "").replace("heldout_", "held-out "), *v)
+            for k, v in codes.items() if not k.endswith("_translated")]
+    return views_picture(rows)

@@ -75,13 +75,11 @@ def _view_metrics(name: str, rows: list[tuple[str, GroupIoU]], metrics: dict) ->
 
 def _write_views_picture(path: Path, codes: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
     """The input view and the held-out views as the alignment scores them (not translated)."""
-    from smplicit.benchmark.pictures import views_picture
+    from smplicit.benchmark.pictures import scored_views_picture
     from smplicit.formats.fileio import write_artifact
 
-    rows = [(k.replace("_truth", "").replace("heldout_", "held-out "), *v)
-            for k, v in codes.items() if not k.endswith("_translated")]
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_artifact(path, "png", views_picture(rows))
+    write_artifact(path, "png", scored_views_picture(codes))
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from smplicit.evaluation.scenes import (
     GROUPS,
     ItemEvaluation,
     ItemTruth,
+    place_fitted,
     transform_layers,
     translation_onto,
 )
@@ -37,6 +38,8 @@ __all__ = [
     "people_centroid",
     "score_views",
     "truth_scene",
+    "truth_views",
+    "view_means",
 ]
 
 BODY = "body"
@@ -156,4 +159,25 @@ def score_views(ev: ItemEvaluation, angles: tuple[float, ...], min_pixels: int =
         key = f"heldout_{angle:g}"
         score(key, true_codes, label_view(fit_scene(aligned), camera))
         score(key + "_translated", true_codes, label_view(fit_scene(translated), camera))
+    return out
+
+
+def truth_views(truth: ItemTruth, fitted: dict, camera: Camera | None,
+                angles: tuple[float, ...], min_pixels: int = MIN_PIXELS,
+                ) -> tuple[dict[str, list[GroupIoU]], dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """One run's people (``fitted``: layered meshes as the run posed them with ``camera``)
+    against the truth, seen as the benchmark sees them without alignment (``score_views``):
+    per view its IoUs, and per view the (true, fitted) code maps."""
+    codes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    return score_views(place_fitted(truth, fitted, camera), angles, min_pixels, codes), codes
+
+
+def view_means(views: dict[str, list[GroupIoU]]) -> dict[str, dict]:
+    """Per view: the mean IoU over its scored (person, group) pairs and each group's mean."""
+    out = {}
+    for key, rows in views.items():
+        groups = {g: float(np.mean([r.iou for r in rows if r.group == g]))
+                  for g in dict.fromkeys(r.group for r in rows)}
+        out[key] = {"mean_iou": float(np.mean([r.iou for r in rows])) if rows else None,
+                    "scored": len(rows), "groups": groups}
     return out

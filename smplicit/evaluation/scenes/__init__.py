@@ -57,6 +57,7 @@ from smplicit.evaluation.scenes.matching import (
     ItemEvaluation,
     evaluate_item,
     match_person,
+    place_fitted,
 )
 from smplicit.evaluation.scenes.run import evaluate_run, items_of
 from smplicit.evaluation.scenes.summary import summarise_garments
@@ -67,11 +68,12 @@ from smplicit.evaluation.scenes.truth import (
     load_fitted,
     load_truth,
     run_camera,
+    truth_from_index,
 )
 
 __all__ = ["ALIGNMENTS", "GROUPS", "GROUP_OF", "MISSING_PENALTY_MM", "GarmentMatch",
            "ItemEvaluation", "ItemTruth", "Similarity", "TrueGarment", "TruePerson",
            "align_person", "body_errors", "camera_change", "evaluate_item", "evaluate_run",
            "icp_similarity", "items_of", "load_fitted", "load_truth", "match_person",
-           "run_camera", "summarise_garments", "transform_layers", "translation_onto",
-           "umeyama"]
+           "place_fitted", "run_camera", "summarise_garments", "transform_layers",
+           "translation_onto", "truth_from_index", "umeyama"]

@@ -23,7 +23,7 @@ from smplicit.evaluation.scenes.truth import (
     run_camera,
 )
 
-__all__ = ["GarmentMatch", "ItemEvaluation", "evaluate_item", "match_person"]
+__all__ = ["GarmentMatch", "ItemEvaluation", "evaluate_item", "match_person", "place_fitted"]
 
 
 @dataclass
@@ -90,24 +90,36 @@ class ItemEvaluation:
         return transform_layers(self.fitted[person], self.transforms[person])
 
 
-def evaluate_item(data: Path, run: Path, item: str, body, alignment: str = "none",
-                  samples: int = 20000) -> ItemEvaluation:
-    """Match and score one image's garments (see the module doc)."""
-    truth = load_truth(data, item, body)
-    out = ItemEvaluation(truth, load_fitted(run, item), run_camera(run, item))
-    change = (Similarity.identity() if out.camera is None
-              else camera_change(out.camera, truth.camera))
+def place_fitted(truth: ItemTruth, fitted: dict, camera, alignment: str = "none"
+                 ) -> ItemEvaluation:
+    """The run's people carried into the true camera's frame and aligned (``alignment``):
+    ``transforms`` and ``alignment`` filled for each true person with a fitted body, nothing
+    matched yet. ``camera``: the run's (None: its frame is taken as the true one)."""
+    out = ItemEvaluation(truth, fitted, camera)
+    change = (Similarity.identity() if camera is None
+              else camera_change(camera, truth.camera))
     for pid, person in truth.people.items():
-        layers = out.fitted.get(pid)
+        layers = fitted.get(pid)
         if not layers or "body" not in layers:
-            out.missing += [{"item": item, "person": pid, "garment": g.slot, "group": g.group}
-                            for g in person.garments]
             continue
         points = np.concatenate([person.body_vertices] + [g.vertices for g in person.garments])
         layers = transform_layers(layers, change)
         sim = align_person(layers, person.body_vertices, points, alignment)
         out.transforms[pid] = change.then(sim)
         out.alignment[pid] = sim.size(layers["body"][0], truth.camera.R_array[2])
+    return out
+
+
+def evaluate_item(data: Path, run: Path, item: str, body, alignment: str = "none",
+                  samples: int = 20000) -> ItemEvaluation:
+    """Match and score one image's garments (see the module doc)."""
+    truth = load_truth(data, item, body)
+    out = place_fitted(truth, load_fitted(run, item), run_camera(run, item), alignment)
+    for pid, person in truth.people.items():
+        if pid not in out.transforms:
+            out.missing += [{"item": item, "person": pid, "garment": g.slot, "group": g.group}
+                            for g in person.garments]
+            continue
         moved = out.aligned(pid)
         if len(moved["body"][0]) == len(person.body_vertices):
             out.body_mm[pid] = float(np.linalg.norm(

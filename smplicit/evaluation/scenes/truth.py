@@ -10,7 +10,8 @@ import numpy as np
 
 from smplicit.evaluation.scenes.groups import GROUP_OF
 
-__all__ = ["ItemTruth", "TrueGarment", "TruePerson", "load_fitted", "load_truth", "run_camera"]
+__all__ = ["ItemTruth", "TrueGarment", "TruePerson", "load_fitted", "load_truth", "run_camera",
+           "truth_from_index"]
 
 
 @dataclass(frozen=True)
@@ -50,16 +51,22 @@ class ItemTruth:
 
 def load_truth(data: Path, item: str, body) -> ItemTruth:
     """The true camera, bodies and garments of ``data/gt/<item>/index.json``."""
-    import torch
-
-    from smplicit.geometry.camera import Camera
-    from smplicit.synth.scenes import rebuild_gt_meshes
-
     path = data / "gt" / item / "index.json"
     try:
         index = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: cannot read the ground truth ({exc})") from exc
+    return truth_from_index(index, item, body)
+
+
+def truth_from_index(index: dict, item: str, body) -> ItemTruth:
+    """The true camera, bodies and garments of a scene's ``gt/<item>/index.json``, as read
+    (``smplicit.synth.scenes.write_scene`` writes it; ``body`` is the model it was made with)."""
+    import torch
+
+    from smplicit.geometry.camera import Camera
+    from smplicit.synth.scenes import rebuild_gt_meshes
+
     garments = rebuild_gt_meshes(index, body)
     people = {}
     for p in index["people"]:
