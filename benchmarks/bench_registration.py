@@ -19,13 +19,12 @@ import time
 import numpy as np
 import torch
 
-from smplicit.body import build_body_model
+from smplicit.body import build_body_model, random_shape
 from smplicit.body.joints import JOINT
 from smplicit.formats.frankmocap import image_points_to_camera, weak_perspective_to_image
 from smplicit.geometry.camera import Camera
 from smplicit.synth.original_layout import camera_frame_body, frankmocap_entry
 from smplicit.synth.poses import sample_pose
-from smplicit.training.data import SHAPE_HI, SHAPE_LO
 from stages import body_input, body_registration
 
 
@@ -42,7 +41,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     vert_err, joint_err, seconds = [], [], []
     for trial in range(args.trials):
-        shape = torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
+        shape = random_shape(rng)
         pose = sample_pose(rng)
         with torch.no_grad():
             lowest = float(body(shape, pose).vertices[0, :, 1].min())

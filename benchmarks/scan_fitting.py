@@ -41,7 +41,7 @@ PAIRS = [(u, low) for low in ("short", "long", "skirt") for u in ("short", "long
 
 def score_scan(model, scan, cfg) -> dict:
     """Fit one synthetic scan and score every garment against the truth."""
-    from smplicit.evaluation.metrics import point_to_surface_mm, sample_surface
+    from smplicit.geometry.surfaces import point_to_surface_mm, sample_surface
     from smplicit.scan.fit import fit_scan
     from smplicit.scan.io import Scan
     from smplicit.synth.scans import SCAN_LABELS

@@ -8,8 +8,8 @@ from pathlib import Path
 import torch
 
 from smplicit.body import BodyConfig, BodyModel, build_body_model
+from smplicit.core.dressing import PersonBody
 from smplicit.core.model import GarmentModelConfig, SMPLicit, build_garment_model
-from smplicit.geometry.dressing import PersonBody
 
 _GARMENT_MODELS: dict[tuple[BodyConfig, GarmentModelConfig],
                       tuple[tuple, SMPLicit, dict[str, str]]] = {}

@@ -169,6 +169,23 @@ def _find_map(stem: str, folder: Path, root: Path, listing: _Listing
     return None, f"expected {_show(png, root)}"
 
 
+def _add_optional(inputs: dict[str, Path], stem: str, root: Path, instance_dir: Path | None,
+                  listing: _Listing) -> str | None:
+    """Add the optional inputs found for ``stem`` (the instance map, a synthetic truth) to
+    ``inputs``; a note when an instance folder exists but lacks this image's map."""
+    truth = root / TRUTH_DIR / stem / TRUTH_INDEX
+    if listing.is_dir(root / TRUTH_DIR) and listing.is_file(truth):
+        inputs["ground_truth"] = truth
+    instance_folder = instance_dir or root / INSTANCE_DIR
+    if not listing.is_dir(instance_folder):  # optional: no folder at all, no remark per image
+        return None
+    instance, why = _find_map(stem, instance_folder, root, listing)
+    if instance is None:
+        return f"no instance segmentation ({why}); people will be separated without it"
+    inputs["instance_segmentation"] = instance
+    return None
+
+
 def discover(images: Path | str | Sequence[Path | str], *,
              body_estimates: Path | str | None = None,
              cloth_segmentation: Path | str | None = None,
@@ -233,18 +250,9 @@ def discover(images: Path | str | Sequence[Path | str], *,
             skipped.append((path.name, "; ".join(reasons)))
             continue
         inputs = {"image": path, "body_estimates": bodies[0], "cloth_segmentation": cloth}
-        instance_folder = instance_dir or root / INSTANCE_DIR
-        if listing.is_dir(instance_folder):  # optional: no folder at all, no remark per image
-            instance, instance_why = _find_map(stem, instance_folder, root, listing)
-            if instance is not None:
-                inputs["instance_segmentation"] = instance
-            else:
-                note = (f"no instance segmentation ({instance_why}); people will be "
-                        "separated without it")
-                notes.append((path.name, note))
-        truth = root / TRUTH_DIR / stem / TRUTH_INDEX
-        if listing.is_dir(root / TRUTH_DIR) and listing.is_file(truth):
-            inputs["ground_truth"] = truth
+        note = _add_optional(inputs, stem, root, instance_dir, listing)
+        if note:
+            notes.append((path.name, note))
         items.append(Item(stem, inputs))
     if not items:
         where = folder if folder is not None else "the given paths"

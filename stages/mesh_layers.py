@@ -1,7 +1,7 @@
 """Stage ``mesh_layers``: mesh every fitted garment, resolve the layers, pose them.
 
 Per person and garment of ``garment_fits`` (in ``LAYERS`` order, so inner layers come first);
-steps 1-4 are ``smplicit.geometry.dressing`` (the editor uses them too):
+steps 1-4 are ``smplicit.core.dressing`` (the editor uses them too):
 
 1. ``SMPLicit.mesh_canonical``: the garment's iso-shell in its cluster's canonical pose on
    this person's body, projected onto the learned surface, small components and the
@@ -72,18 +72,18 @@ import numpy as np
 
 from pipeline import Stage
 from smplicit.body import BodyConfig
-from smplicit.core.model import GarmentModelConfig, SMPLicit
-from smplicit.core.precision import check_dtype_name, resolved_name
-from smplicit.fitting.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
-from smplicit.formats.label_maps import GarmentMasks
-from smplicit.geometry.camera import image_camera
-from smplicit.geometry.dressing import (
+from smplicit.core.dressing import (
     SPREAD_EDGES,
     DressConfig,
     PersonLayers,
     body_inside_again,
 )
-from smplicit.geometry.dressing import mesh_person as dress_person
+from smplicit.core.dressing import mesh_person as dress_person
+from smplicit.core.model import GarmentModelConfig, SMPLicit
+from smplicit.core.precision import check_dtype_name, resolved_name
+from smplicit.fitting.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
+from smplicit.formats.label_maps import GarmentMasks
+from smplicit.geometry.camera import image_camera
 from smplicit.gltf import skin_for_layers, srgb_to_linear
 from smplicit.render.vertex_colors import (
     VertexColorConfig,
@@ -147,14 +147,14 @@ class MeshLayersConfig:
                 for name in ("band_dtype", "projection_grad_dtype")}
 
     def dress(self) -> DressConfig:
-        """The meshing and layering settings of steps 1-4 (``smplicit.geometry.dressing``)."""
+        """The meshing and layering settings of steps 1-4 (``smplicit.core.dressing``)."""
         return DressConfig(self.resolution, self.clearance_mm, self.smooth_iterations,
                            self.band_dtype, self.projection_grad_dtype)
 
 
 def mesh_person(model: SMPLicit, person: PersonBody, garments: list[dict[str, Any]],
                 cfg: MeshLayersConfig) -> PersonLayers:
-    """Steps 1-4 for one person (``smplicit.geometry.dressing.mesh_person``)."""
+    """Steps 1-4 for one person (``smplicit.core.dressing.mesh_person``)."""
     return dress_person(model, person, garments, cfg.dress())
 
 

@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from smplicit import editing
+from smplicit.core.dressing import DressConfig
 from smplicit.core.model import SMPLicit
 from smplicit.editing.outfit import make_pose
 from smplicit.geometry.camera import Camera
-from smplicit.geometry.dressing import DressConfig
 
 DRESS = DressConfig(resolution=64, band_dtype="float32", projection_grad_dtype="float32")
 

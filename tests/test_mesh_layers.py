@@ -19,9 +19,9 @@ import trimesh
 
 from pipeline import Graph, Item, Runner, StageStatus
 from pipeline.artifacts import read_artifact, write_artifact
+from smplicit.core.dressing import body_inside_again
 from smplicit.core.model import GarmentModelConfig
 from smplicit.fitting.outline_refine import OutlineConfig
-from smplicit.geometry.dressing import body_inside_again
 from smplicit.geometry.layers import (
     edge_lengths,
     layer_clearance,

@@ -15,10 +15,9 @@ from smplicit.evaluation.metrics import (
     chamfer_mm,
     match_instances,
     per_person_iou,
-    point_to_surface_mm,
-    sample_surface,
     silhouette_iou,
 )
+from smplicit.geometry.surfaces import point_to_surface_mm, sample_surface
 
 
 def square_map(shape, value, rows, cols) -> np.ndarray:

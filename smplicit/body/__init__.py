@@ -6,11 +6,14 @@ from dataclasses import dataclass
 
 from smplicit.body.base import (
     CANONICAL_POSES,
+    SHAPE_HI,
+    SHAPE_LO,
     BodyModel,
     BodyOutput,
     RestBody,
     canonical_pose,
     farthest_point_sampling,
+    random_shape,
 )
 from smplicit.body.joints import NUM_JOINTS, PART_NAMES, SMPL_JOINT_NAMES, SMPL_PARENTS
 
@@ -53,6 +56,8 @@ __all__ = [
     "CANONICAL_POSES",
     "NUM_JOINTS",
     "PART_NAMES",
+    "SHAPE_HI",
+    "SHAPE_LO",
     "SMPL_JOINT_NAMES",
     "SMPL_PARENTS",
     "BodyConfig",
@@ -62,4 +67,5 @@ __all__ = [
     "build_body_model",
     "canonical_pose",
     "farthest_point_sampling",
+    "random_shape",
 ]

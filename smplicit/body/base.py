@@ -27,6 +27,15 @@ from smplicit.body.lbs import axis_angle_to_matrix, linear_blend_skinning, trans
 CANONICAL_POSES = ("t", "a")
 # The official SMPLicit A-pose for pants and skirts: hips opened by 0.04 rad about z.
 A_POSE_HIP_ANGLE = 0.04
+# Moderate adult Anny phenotypes (gender, age, muscle, weight, height, proportions): the
+# bodies the garment models are trained on, and where a body without an estimate starts.
+SHAPE_LO = np.array([0.0, 0.45, 0.2, 0.2, 0.2, 0.3])
+SHAPE_HI = np.array([1.0, 0.9, 0.8, 0.8, 0.9, 0.7])
+
+
+def random_shape(rng: np.random.Generator) -> torch.Tensor:
+    """(1, 6) float32 Anny phenotypes drawn uniformly between ``SHAPE_LO`` and ``SHAPE_HI``."""
+    return torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
 
 
 @dataclass

@@ -27,7 +27,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from smplicit.body.base import BodyModel, farthest_point_sampling
-from smplicit.evaluation.metrics import point_to_surface_mm
+from smplicit.geometry.surfaces import point_to_surface_mm
 
 __all__ = ["Registration", "RegistrationConfig", "RegistrationTarget", "register_bodies"]
 
@@ -99,7 +99,7 @@ def _start_shape(body: BodyModel, batch_size: int) -> torch.Tensor:
     ~20 % shorter than a typical adult, which costs many iterations); otherwise the model's
     default."""
     if body.name == "anny":
-        from smplicit.training.data import SHAPE_HI, SHAPE_LO
+        from smplicit.body.base import SHAPE_HI, SHAPE_LO
 
         mid = torch.tensor((SHAPE_LO + SHAPE_HI) / 2, dtype=torch.float32)
         return mid.expand(batch_size, -1).clone()

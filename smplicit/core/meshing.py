@@ -38,7 +38,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.csgraph import connected_components
 from skimage import measure
 
-from smplicit.evaluation.metrics import point_to_surface_mm
+from smplicit.geometry.surfaces import point_to_surface_mm
 
 DEFAULT_ISO_METRES = 0.004
 """Default iso level for a metric UDF in metres: a 4 mm half-thickness shell."""

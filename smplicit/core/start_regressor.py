@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from smplicit.body import BodyOutput
-from smplicit.geometry.camera import Camera, project_points
+from smplicit.geometry.camera import Camera, canonical_depth_axis, project_points
 
 log = logging.getLogger(__name__)
 
@@ -103,8 +103,6 @@ def read_probes(positive: np.ndarray, negative: np.ndarray, rows: np.ndarray,
 
 def camera_axis(canon_pts: torch.Tensor, world: torch.Tensor, camera: Camera) -> torch.Tensor:
     """(3,) the camera's axis in the canonical frame, from the probes in both frames."""
-    from smplicit.fitting import canonical_depth_axis
-
     return canonical_depth_axis(canon_pts, world, camera)
 
 

@@ -8,7 +8,7 @@ what they name:
 
 - ``remove_garment``: the layer goes; every other vertex stays as it was.
 - ``put_garment`` (add, or swap for a prototype or another person's garment): the new
-  garment is meshed from its code on this person's body (``smplicit.geometry.dressing``), then
+  garment is meshed from its code on this person's body (``smplicit.core.dressing``), then
   fitted among the layers already there in the posed frame: pushed out of the body and of its inner
   layers, over the bottoms if it is a top, pulled in under the layers that lie over it. The
   other layers are not touched.
@@ -27,6 +27,7 @@ parameter f a direction names (``NAMED_DIRECTIONS``), on the prototype nearest t
 amount of 1 moves z_cut by the code change of f's whole range.
 """
 
+from smplicit.core.dressing import code_record
 from smplicit.editing.body import SURFACE_NEIGHBOURS, person_skin, repose_person, reshape_person
 from smplicit.editing.garments import (
     NAMED_DIRECTIONS,
@@ -50,9 +51,8 @@ from smplicit.editing.scene import (
     in_layer_order,
     scene_model,
 )
-from smplicit.geometry.dressing import code_record
 
-# code_record is smplicit.geometry.dressing's, kept here for the editors that build garment records
+# code_record is smplicit.core.dressing's, kept here for the editors that build garment records
 __all__ = [
     "NAMED_DIRECTIONS", "PARAMETERS_FORMAT", "SURFACE_NEIGHBOURS", "EditPerson", "EditScene",
     "NewPerson", "code_record", "in_layer_order", "latent_direction", "load_reconstruction",

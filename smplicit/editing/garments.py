@@ -10,10 +10,10 @@ import numpy as np
 import torch
 
 from smplicit.core.clusters import GARMENT_MODELS
+from smplicit.core.dressing import code_record, garment_code, mesh_person
 from smplicit.core.model import GarmentCode, SMPLicit
 from smplicit.editing.layering import carry_colors, fit_among, posed_person
 from smplicit.editing.scene import EditScene, in_layer_order
-from smplicit.geometry.dressing import code_record, garment_code, mesh_person
 
 NAMED_DIRECTIONS: dict[str, dict[str, str]] = {
     "upper": {"sleeve-length": "sleeve_length", "length": "torso_length",

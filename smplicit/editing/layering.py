@@ -10,9 +10,9 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel
+from smplicit.core.dressing import PersonBody, body_inside_again, layer_spread, mesh_person
 from smplicit.core.model import SMPLicit
 from smplicit.editing.scene import EditPerson, EditScene
-from smplicit.geometry.dressing import PersonBody, body_inside_again, layer_spread, mesh_person
 from smplicit.geometry.layers import (
     BOTTOM_LAYERS,
     INNER_LAYERS,

@@ -19,9 +19,9 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyModel, canonical_pose
+from smplicit.core.dressing import DressConfig, PersonBody, code_record, mesh_person
 from smplicit.core.model import GarmentCode, Reconstruction, SMPLicit
 from smplicit.formats.fileio import atomic_write_bytes
-from smplicit.geometry.dressing import DressConfig, PersonBody, code_record, mesh_person
 from smplicit.gltf import SkinData, glb_bytes, skin_for_layers
 
 POSES = ("t", "a", "walk")
@@ -150,7 +150,7 @@ def outfit_from(rec: Reconstruction, codes: list[GarmentCode], layers: list[str]
 def generate(model: SMPLicit, names: list[str], shape: torch.Tensor, pose: torch.Tensor,
              resolution: int = 128) -> Outfit:
     """Dress the body of ``shape`` (1, S) in ``pose`` (1, 24, 3) with prototypes ``names``:
-    meshed, layered and posed as the pipeline does (``smplicit.geometry.dressing``), and skinned."""
+    meshed, layered and posed as the pipeline does (``smplicit.core.dressing``), and skinned."""
     codes = resolve_garments(model, names)
     layers = assign_layers(codes)
     transl = torch.zeros(1, 3)

@@ -12,13 +12,13 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyConfig
+from smplicit.core.dressing import DressConfig, code_record
 from smplicit.core.model import GarmentCode, GarmentModelConfig, SMPLicit
 from smplicit.editing.layering import redress
 from smplicit.editing.scene import PARAMETERS_FORMAT, EditPerson, EditScene, in_layer_order
 from smplicit.formats.fileio import write_artifact
 from smplicit.formats.layered import colors_from_npz, layered_from_npz, layered_to_npz
 from smplicit.geometry.camera import Camera
-from smplicit.geometry.dressing import DressConfig, code_record
 
 
 def _meshing_folder(folder: Path) -> Path:

@@ -10,9 +10,9 @@ import numpy as np
 import torch
 
 from smplicit.body import BodyConfig, build_body_model
+from smplicit.core.dressing import DressConfig
 from smplicit.core.model import GarmentModelConfig, SMPLicit, build_garment_model
 from smplicit.geometry.camera import Camera
-from smplicit.geometry.dressing import DressConfig
 from smplicit.geometry.layers import LAYERS
 
 PARAMETERS_FORMAT = "smplicit-mesh-parameters/1"

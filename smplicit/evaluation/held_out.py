@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from smplicit.body import BodyModel
+from smplicit.body import BodyModel, random_shape
 from smplicit.core.clusters import ClusterSpec
 from smplicit.core.model import ClusterWeights
 from smplicit.evaluation.json_io import json_safe
@@ -20,7 +20,6 @@ from smplicit.training.data import (
     body_region_points,
     garment_vertices,
     probe_surface_points,
-    random_shape,
     udf_samples,
 )
 

@@ -12,7 +12,7 @@ from smplicit.body import BodyModel
 from smplicit.core.clusters import ClusterSpec
 from smplicit.core.meshing import drop_nested_sheets, face_components, sheets_along_largest
 from smplicit.core.model import CanonicalMeshing, GarmentCode, SMPLicit
-from smplicit.evaluation.metrics import point_to_surface_mm
+from smplicit.geometry.surfaces import point_to_surface_mm
 
 __all__ = ["Coverage", "coverage", "delivered_mesh", "largest_component_fraction", "mesh_raw",
            "shell_fraction"]

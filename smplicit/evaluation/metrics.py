@@ -1,8 +1,9 @@
-"""Evaluation metrics: silhouette IoU per garment class (and per person), point-to-surface and
-Chamfer distances in millimetres, and body vertex error.
+"""Evaluation metrics: silhouette IoU per garment class (and per person), Chamfer distances in
+millimetres, and body vertex error.
 
-Distances use open3d's ``RaycastingScene.compute_distance``: the exact distance from each
-query point to the nearest point of the triangles (not to the nearest vertex). Inputs are in
+Distances are ``smplicit.geometry.surfaces.point_to_surface_mm`` (open3d's
+``RaycastingScene.compute_distance``): the exact distance from each query point to the
+nearest point of the triangles (not to the nearest vertex). Inputs are in
 metres; outputs in millimetres. None of these functions is differentiable (they return
 numpy); they are for evaluation only.
 """
@@ -13,6 +14,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from smplicit.geometry.surfaces import as_mesh, point_to_surface_mm, sample_surface
 
 # A class is one label or a group of labels (e.g. {"upper": (5, 7)}: upper-clothes + coat).
 ClassSpec = Mapping[object, int | Sequence[int]] | Sequence[int]
@@ -131,67 +134,6 @@ def per_person_iou(
 # -- surfaces -------------------------------------------------------------------------------
 
 
-def _as_mesh(mesh) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (V, 3), faces (F, 3)) from a tuple or anything with .vertices and .faces."""
-    vertices, faces = (mesh.vertices, mesh.faces) if hasattr(mesh, "faces") else mesh
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"mesh vertices must be (V, 3), got {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ValueError(f"mesh faces must be (F, 3) with F > 0, got {faces.shape}")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise ValueError("mesh faces index outside its vertices")
-    return vertices, faces
-
-
-def sample_surface(
-    vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator | int = 0
-) -> np.ndarray:
-    """(n, 3) points uniformly distributed over a triangle mesh's area."""
-    vertices, faces = _as_mesh((vertices, faces))
-    rng = np.random.default_rng(rng)
-    tri = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    if area.sum() <= 0:
-        raise ValueError("the mesh has zero area")
-    face = rng.choice(len(faces), size=n, p=area / area.sum())
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)  # uniform barycentric coordinates on a triangle
-    weights = np.stack([1 - s, s * (1 - r2), s * r2], 1)
-    return np.einsum("nk,nkd->nd", weights, tri[face])
-
-
-def _distance_scene(vertices: np.ndarray, faces: np.ndarray):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
-    )
-    return scene
-
-
-def point_to_surface_mm(
-    points: np.ndarray, mesh_vertices: np.ndarray, mesh_faces: np.ndarray
-) -> np.ndarray:
-    """Exact (unsigned) distance of each point to a triangle mesh.
-
-    Args:
-        points: (N, 3) metres; mesh_vertices: (V, 3) metres, same frame; mesh_faces: (F, 3).
-    Returns:
-        (N,) float64 millimetres (float32 precision: ~1e-4 mm at 1 m from the origin).
-    """
-    import open3d as o3d
-
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {points.shape}")
-    scene = _distance_scene(*_as_mesh((mesh_vertices, mesh_faces)))
-    query = o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
-    return scene.compute_distance(query).numpy().astype(np.float64) * 1000.0
-
-
 @dataclass(frozen=True)
 class ChamferResult:
     """Mean surface distances in millimetres: from samples of A to the surface of B, the
@@ -211,8 +153,8 @@ def chamfer_mm(mesh_a, mesh_b, n_samples: int = 100_000, seed: int = 0) -> Chamf
         n_samples: points sampled uniformly by area on each surface.
         seed: sampling seed (the result is deterministic given it).
     """
-    va, fa = _as_mesh(mesh_a)
-    vb, fb = _as_mesh(mesh_b)
+    va, fa = as_mesh(mesh_a)
+    vb, fb = as_mesh(mesh_b)
     rng = np.random.default_rng(seed)
     a_to_b = point_to_surface_mm(sample_surface(va, fa, n_samples, rng), vb, fb).mean()
     b_to_a = point_to_surface_mm(sample_surface(vb, fb, n_samples, rng), va, fa).mean()

@@ -16,7 +16,8 @@ from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
 from smplicit.evaluation.config import EvalConfig
 from smplicit.evaluation.held_out import HeldOutGarment, cluster_model
 from smplicit.evaluation.mesh_checks import Coverage, coverage
-from smplicit.evaluation.metrics import chamfer_mm, point_to_surface_mm
+from smplicit.evaluation.metrics import chamfer_mm
+from smplicit.geometry.surfaces import point_to_surface_mm
 from smplicit.training.cluster import CodeFitConfig, CodeStart, SurfaceQuery, fit_codes
 
 __all__ = ["ReconstructionScore", "evaluate_reconstruction", "surface_query"]

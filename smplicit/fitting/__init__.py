@@ -67,7 +67,6 @@ from smplicit.fitting.problem import (
     FitProblem,
     GarmentTarget,
     build_problem,
-    canonical_depth_axis,
     pixel_rays,
     reference_depth,
 )
@@ -91,7 +90,6 @@ __all__ = [
     "GarmentTarget",
     "best_starts",
     "build_problem",
-    "canonical_depth_axis",
     "code_tensors",
     "data_term",
     "decoder_trunk",

@@ -12,7 +12,7 @@ from smplicit.body import BodyOutput
 from smplicit.core.model import SMPLicit
 from smplicit.fitting.config import FitConfig
 from smplicit.fitting.decoder import point_branch, point_branch_features
-from smplicit.geometry.camera import Camera
+from smplicit.geometry.camera import Camera, canonical_depth_axis
 
 # How far from the canonical body a garment's surface can be, metres (skirts flare, hair hangs).
 REACH = {"upper": 0.12, "pants": 0.12, "skirt": 0.35, "hair": 0.25, "shoes": 0.06}
@@ -193,16 +193,3 @@ def build_problem(model: SMPLicit, shape, posed: BodyOutput, target: GarmentTarg
         iso_mm=model.mesh_iso_mm(target.cluster, shape, cfg.mesh_resolution),
         point_mlp=mlp, mirrored=mirrored, depth_axis=depth_axis,
     )
-
-
-def canonical_depth_axis(canon: torch.Tensor, world: torch.Tensor, camera: Camera,
-                          ) -> torch.Tensor:
-    """The camera's viewing axis in the garment's canonical frame (3,), unit: the linear map
-    world ~ A canon + b fitted to the garment's points (N, 3) each (near one joint the
-    skinning is nearly rigid), a = A^T r / |A^T r| for the camera's axis r. An offset along
-    it moves the garment in depth only, which one image does not see. canon, world: (N, 3)
-    the same points in both frames (N >= 4, not all in one plane)."""
-    x = torch.cat([canon, torch.ones(len(canon), 1)], 1).double()
-    m = torch.linalg.lstsq(x, world.double()).solution  # (4, 3): world = x @ m
-    axis = m[:3] @ torch.tensor(camera.R_array[2], dtype=torch.float64)  # A^T r
-    return (axis / axis.norm().clamp_min(1e-12)).float()

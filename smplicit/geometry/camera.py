@@ -239,3 +239,16 @@ def image_camera(bodies: dict, frame: tuple[int, int] | None = None) -> Camera:
         raise ValueError(f"{bodies.get('image', '?')}: the camera of the body estimates is "
                          f"{camera.width}x{camera.height} pixels but the segmentation's working "
                          f"frame is {frame[0]}x{frame[1]}, another aspect ratio") from None
+
+
+def canonical_depth_axis(canon: torch.Tensor, world: torch.Tensor, camera: Camera,
+                          ) -> torch.Tensor:
+    """The camera's viewing axis in the garment's canonical frame (3,), unit: the linear map
+    world ~ A canon + b fitted to the garment's points (N, 3) each (near one joint the
+    skinning is nearly rigid), a = A^T r / |A^T r| for the camera's axis r. An offset along
+    it moves the garment in depth only, which one image does not see. canon, world: (N, 3)
+    the same points in both frames (N >= 4, not all in one plane)."""
+    x = torch.cat([canon, torch.ones(len(canon), 1)], 1).double()
+    m = torch.linalg.lstsq(x, world.double()).solution  # (4, 3): world = x @ m
+    axis = m[:3] @ torch.tensor(camera.R_array[2], dtype=torch.float64)  # A^T r
+    return (axis / axis.norm().clamp_min(1e-12)).float()

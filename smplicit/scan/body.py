@@ -147,7 +147,7 @@ def start_shape(body: BodyModel) -> torch.Tensor:
     """(1, S) where the shape starts and what its prior pulls to: for Anny the middle of
     the adult shapes the garment models are trained on; the model's default otherwise."""
     if body.name == "anny":
-        from smplicit.training.data import SHAPE_HI, SHAPE_LO
+        from smplicit.body import SHAPE_HI, SHAPE_LO
 
         return torch.tensor((SHAPE_LO + SHAPE_HI) / 2, dtype=torch.float32)[None]
     return body.default_shape(1)

@@ -173,7 +173,7 @@ class GarmentProblem:
 def reassign(labels: np.ndarray, points: np.ndarray, meshes: dict[str, GarmentMesh]) -> np.ndarray:
     """Labels (N,) of points (N, 3) with the upper and lower garments' points redrawn: each
     to the garment whose fitted posed surface is nearer."""
-    from smplicit.evaluation.metrics import point_to_surface_mm
+    from smplicit.geometry.surfaces import point_to_surface_mm
 
     names = [c for c in ("upper", "pants", "skirt") if c in meshes and len(meshes[c].faces)]
     if len(names) < 2:

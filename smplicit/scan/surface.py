@@ -21,8 +21,8 @@ import numpy as np
 from scipy import sparse
 
 from smplicit.core.meshing import vertex_adjacency
-from smplicit.evaluation.metrics import point_to_surface_mm, sample_surface
 from smplicit.geometry.layers import vertex_normals
+from smplicit.geometry.surfaces import point_to_surface_mm, sample_surface
 from smplicit.scan.targets import GarmentPoints
 
 

@@ -160,7 +160,7 @@ def visible_from(points: np.ndarray, meshes: list[tuple[np.ndarray, np.ndarray]]
 def _sample_meshes(meshes: list[tuple[np.ndarray, np.ndarray]], n: int,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """n points over several meshes by area: (n, 3) points and (n,) index of their mesh."""
-    from smplicit.evaluation.metrics import sample_surface
+    from smplicit.geometry.surfaces import sample_surface
 
     areas = []
     for v, f in meshes:
@@ -179,10 +179,10 @@ def make_scan(body: BodyModel, seed: int, upper: str | None = "short",
     an upper garment of kind ``upper`` (``UPPER_KINDS`` or None) and a lower one of kind
     ``lower`` (``LOWER_KINDS`` or None), both with their other parameters drawn at random.
     Deterministic given the seed."""
+    from smplicit.body import random_shape
     from smplicit.synth.garment_params import params_dict
     from smplicit.synth.garments import garment_to_posed, make_garment
     from smplicit.synth.poses import sample_pose
-    from smplicit.training.data import random_shape
 
     _check_kinds(upper, lower)
     cfg = cfg or ScanConfig()

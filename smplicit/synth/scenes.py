@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from smplicit.body import BodyModel, build_body_model
+from smplicit.body import BodyModel, build_body_model, random_shape
 from smplicit.formats.body_estimates import BodyEstimates, PersonEstimate
 from smplicit.geometry.camera import Camera, project_points
 from smplicit.synth.garment_params import params_dict
@@ -129,9 +129,7 @@ def sample_outfit(rng: np.random.Generator, cfg: SceneConfig) -> list[str]:
 def _random_shape(body: BodyModel, rng: np.random.Generator) -> torch.Tensor:
     if body.name != "anny":
         return torch.from_numpy(rng.normal(0, 0.8, (1, body.num_shape_params))).float()
-    from smplicit.training.data import SHAPE_HI, SHAPE_LO  # the adults the garments learn on
-
-    return torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
+    return random_shape(rng)  # the adults the garments learn on
 
 
 def _garment(body, shape, slot, rng, under=None):

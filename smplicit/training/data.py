@@ -21,19 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from smplicit.body import BodyModel
+from smplicit.body import BodyModel, random_shape
 from smplicit.core.clusters import ClusterSpec, cluster_box
 from smplicit.core.cut_encoder import OcclusionImager
 from smplicit.core.network import UDF_CUTOFF, UDF_UNITS_PER_METRE
-
-# Moderate adult phenotypes (gender, age, muscle, weight, height, proportions).
-SHAPE_LO = np.array([0.0, 0.45, 0.2, 0.2, 0.2, 0.3])
-SHAPE_HI = np.array([1.0, 0.9, 0.8, 0.8, 0.9, 0.7])
-
-
-def random_shape(rng: np.random.Generator) -> torch.Tensor:
-    """(1, S) float32 shape drawn like the training bodies (moderate adult phenotypes)."""
-    return torch.from_numpy(rng.uniform(SHAPE_LO, SHAPE_HI)[None]).float()
 
 
 @dataclass(frozen=True)

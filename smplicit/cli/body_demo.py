@@ -1,6 +1,6 @@
 """Body demo: pose the default body, write it as an OBJ and render it to PNG with Mitsuba.
 
-Usage: python -m smplicit.body.demo --out out/body_demo [--model anny|smpl --smpl-path FILE]
+Usage: python -m smplicit.cli.body_demo --out out/body_demo [--model anny|smpl --smpl-path FILE]
 """
 
 from __future__ import annotations

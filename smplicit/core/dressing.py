@@ -51,7 +51,7 @@ __all__ = ["SPREAD_EDGES", "DressConfig", "PersonBody", "PersonLayers", "body_in
            "code_record", "garment_code", "garment_offset", "layer_spread", "mesh_person",
            "tops_over_bottoms"]
 
-log = logging.getLogger("smplicit.geometry.dressing")
+log = logging.getLogger("smplicit.core.dressing")
 
 SPREAD_EDGES = 1.5
 """An inner layer's offsets are spread over this many of its (90th-percentile) edge lengths,
