@@ -13,6 +13,7 @@ extensions .jpg, .jpeg and .png mixed freely)::
 
 A synthetic set's truth (``smplicit.synth.scenes``) is passed on only for ``render_check``'s
 debug view from a turned camera; a dataset without a ``gt/`` folder costs no lookup for it.
+
 The layout is decided per image by which body file exists (native first). Keyword arguments
 override where each kind of file is looked for (``--body-estimates DIR`` and friends). An
 image lacking a body estimate or a cloth segmentation is listed in ``skipped`` with what is
