@@ -380,7 +380,7 @@ def _side_view(meshes: list[RenderMesh], camera: Camera, cfg: RenderCheckConfig,
 
 
 def render_front_view(meshes: list[RenderMesh], camera: Camera,
-                cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
+                      cfg: RenderCheckConfig) -> tuple[np.ndarray, dict[str, Any]]:
     """Mitsuba RGB render of all layers through the image's camera, on white."""
     return _picture(meshes, camera, "front view", {"spp": cfg.rgb_spp},
                     lambda: render_rgb(meshes, camera, RenderSettings(

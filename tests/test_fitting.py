@@ -157,8 +157,8 @@ def test_the_nearest_point_pass_gives_the_full_value_and_gradient(anny_body):
     fast = data_term(net, problem, fast_cut, fast_style, cfg)
     fast.sum().backward()
     full_cut, full_style = stack_codes(codes)
-    full = fit_loss(decoder_trunk(net, problem.cluster_verts, full_cut, full_style, problem.features),
-                 problem, cfg)
+    u = decoder_trunk(net, problem.cluster_verts, full_cut, full_style, problem.features)
+    full = fit_loss(u, problem, cfg)
     full.sum().backward()
     assert float(full.min()) > 0  # the codes differ from the truth: there is a gradient
     torch.testing.assert_close(fast, full, rtol=1e-5, atol=1e-7)
@@ -192,7 +192,8 @@ def test_the_windowed_nearest_pass_finds_the_nearest_inside_its_window(anny_body
     full = nearest_points(net, problem, z_cut, z_style, cfg)
     everything = ray_window(problem, full, cfg.samples_per_ray)
     assert len(everything) == len(problem.pixel)
-    assert torch.equal(nearest_points(net, problem, z_cut, z_style, cfg, candidates=everything), full)
+    assert torch.equal(
+        nearest_points(net, problem, z_cut, z_style, cfg, candidates=everything), full)
     window = ray_window(problem, full, 3)
     # 7 samples a ray at most, two codes' windows merged; hidden samples are already dropped.
     assert len(window) < 0.75 * len(problem.pixel)
@@ -206,7 +207,7 @@ def test_the_windowed_nearest_pass_finds_the_nearest_inside_its_window(anny_body
     assert float((moved_full != full).float().mean()) > 0.01  # the step moved some points
     assert float((moved_window == moved_full).float().mean()) > 0.95
     torch.testing.assert_close(data_term(net, problem, z_cut, z_style, cfg,
-                                          nearest=moved_window),
+                                         nearest=moved_window),
                                data_term(net, problem, z_cut, z_style, cfg), rtol=0.05,
                                atol=1e-6)
 
@@ -393,7 +394,7 @@ def test_the_nearest_point_pass_carries_the_offsets_gradient(anny_body):
         if full:
             features = point_branch_features(problem.point_mlp, offset_points(problem, delta))
             value = fit_loss(decoder_trunk(net, problem.cluster_verts, z_cut, z_style, features),
-                          problem, cfg)
+                             problem, cfg)
         else:
             value = data_term(net, problem, z_cut, z_style, cfg, delta)
         value.sum().backward()

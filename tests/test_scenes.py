@@ -97,7 +97,8 @@ def test_a_body_whose_chest_slab_holds_no_vertex_still_dresses(anny_body):
 
     v = np.array([[0.0, 0.02, 0.1], [0.01, -0.03, -0.1], [0.3, 0.0, 0.0], [0.02, 0.5, 0.0]])
     assert len(slab_vertices(v, 0.0, 0.05)) == 3  # none within 1 cm: the 8 (here 3) nearest central
-    assert len(slab_vertices(v, 0.0, 0.05, half_y=0.05, fewest=2)) == 2  # enough inside: those alone
+    # enough inside: those alone
+    assert len(slab_vertices(v, 0.0, 0.05, half_y=0.05, fewest=2)) == 2
     scene = generate_scene("chest", 500, SceneConfig(max_people=3, spp=1, width=64, height=48),
                            anny_body)
     assert scene.people

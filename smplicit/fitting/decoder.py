@@ -30,7 +30,7 @@ def point_branch_features(mlp: tuple[torch.Tensor, ...], points: torch.Tensor) -
     return torch.relu(h @ w1 + b1) @ w2
 
 def decoder_trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor,
-           compute_dtype: torch.dtype = torch.float32) -> torch.Tensor:
+                  compute_dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """UDF (B, N) float32 in network units from precomputed point features, (N, 312) shared
     by the B codes or (B, N, 312) one set per code; grads to z in float32. ``compute_dtype``
     bfloat16 (forward only) runs the trunk in bfloat16 on features given in bfloat16.

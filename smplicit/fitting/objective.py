@@ -113,7 +113,7 @@ def ray_is_positive(problem: FitProblem, n_rays: int) -> torch.Tensor:
 
 
 def ray_hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: FitProblem,
-            cfg: FitConfig) -> torch.Tensor:
+               cfg: FitConfig) -> torch.Tensor:
     """The silhouette objective (see ``fit_loss``) from per-ray minima: mins (B, R) of |C|,
     ray_pos (R,) bool -> (B,)."""
     iso = problem.iso_mm / 1000 * UDF_UNITS_PER_METRE
@@ -126,8 +126,8 @@ def ray_hinges(mins: torch.Tensor, ray_pos: torch.Tensor, problem: FitProblem,
 
 
 def nearest_points(net, problem: FitProblem, z_cut, z_style, cfg: FitConfig,
-             delta: torch.Tensor | None = None,
-             candidates: torch.Tensor | None = None) -> torch.Tensor:
+                   delta: torch.Tensor | None = None,
+                   candidates: torch.Tensor | None = None) -> torch.Tensor:
     """Each ray's nearest point to the garment's surface (smallest |C|) for B codes, forward
     only, in ``cfg.nearest_dtype``: (B, R) indices into the problem's points.
 
@@ -141,10 +141,10 @@ def nearest_points(net, problem: FitProblem, z_cut, z_style, cfg: FitConfig,
             features = problem.features if candidates is None else problem.features[index]
         else:
             features = point_branch_features(problem.point_mlp,
-                                       offset_points(problem, delta, index.expand(B, -1)))
+                                             offset_points(problem, delta, index.expand(B, -1)))
         dtype = resolve_dtype(cfg.nearest_dtype)
         u = decoder_trunk(net, problem.cluster_verts, z_cut, z_style, features.to(dtype),
-                   compute_dtype=dtype).abs()
+                          compute_dtype=dtype).abs()
         pixel = problem.pixel[index].expand(B, -1)
         mins = ray_minima(u, pixel[0], n_rays)
         point = torch.where(u == mins.gather(1, pixel), index.expand(B, -1), N)
@@ -162,8 +162,8 @@ def ray_window(problem: FitProblem, nearest: torch.Tensor, width: int) -> torch.
 
 
 def data_term(net, problem: FitProblem, z_cut, z_style, cfg: FitConfig,
-               delta: torch.Tensor | None = None,
-               nearest: torch.Tensor | None = None) -> torch.Tensor:
+              delta: torch.Tensor | None = None,
+              nearest: torch.Tensor | None = None) -> torch.Tensor:
     """``fit_loss`` of B codes (B,), with gradients to z (and to the offsets delta (B, 3), metres,
     when given). For the silhouette objective only each ray's nearest point carries a
     gradient (that of its minimum), so the nearest points are found without gradient
@@ -174,7 +174,8 @@ def data_term(net, problem: FitProblem, z_cut, z_style, cfg: FitConfig,
     if cfg.objective == "paper":
         features = (problem.features if delta is None
                     else point_branch_features(problem.point_mlp, offset_points(problem, delta)))
-        return fit_loss(decoder_trunk(net, problem.cluster_verts, z_cut, z_style, features), problem, cfg)
+        u = decoder_trunk(net, problem.cluster_verts, z_cut, z_style, features)
+        return fit_loss(u, problem, cfg)
     n_rays = int(problem.pixel.max()) + 1
     if nearest is None:
         nearest = nearest_points(net, problem, z_cut, z_style, cfg, delta)

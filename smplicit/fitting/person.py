@@ -121,7 +121,7 @@ class _GarmentState:
         if it >= c.iterations or self.stopped:  # this garment is done; the others go on
             return False
         if c.stop_patience and has_settled(self.curve[c.race_iterations:], c.stop_patience,
-                                        c.stop_tolerance):
+                                           c.stop_tolerance):
             self.stopped = True
             return False
         return True
@@ -139,10 +139,10 @@ class _GarmentState:
             full = (self.nearest is None or c.nearest_window == 0 or it % refresh == 0
                     or it == c.race_iterations)
             self.nearest = nearest_points(self.net, on, self.z_cut, self.z_style, c, self.delta(),
-                                    None if full else ray_window(on, self.nearest,
-                                                              c.nearest_window))
+                                          None if full else ray_window(on, self.nearest,
+                                                                       c.nearest_window))
         data = data_term(self.net, on, self.z_cut, self.z_style, c, self.delta(),
-                          nearest=self.nearest)  # (B,) per start
+                         nearest=self.nearest)  # (B,) per start
         total = total + (data + c.lambda_z * self.prior.penalty(self.z_cut, self.z_style)).sum()
         if self.theta is not None:
             total = total + c.offset_prior * (self.theta**2).sum()
@@ -194,7 +194,7 @@ class _Garment:
         # only has to tell starts apart.
         ranking = problem_subset(problem, c.search_ray_fraction, seed=seed) if searched else None
         self.starts, init_loss = best_starts(net, problem, ranking, self.candidates, c,
-                                              seed=seed + 1)
+                                             seed=seed + 1)
         codes = [self.candidates[i] for i in self.starts]
         z_cut, z_style = stack_codes(codes)
         prior = CodePrior.of(model.cluster(self.target.cluster).latents, z_cut, z_style,

@@ -18,7 +18,7 @@ from smplicit.geometry.camera import Camera
 
 
 def start_candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: int,
-                regressed: GarmentCode | None = None) -> tuple[list[GarmentCode], bool]:
+                     regressed: GarmentCode | None = None) -> tuple[list[GarmentCode], bool]:
     """Starting codes of one garment: the open jacket (and its ``coat_sleeve_starts``) for a
     coat; otherwise the mean, the prototypes and, for ``cfg.search_clusters``, the
     ``regressed`` code where there is one (``cfg.start: regress``), else ``cfg.search_codes``
@@ -52,7 +52,7 @@ def start_candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, see
 
 
 def regressed_starts(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
-               target: GarmentTarget, cfg: FitConfig) -> GarmentCode | None:
+                     target: GarmentTarget, cfg: FitConfig) -> GarmentCode | None:
     """The start regressor's code for a garment, where ``cfg.start`` asks for one and the
     cluster has a regressor (not for coats: they start from the open jacket)."""
     if (cfg.start != "regress" or target.cluster not in cfg.search_clusters
@@ -83,7 +83,7 @@ def problem_subset(problem: FitProblem, fraction: float, seed: int) -> FitProble
 
 
 def start_losses(net, problem: FitProblem, cands: list[GarmentCode], cfg: FitConfig,
-            chunk: int = 8) -> torch.Tensor:
+                 chunk: int = 8) -> torch.Tensor:
     """Data term of each candidate code on ``problem`` (len(cands),), forward only.
 
     In ``FitConfig.search_dtype``: this ranking of a hundred codes on every ray is most of a
@@ -96,13 +96,13 @@ def start_losses(net, problem: FitProblem, cands: list[GarmentCode], cfg: FitCon
         for i in range(0, len(cands), chunk):
             zc, zs = code_tensors(cands[i:i + chunk])
             out.append(fit_loss(decoder_trunk(net, problem.cluster_verts, zc, zs, features, dtype),
-                             problem, cfg))
+                                problem, cfg))
     return torch.cat(out)
 
 
 def best_starts(net, problem: FitProblem, ranking: FitProblem | None,
-                 cands: list[GarmentCode], cfg: FitConfig,
-                 seed: int = 0) -> tuple[list[int], float]:
+                cands: list[GarmentCode], cfg: FitConfig,
+                seed: int = 0) -> tuple[list[int], float]:
     """Indices of the starting codes, best first, and the best's data term on all the rays.
     Without a search (``ranking`` None): the one best candidate on all the rays. With one:
     the ``cfg.race_starts`` best on the ``ranking`` share of the rays (after a first screening

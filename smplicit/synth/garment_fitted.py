@@ -97,7 +97,7 @@ def fitted_surface(
     operator = smoothing_operator(len(skin), faces)
     base = taubin_smooth(skin, operator, cfg.skin_smoothing, lam=0.5, mu=0.0)
     normals = _unit(smooth_attribute(vertex_normals(base, faces), operator,
-                                    cfg.normal_iterations))
+                                     cfg.normal_iterations))
     envelope = envelope or (lambda pts, n: pts)
     points = base + offset(base, normals)[:, None] * normals
     points = ctx.push_outside(envelope(points, normals), normals)
@@ -123,7 +123,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def slab_vertices(v: np.ndarray, y: float, half_x: float, half_y: float = 0.01,
-          fewest: int = 3) -> np.ndarray:
+                  fewest: int = 3) -> np.ndarray:
     """Vertices (n, 3) within ``half_y`` of height ``y`` and ``half_x`` of the midline; where
     fewer than ``fewest`` lie there (a body's vertices can straddle so thin a slab), the 8
     central vertices nearest that height."""
