@@ -71,6 +71,7 @@ body_refinement:              # refine each body's pose and translation against 
     pose_prior: 2.0           # Weight of |pose - estimate|^2 (radians^2, summed over joints)
     transl_prior: 30.0        # Weight of |transl - estimate|^2 across the image plane (metres^2)
     depth_prior: 2000.0       # Weight of the squared translation change along the camera axis...
+    upright_prior: 50.0       # Weight of the squared tilt (radians^2) of the body's up axis...
     seed: 0
   depth_order:                # Occlusion order: a person the pixels show in front is put in front
     enabled: true             # Correct a depth order the segmentation contradicts
@@ -79,6 +80,7 @@ body_refinement:              # refine each body's pose and translation against 
     dominance: 2.0            # Front person's overlap cells over the other's
     margin_m: 0.03            # Depth lead of a corrected front person, metres (median over the...
     rounds: 8                 # Passes over all pairs (a correction can upset another pair)
+  up: auto                    # The scene's up, which fit.upright_prior stands the bodies along
 
 fit_garments:                 # fit one SMPLicit code per garment of every person (paper Eq. 2)
   body:                       # Body model the estimates are posed with

@@ -11,7 +11,8 @@ shows (face, arms, legs) and for shoes, that part of the body must reach those p
 there). Where two refined bodies overlap in the image and the pixels there are clearly one
 person's, that person must be in front (``smplicit.body.depth_order``): a pair in the wrong
 order is moved apart along the camera rays, and the people moved are refined again from
-their moved estimates.
+their moved estimates. A lean towards the camera barely changes a silhouette, so each body
+is also pulled to stand along the scene's up (``up``, ``fit.upright_prior``).
 
 Inputs: ``estimated_bodies`` (json, ``stages.body_registration``), ``garment_masks``
 (npz, ``stages.cloth_segmentation``), ``person_masks`` (npz, ``stages.person_masks``).
@@ -22,9 +23,10 @@ and ``refinement: {outside_px, cover_px, parts_px: [before, after], parts_refine
 pixel distances of the image terms, the parts' summed; how many parts were out of place and
 refined), and ``depth_order``: the pairs the pixels order (``front``, ``behind`` ids, overlap
 ``cells`` each owns, ``gap_m`` the bodies' depth gap before, negative when it was wrong,
-``moved_m`` how far each was moved). ``iterations: 0`` passes the estimates through. Only
-the people ``person_masks`` kept are in ``people``; the others are listed in ``left_out``
-(``id``, ``detection_index``, ``reason``) and every later stage ignores them.
+``moved_m`` how far each was moved), and ``up``: the scene's up the bodies were stood
+along (null: none). ``iterations: 0`` passes the estimates through. Only the people
+``person_masks`` kept are in ``people``; the others are listed in ``left_out`` (``id``,
+``detection_index``, ``reason``) and every later stage ignores them.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import numpy as np
 import torch
 
 from pipeline import Stage
-from smplicit.body import BodyConfig
+from smplicit.body import BodyConfig, upright
 from smplicit.body.depth_order import DepthOrderConfig, order_by_occlusion
 from smplicit.body.joints import resolve_parts
 from smplicit.body.silhouette_fit import (
@@ -50,7 +52,7 @@ from smplicit.formats.label_maps import SKIN_PARTS, GarmentMasks
 from smplicit.geometry.camera import image_camera
 from stages.common import person_bodies
 
-__all__ = ["STAGE", "BodyRefinementConfig", "run"]
+__all__ = ["STAGE", "BodyRefinementConfig", "prior_up", "run"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,12 @@ class BodyRefinementConfig:
     """The refinement (iterations, priors; ``iterations: 0`` turns it off)."""
     depth_order: DepthOrderConfig = field(default_factory=DepthOrderConfig)
     """Occlusion order: a person the pixels show in front is put in front."""
+    up: str = "auto"
+    """The scene's up, which ``fit.upright_prior`` stands the bodies along: ``y`` (the
+    frame's +-Y, where the estimates stand within 30 degrees of it), ``people`` (the mean of
+    the estimates' up axes, the shared floor's normal; two people or more), ``auto`` (``y``
+    for native bodies, whose world is Y-up; none for FrankMocap's, in a camera frame that
+    may look down) or ``none``."""
 
     def parts(self) -> dict[str, tuple[str, ...]]:
         """``part_regions`` checked: known parts, known regions."""
@@ -111,6 +119,21 @@ def _pairs_record(people: list, shifts: np.ndarray, pairs: list) -> list[dict[st
             for p in pairs]
 
 
+def prior_up(bodies: dict[str, Any], mode: str) -> torch.Tensor | None:
+    """(3,) the scene's up for the upright prior (``BodyRefinementConfig.up``), or None."""
+    if mode not in ("auto", "y", "people", "none"):
+        raise ValueError(f"body_refinement.up: {mode!r} is not one of auto, y, people, none")
+    roots = [p["pose"][0] for p in bodies["people"]]
+    if mode == "auto":
+        mode = "y" if bodies.get("source") == "native" else "none"
+    if mode == "none" or mode == "people" and len(roots) < 2:
+        return None
+    up = upright.scene_up(roots, snap_deg=30.0 if mode == "y" else None)
+    if mode == "y" and abs(up[1]) != 1.0:
+        return None  # the estimates do not stand along Y: no Y-up world to stand them in
+    return torch.tensor(up, dtype=torch.float32)
+
+
 def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
     """inputs: ``estimated_bodies``, ``garment_masks``, ``person_masks``; see the module doc."""
     part_regions = cfg.parts()
@@ -121,6 +144,8 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
     masks = GarmentMasks.from_npz(inputs["garment_masks"])
     camera = image_camera(bodies, masks.frame)
     body, people = person_bodies(bodies, cfg.body)
+    up = prior_up(bodies, cfg.up)
+    bodies["up"] = None if up is None else [round(float(x), 6) for x in up]
     cover_any = masks.skin.copy()
     for cls in cfg.cover_classes:
         if cls in masks.classes:
@@ -135,7 +160,7 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
         targets = SilhouetteTargets(masks.background, owned[i] & cover_any,
                                     [(owned[i] & pixels, vertices) for pixels, vertices in parts])
         return refine_to_silhouette(body, people[i].shape, people[i].pose, transl, camera,
-                                    targets, cfg.fit)
+                                    targets, cfg.fit, up)
 
     results = [refine(i, p.transl) for i, p in enumerate(people)]
     # The order is judged on the refined bodies (the estimates' overlaps are off by their 2D
@@ -164,7 +189,7 @@ def run(inputs: dict[str, Any], cfg: BodyRefinementConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_refinement", version="5",  # 4: off-frame unseen; 5: occlusion order
+    name="body_refinement", version="6",  # 5: occlusion order; 6: upright prior
     inputs=("estimated_bodies", "garment_masks", "person_masks"),
     outputs={"bodies": "json"},
     config_cls=BodyRefinementConfig, run=run,

@@ -62,10 +62,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
 from pipeline import Stage
 from smplicit.benchmark.unseen import UNSEEN_VIEW_FORMAT, unseen_view
+from smplicit.body import upright
 from smplicit.body.floor_contact import FloorContact, floor_contacts
 from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.label_maps import GarmentMasks
@@ -307,18 +307,9 @@ def thumbnail_image(image: np.ndarray, size: int) -> np.ndarray:
 
 
 def scene_up(bodies: dict[str, Any]) -> np.ndarray:
-    """(3,) world up of a ``bodies`` artifact: the mean of the people's own up (the body
-    model's +Y turned by each root orientation); world +Y without posed people. Native scenes are
-    Y-up; FrankMocap bodies live in the assumed camera's frame, y down."""
-    from smplicit.body.lbs import axis_angle_to_matrix
-
-    ups = [axis_angle_to_matrix(torch.tensor(p["pose"][0], dtype=torch.float64))[:, 1].numpy()
-           for p in bodies.get("people", []) if p.get("pose")]
-    up = np.mean(ups, axis=0) if ups else np.array([0.0, 1.0, 0.0])
-    up = up / max(float(np.linalg.norm(up)), 1e-9)
-    if abs(up[1]) >= np.cos(np.radians(30.0)):  # people standing in a Y-up or y-down frame:
-        up = np.array([0.0, np.sign(up[1]), 0.0])  # that axis, not their estimates' lean
-    return up
+    """(3,) world up of a ``bodies`` artifact (``smplicit.body.upright.scene_up`` of its
+    people's root orientations)."""
+    return upright.scene_up([p["pose"][0] for p in bodies.get("people", []) if p.get("pose")])
 
 
 def _picture(meshes: list[RenderMesh], camera: Camera, what: str, info: dict[str, Any],

@@ -164,3 +164,58 @@ def test_stage_checks_the_part_regions():
         BodyRefinementConfig(part_regions={"tail": ("head",)}).parts()
     with pytest.raises(ValueError, match=r"part_regions.head: unknown body part or region 'ears'"):
         BodyRefinementConfig(part_regions={"head": ("ears",)}).parts()
+
+
+def test_the_upright_prior_stands_a_body_leaning_towards_the_camera_up(anny_body, one_thread):
+    """A lean towards the camera barely changes the silhouette: the refinement keeps most of
+    the estimate's 6 degrees, and the upright prior stands the body up along the scene's up
+    (measured: tilt 4.3 -> 0.2 degrees, mean vertex error 24.1 -> 13.5 mm)."""
+    from scipy.spatial.transform import Rotation
+
+    from smplicit.body.silhouette_fit import tilt_squared
+
+    shape, pose, transl, _ = _standing(anny_body, 4, arm_style="down", leg_style="stand",
+                                       turn=0.2)
+    mask = _silhouette(anny_body, shape, pose, transl)
+    lean = Rotation.from_rotvec([np.radians(6.0), 0.0, 0.0])  # about +X: towards the camera
+    leaning = pose.clone()
+    leaning[0, 0] = torch.from_numpy(
+        (lean * Rotation.from_rotvec(pose[0, 0].double().numpy())).as_rotvec()).float()
+    up = torch.tensor([0.0, 1.0, 0.0])
+    with torch.no_grad():
+        truth = anny_body(shape, pose, transl).vertices[0]
+
+    def refined(weight: float):
+        cfg = SilhouetteFitConfig(upright_prior=weight)
+        r = refine_to_silhouette(anny_body, shape, leaning, transl, CAMERA,
+                                 SilhouetteTargets(~mask, mask), cfg, up)
+        with torch.no_grad():
+            error = (anny_body(shape, r.pose, r.transl).vertices[0] - truth).norm(dim=1)
+        return float(np.degrees(float(tilt_squared(r.pose, up)) ** 0.5)), float(error.mean())
+
+    (tilt_off, error_off), (tilt_on, error_on) = refined(0.0), refined(50.0)
+    print(f"tilt {tilt_off:.2f} -> {tilt_on:.2f} deg, error {1000 * error_off:.1f} -> "
+          f"{1000 * error_on:.1f} mm")
+    assert tilt_off > 3.0 and tilt_on < 1.5 and error_on < 0.8 * error_off
+
+
+def test_the_scene_up_comes_from_the_frame_or_from_the_people():
+    """Native bodies stand in a Y-up world; FrankMocap's live in a camera frame that may look
+    down, so they get no up unless asked for the people's mean (two people or more)."""
+    from stages.body_refinement import prior_up
+
+    lean = [np.radians(10.0), 0.0, 0.0]  # leaning 10 degrees about +X
+    people = [{"pose": [lean] + [[0.0] * 3] * 23}, {"pose": [[0.0, 0.4, 0.0]] + [[0.0] * 3] * 23}]
+    native, frankmocap = {"source": "native", "people": people}, {"source": "frankmocap",
+                                                                   "people": people}
+    np.testing.assert_allclose(prior_up(native, "auto"), [0.0, 1.0, 0.0])
+    assert prior_up(frankmocap, "auto") is None
+    mean = prior_up(frankmocap, "people").numpy()
+    np.testing.assert_allclose(np.degrees(np.arccos(mean[1])), 5.0, atol=0.01)  # half way
+    assert mean[2] > 0  # +X turns +Y towards +Z
+    assert prior_up({**frankmocap, "people": people[:1]}, "people") is None
+    assert prior_up(native, "none") is None
+    lying = [{"pose": [[np.pi / 2, 0.0, 0.0]] + [[0.0] * 3] * 23}]
+    assert prior_up({"source": "native", "people": lying}, "y") is None  # no Y-up world
+    with pytest.raises(ValueError, match="body_refinement.up"):
+        prior_up(native, "sideways")

@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
 from smplicit.body.base import BodyModel
+from smplicit.body.lbs import axis_angle_to_matrix
 from smplicit.geometry.camera import Camera, project_points
 from smplicit.geometry.image_ops import distance_to_zero
 
@@ -76,6 +77,12 @@ class SilhouetteFitConfig:
     is drift): weaker priors fit noisy bodies a little better and pull exact ones off."""
     depth_prior: float = 2000.0
     """Weight of the squared translation change along the camera axis (metres^2)."""
+    upright_prior: float = 50.0
+    """Weight of the squared tilt (radians^2) of the body's up axis (the root's +Y) from the
+    scene's up, where the caller gives one: a lean towards the camera barely changes the
+    silhouette, so without it the estimate's lean stays (0 turns it off). People stand
+    upright; against ``pose_prior`` 2 this keeps 4 % of an estimate's lean that the image
+    does not correct."""
     seed: int = 0
 
 
@@ -150,9 +157,16 @@ def _reach(pixels_uv: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     return torch.sqrt(d**2 + 1.0).mean() - 1.0
 
 
+def tilt_squared(pose: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
+    """Squared tilt (radians^2, small-angle: 2 (1 - cos)) of the body's up axis, the root
+    rotation of ``pose`` (1, 24, 3) applied to +Y, from ``up`` (3,) (unit)."""
+    return 2.0 * (1.0 - axis_angle_to_matrix(pose[0, 0])[:, 1] @ up)
+
+
 def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tensor,
                          transl: torch.Tensor, camera: Camera, targets: SilhouetteTargets,
-                         cfg: SilhouetteFitConfig | None = None) -> SilhouetteFitResult:
+                         cfg: SilhouetteFitConfig | None = None,
+                         up: torch.Tensor | None = None) -> SilhouetteFitResult:
     """Refine one person's pose and translation against the image (see the module doc).
 
     Args:
@@ -160,6 +174,8 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
         camera: the image's camera.
         targets: the person's background, cover pixels and body parts.
         cfg: settings.
+        up: (3,) unit world up the body should stand along (``cfg.upright_prior``); None:
+            no upright term.
     Returns:
         The refined parameters (the estimate itself when there is nothing to fit).
     """
@@ -201,6 +217,8 @@ def refine_to_silhouette(body: BodyModel, shape: torch.Tensor, pose: torch.Tenso
                  + cfg.part_weight * part_px) / per_cent
                 + cfg.pose_prior * ((pose_p - pose0) ** 2).sum()
                 + cfg.transl_prior * ((dt**2).sum() - along.sum()) + cfg.depth_prior * along.sum())
+        if up is not None and cfg.upright_prior > 0:
+            loss = loss + cfg.upright_prior * tilt_squared(pose_p, up)
         opt.zero_grad()
         loss.backward()
         opt.step()
