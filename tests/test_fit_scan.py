@@ -277,7 +277,8 @@ def test_the_cli_fits_an_unlabelled_scan_and_writes_its_outputs(tmp_path, anny_b
 
     scan = make_scan(anny_body, 14, "long", "long", ScanConfig(surface_points=40000))
     np.savez(tmp_path / "scan.npz", points=scan.points)  # no labels
-    assert main([str(tmp_path / "scan.npz"), "--out", str(tmp_path / "out"), "--threads", "1"]) == 0
+    assert main([str(tmp_path / "scan.npz"), "--out", str(tmp_path / "out"), "--resolution", "64",
+                 "--threads", "2"]) == 0
     out = json.loads((tmp_path / "out" / "scan_fit.json").read_text())
     assert out["labels"]["source"] == "assigned"
     found = {g["class"]: g for g in out["garments"]}
