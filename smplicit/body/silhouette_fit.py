@@ -82,7 +82,8 @@ class SilhouetteFitConfig:
     scene's up, where the caller gives one: a lean towards the camera barely changes the
     silhouette, so without it the estimate's lean stays (0 turns it off). People stand
     upright; against ``pose_prior`` 2 this keeps 4 % of an estimate's lean that the image
-    does not correct."""
+    does not correct. A person bending over or lying down is pulled up too: turn it off for
+    such images."""
     seed: int = 0
 
 
