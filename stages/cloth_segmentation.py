@@ -3,7 +3,10 @@
 The label map is read by index (``smplicit.formats.label_maps.read_label_map``; RGB maps are
 decoded with the scheme's colours or ``palette``) and mapped through a label scheme to the
 garment classes (``upper``, ``coat``, ``pants``, ``skirt``, ``hair``, ``shoes``) and the groups
-``skin``, ``other``, ``background``; small noisy regions are dropped per class.
+``skin``, ``other``, ``background``. Two cleanups come first: a small island of one garment
+label wholly inside another label's region (a parser's wrong-class blob: a patch of a skirt
+read as pants) takes the labels around it (``smplicit.formats.label_islands``; each is
+logged), and small noisy regions are dropped per class.
 
 Outputs:
 - ``garment_masks`` (npz, ``GarmentMasks.to_npz``): ``classes`` (C,) str, ``masks``,
@@ -26,14 +29,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+import logging
 from typing import Any
 
 import numpy as np
 
 from pipeline import Stage
+from smplicit.formats.label_islands import absorb_islands
 from smplicit.formats.label_maps import (
     DEFAULT_MIN_AREA,
     LabelMapError,
+    check_label_values,
     colorize_labels,
     garment_masks,
     load_palette,
@@ -43,6 +49,8 @@ from smplicit.formats.label_maps import (
 from stages.common import working_size
 
 __all__ = ["STAGE", "ClothSegmentationConfig", "instances_npz", "run", "to_frame"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -57,6 +65,16 @@ class ClothSegmentationConfig:
     min_region_area: int = DEFAULT_MIN_AREA
     """Regions of a class under this many pixels are dropped; 0 keeps all. They are noise:
     unknown for fitting that class and left out of its render-check IoU."""
+    island_share: float = 0.25
+    """A garment region inside one other region (``island_enclosure`` of its ring of
+    neighbouring pixels) and at most this share of its area takes that region's labels: a
+    parser's wrong-class blob, not a garment; 0 turns it off."""
+    island_enclosure: float = 0.9
+    """Share of an island's ring of neighbouring pixels, background aside, that one other
+    label group (of one person, with an instance map) must hold."""
+    island_background: float = 0.25
+    """Most of an island's ring that may be background (a blob at a region's edge meets it a
+    little; hair over a head, a garment of its own, meets it more)."""
     max_side: int = 1280
     """Larger images are fitted at this longer side, pixels; 0: full size. This is the
     working resolution: the maps are resampled so that the longer side has this many pixels
@@ -114,19 +132,26 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
     frame = working_size(width, height, cfg.max_side)
     labels = read_label_map(inputs["cloth_segmentation"], palette, where="cloth_segmentation")
     labels = to_frame(labels, "cloth_segmentation", (width, height), frame)
-    masks = garment_masks(labels, scheme, cfg.min_region_area, where="cloth_segmentation")
     instance_map = None
     if inputs.get("instance_segmentation") is not None:
         # Instance maps hold person ids, never colours: no palette.
         instance_map = read_label_map(inputs["instance_segmentation"], None,
                                       where="instance_segmentation")
         instance_map = to_frame(instance_map, "instance_segmentation", (width, height), frame)
+    check_label_values(labels, scheme, "cloth_segmentation")
+    labels, islands = absorb_islands(labels, scheme, cfg.island_share, cfg.island_enclosure,
+                                     cfg.island_background, instance_map)
+    for island in islands:
+        log.info("cloth_segmentation: a %s island of %d px at %s (%.0f %% of the %s around it) "
+                 "takes that region's labels", "/".join(island.target), island.pixels,
+                 island.centre, 100 * island.share, "/".join(island.into))
+    masks = garment_masks(labels, scheme, cfg.min_region_area, where="cloth_segmentation")
     return {"garment_masks": masks.to_npz(), "instances": instances_npz(instance_map),
             "labels_preview": colorize_labels(labels, scheme)}
 
 
 STAGE = Stage(
-    name="cloth_segmentation", version="3",  # 2: skin_parts; 3: working resolution
+    name="cloth_segmentation", version="4",  # 3: working resolution; 4: islands
     inputs=("cloth_segmentation", "image", "instance_segmentation"),
     outputs={"garment_masks": "npz", "instances": "npz"},
     debug_outputs={"labels_preview": "png"},

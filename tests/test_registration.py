@@ -188,22 +188,25 @@ def test_native_estimates_pass_through(tmp_path):
 
 @pytest.mark.slow
 def test_original_layout_with_18_detections_runs_end_to_end(anny_body, tmp_path):
-    """16 people, one empty FrankMocap entry and one mis-detection in one image, in the
-    original SMPLicit layout (FrankMocap pickle, palette label map, instance map)."""
+    """A crowd photo in the original SMPLicit layout (FrankMocap pickle, palette label map,
+    instance map): 4 labelled people, 12 unlabelled spectators, one empty FrankMocap entry
+    and one mis-detection (a cloud of points over a labelled person). Only the labelled
+    people are fitted; each other detection is left out with its reason."""
     import run_pipeline
     from smplicit.synth.original_layout import write_original_layout
     from smplicit.synth.scenes import SceneConfig, generate_scene, write_scene
 
     native, original = tmp_path / "native", tmp_path / "original"
-    cfg = SceneConfig(width=640, height=200, min_people=16, max_people=16, max_garments=1,
-                      spp=1, coat_probability=0.0)
+    cfg = SceneConfig(width=640, height=200, min_people=4, max_people=4, max_garments=1,
+                      spp=1, coat_probability=0.0, spectators=12)
     write_scene(generate_scene("crowd", 5, cfg, anny_body), native, gt_meshes=False)
     write_original_layout(native, original, anny_body, empty_entries=1)
     pkl = original / "smpl_prediction" / "crowd_prediction_result.pkl"
     prediction = pickle.loads(pkl.read_bytes())
     bad = dict(prediction["pred_output_list"][0])
-    bad["pred_vertices_img"] = np.random.default_rng(0).uniform(0, 200, (6890, 3)).astype(
-        np.float32)
+    x, y, w, h = prediction["body_bbox_list"][0]  # a cloud over a labelled person's box
+    bad["pred_vertices_img"] = np.random.default_rng(0).uniform(
+        (x, y, 0), (x + w, y + h, 50), (6890, 3)).astype(np.float32)
     prediction["pred_output_list"].append(bad)
     prediction["body_bbox_list"].append(prediction["body_bbox_list"][0])
     pkl.write_bytes(pickle.dumps(prediction))
@@ -214,9 +217,12 @@ def test_original_layout_with_18_detections_runs_end_to_end(anny_body, tmp_path)
                               "--no-progress", *FAST, "body_registration.fit.iterations=60"])
     assert code == 0
     bodies = json.loads((out / "crowd/body_registration/estimated_bodies.json").read_text())
-    assert len(bodies["people"]) == 16
+    registered = {p["detection_index"] for p in bodies["people"]}
+    assert {0, 1, 2, 3} <= registered and 17 not in registered
     summary = json.loads((out / "summary.json").read_text())
-    left = {(p["detection_index"], p["reason"].split(":")[0]) for p in summary["people_left_out"]}
-    assert left == {(16, "FrankMocap gave no prediction for this detection (entry is empty)"),
-                    (17, "registration failed")}
-    assert summary["num_images_checked"] == 1 and summary["num_garments"] >= 10
+    left = {p["detection_index"]: p["reason"].split(":")[0] for p in summary["people_left_out"]}
+    assert left.pop(16) == "FrankMocap gave no prediction for this detection (entry is empty)"
+    assert left.pop(17) == "registration failed"
+    assert sorted(left) == list(range(4, 16))  # the spectators, with the reason of each
+    assert all(r.startswith("no labelled pixels under it") for r in left.values()), left
+    assert summary["num_images_checked"] == 1 and summary["num_garments"] >= 3
