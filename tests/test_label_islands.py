@@ -69,6 +69,9 @@ def test_the_rule_counts_the_ring_per_person_and_has_limits():
     edge[50:62, 10:20] = SKIRT  # at the coat's edge: a third of its ring is background
     assert absorb_islands(edge, SCHEME)[1] == []
     assert len(absorb_islands(edge, SCHEME, max_background=0.4)[1]) == 1
+    alone = np.zeros((40, 40), np.uint8)
+    alone[10:20, 10:20] = SKIRT  # nothing around it but background
+    assert absorb_islands(alone, SCHEME, max_background=1.0)[1] == []
 
 
 def test_the_stage_fits_no_garment_from_a_blob():

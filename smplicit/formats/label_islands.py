@@ -108,6 +108,8 @@ def absorb_islands(label_map: np.ndarray, scheme: LabelScheme, max_share: float 
             if not ring.any() or in_background.mean() > max_background:
                 continue
             around = key[ys, xs][ring][~in_background]
+            if not len(around):  # all background (only with max_background 1)
+                continue
             keys, counts = np.unique(around, return_counts=True)
             top = int(np.argmax(counts))
             enclosure = counts[top] / len(around)
