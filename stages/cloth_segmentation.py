@@ -66,9 +66,10 @@ class ClothSegmentationConfig:
     """Regions of a class under this many pixels are dropped; 0 keeps all. They are noise:
     unknown for fitting that class and left out of its render-check IoU."""
     island_share: float = 0.25
-    """A garment region inside one other region (``island_enclosure`` of its ring of
-    neighbouring pixels) and at most this share of its area takes that region's labels: a
-    parser's wrong-class blob, not a garment; 0 turns it off."""
+    """A garment region of at least ``min_region_area`` pixels inside one other region
+    (``island_enclosure`` of its ring of neighbouring pixels) and at most this share of its
+    area takes that region's labels: a parser's wrong-class blob, not a garment; 0 turns it
+    off."""
     island_enclosure: float = 0.9
     """Share of an island's ring of neighbouring pixels, background aside, that one other
     label group (of one person, with an instance map) must hold."""
@@ -139,8 +140,9 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
                                       where="instance_segmentation")
         instance_map = to_frame(instance_map, "instance_segmentation", (width, height), frame)
     check_label_values(labels, scheme, "cloth_segmentation")
+    # Regions under min_region_area are noise, the next step's: left as they are here.
     labels, islands = absorb_islands(labels, scheme, cfg.island_share, cfg.island_enclosure,
-                                     cfg.island_background, instance_map)
+                                     cfg.island_background, instance_map, cfg.min_region_area)
     for island in islands:
         log.info("cloth_segmentation: a %s island of %d px at %s (%.0f %% of the %s around it) "
                  "takes that region's labels", "/".join(island.target), island.pixels,
@@ -151,7 +153,7 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="cloth_segmentation", version="4",  # 3: working resolution; 4: islands
+    name="cloth_segmentation", version="5",  # 4: islands; 5: of min_region_area or more
     inputs=("cloth_segmentation", "image", "instance_segmentation"),
     outputs={"garment_masks": "npz", "instances": "npz"},
     debug_outputs={"labels_preview": "png"},

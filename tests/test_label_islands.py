@@ -61,6 +61,8 @@ def test_the_rule_counts_the_ring_per_person_and_has_limits():
     assert absorb_islands(labels, SCHEME, instances=instances)[1] == []
     assert absorb_islands(labels, SCHEME, max_share=0)[1] == []
     assert absorb_islands(labels, SCHEME, max_share=0.01)[1] == []  # 240 px of 5400
+    assert absorb_islands(labels, SCHEME, min_pixels=241)[1] == []  # the noise rule's
+    assert len(absorb_islands(labels, SCHEME, min_pixels=240)[1]) == 1
     big = labels.copy()
     big[30:90, 20:60] = SKIRT  # 2400 px of a 3000 px coat: a garment of its own
     assert absorb_islands(big, SCHEME)[1] == []

@@ -54,7 +54,8 @@ def _groups(label_map: np.ndarray, scheme: LabelScheme) -> tuple[np.ndarray, lis
 
 def absorb_islands(label_map: np.ndarray, scheme: LabelScheme, max_share: float = 0.25,
                    min_enclosure: float = 0.9, max_background: float = 0.25,
-                   instances: np.ndarray | None = None) -> tuple[np.ndarray, list[Island]]:
+                   instances: np.ndarray | None = None, min_pixels: int = 0,
+                   ) -> tuple[np.ndarray, list[Island]]:
     """Give each garment island to the region around it (see the module doc).
 
     Args:
@@ -69,6 +70,7 @@ def absorb_islands(label_map: np.ndarray, scheme: LabelScheme, max_share: float 
             more).
         instances: optional (H, W) integer person ids: the ring is counted per person, and
             one person's garment in front of another's is not an island of the other's.
+        min_pixels: smaller regions are left alone (the noise rule's: ``min_region_area``).
     Returns:
         The relabelled map (a copy; the input when nothing changed) and the islands, each
         pixel of which took the label of the nearest pixel of the surrounding region.
@@ -98,7 +100,7 @@ def absorb_islands(label_map: np.ndarray, scheme: LabelScheme, max_share: float 
     for g in garment:
         lab, areas = regions(g)
         for k, box in enumerate(ndimage.find_objects(lab), start=1):
-            if box is None:
+            if box is None or areas[k] < min_pixels:
                 continue
             ys = slice(max(box[0].start - 1, 0), min(box[0].stop + 1, H))
             xs = slice(max(box[1].start - 1, 0), min(box[1].stop + 1, W))
