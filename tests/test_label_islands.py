@@ -40,13 +40,19 @@ def test_a_blob_inside_a_region_takes_its_labels_and_garments_stay():
     blobs = labels.copy()
     blobs[66:72, 30:38] = PANTS  # a patch of the skirt read as pants
     blobs[92:98, 28:32] = PANTS  # a patch of the left leg read as pants
-    blobs[30:36, 22:26] = UPPER  # a patch of the coat read as upper clothes
+    blobs[40:46, 32:38] = COAT  # a patch of the T-shirt read as a coat
     out, islands = absorb_islands(blobs, SCHEME)
     assert sorted((i.target, i.into, i.pixels) for i in islands) == [
-        (("pants",), ("skin",), 24), (("pants",), ("skirt",), 48), (("upper",), ("coat",), 24)]
+        (("coat",), ("upper",), 36), (("pants",), ("skin",), 24), (("pants",), ("skirt",), 48)]
     np.testing.assert_array_equal(out, labels)  # each pixel takes the label around it
     assert all(i.share <= 0.25 and i.enclosure >= 0.9 for i in islands)
     assert out is not blobs and (blobs[66:72, 30:38] == PANTS).all()  # the input is kept
+    # A T-shirt wholly inside an open coat (the coat closed above and below it) is worn
+    # under it, not a blob: it stays, although it is small and enclosed.
+    closed = labels.copy()
+    closed[24:60, 20:52] = COAT
+    closed[34:44, 33:39] = UPPER
+    assert absorb_islands(closed, SCHEME) == (closed, [])
 
 
 def test_the_rule_counts_the_ring_per_person_and_has_limits():

@@ -5,9 +5,10 @@ read as pants, of a coat read as upper clothes. Such a blob is a connected regio
 class that lies wholly inside one other region (its ring of neighbouring pixels is almost all
 of one label group) and is small beside it. Fitted as it stands, it makes a garment the person
 does not wear (a pair of trousers from 70 pixels inside a skirt, drawn over the bare legs) and
-punches a hole in the garment around it. A real garment seen through another one is not such
-an island: a T-shirt in an open jacket meets the neck and the trousers; shoes meet the
-background.
+punches a hole in the garment around it. A real garment seen through another one can look
+like one: a T-shirt between the lapels of an open jacket may be enclosed by the jacket, so an
+upper-body region inside a coat is never an island (``LAYERED``); shoes, small by nature,
+never are either.
 """
 
 from __future__ import annotations
@@ -19,9 +20,12 @@ from scipy import ndimage
 
 from smplicit.formats.label_schemes import LabelScheme
 
-__all__ = ["Island", "absorb_islands"]
+__all__ = ["LAYERED", "Island", "absorb_islands"]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
+LAYERED = ((("upper",), ("coat",)),)
+"""(island's classes, surrounding classes) that are a garment worn under an open one, not a
+parser's blob."""
 
 
 @dataclass(frozen=True)
@@ -75,7 +79,7 @@ def absorb_islands(label_map: np.ndarray, scheme: LabelScheme, max_share: float 
         The relabelled map (a copy; the input when nothing changed) and the islands, each
         pixel of which took the label of the nearest pixel of the surrounding region.
         Shoes are never islands: small by nature, they end a leg, and parsers do not read a
-        patch of a trouser as a shoe.
+        patch of a trouser as a shoe. Nor is an upper garment inside a coat (``LAYERED``).
     """
     if max_share <= 0:
         return label_map, []
@@ -117,8 +121,9 @@ def absorb_islands(label_map: np.ndarray, scheme: LabelScheme, max_share: float 
             enclosure = counts[top] / len(around)
             into, host_person = divmod(int(keys[top]), int(who.max(initial=0)) + 1)
             island_person = np.bincount(who[ys, xs][mine]).argmax()
-            if enclosure < min_enclosure or host_person != island_person:
-                continue  # not inside one region, or inside another person's
+            if (enclosure < min_enclosure or host_person != island_person
+                    or (targets[g], targets[into]) in LAYERED):
+                continue  # not inside one region, inside another person's, or worn under it
             # The surrounding region: the one of the ``into`` group holding most of the ring.
             lab_into, areas_into = regions(into)
             ring_regions = lab_into[ys, xs][ring]
