@@ -153,7 +153,7 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="cloth_segmentation", version="5",  # 4: islands; 5: of min_region_area or more
+    name="cloth_segmentation", version="6",  # 4: islands; 5: of min_region_area up; 6: LAYERED
     inputs=("cloth_segmentation", "image", "instance_segmentation"),
     outputs={"garment_masks": "npz", "instances": "npz"},
     debug_outputs={"labels_preview": "png"},
