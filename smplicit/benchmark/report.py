@@ -101,8 +101,9 @@ def markdown(results: dict, deltas: dict | None = None, compared_to: str | None 
            "this command): " + "; ".join(
                f"{c} {results['conditions'][c].get('seeds')}" for c in conds) + ".",
            (f"Machine: {m.get('cpu')}, {m.get('cores')} cores, {m.get('threads') or 'default'} "
-            f"thread(s) per pipeline process, torch {m.get('torch')}, compute precision "
-            f"{m.get('precision') or 'not recorded'}. Pipeline overrides: "
+            f"thread(s) per pipeline process, torch {m.get('torch')}, precision `auto` = "
+            f"{m.get('precision') or 'not recorded'} here (overrides may force another). "
+            "Pipeline overrides: "
             f"{' '.join(results['overrides']) or 'none (default parameters)'}. "
             f"Wall time {results['wall_seconds']:.0f} s"
             + (f" (the suite is meant to take at most {results['budget_minutes']:g} min on "

@@ -31,6 +31,8 @@ from smplicit.core.network import GarmentDecoder, encode_points_literal
 DEFAULT_CHUNK = 4096
 """Points per chunk of the folded evaluation (tuned on 2 cores: 2k-8k best; activations
 ~5 MB so they stay near the L2 caches while the matmuls stay large)."""
+ROW_BLOCK = 512
+"""bfloat16 chunks are padded to a multiple of this many rows (``_pad_rows``)."""
 LITERAL_CHUNK = 2048
 """Points per chunk of the literal reference (it materialises (3K, chunk) per body)."""
 
@@ -266,27 +268,30 @@ class FoldedDecoder:
         with torch.inference_mode():
             # (out, in) weights for the backward: dh_in = dh_out @ W.
             back = [w.T.to(grad_dtype).contiguous() for w in f.weights_t]
-            out_w = f.out_weight.to(grad_dtype)
+            out_w, out_w32 = f.out_weight.to(grad_dtype), f.out_weight.float()
+            compact = f.compute_dtype == torch.float32  # see _live_units
             for b in range(self.batch_size):
                 for s in range(0, n, chunk_size):
                     h = points[b, s : s + chunk_size]
+                    c = h.shape[0]
+                    h = h if compact else _pad_rows(h)
                     acts, lives = [], []  # each layer's live units and their activations
                     for i, w_t in enumerate(f.weights_t):
                         rows = lives[-1] if lives else None
                         w_t = w_t if rows is None else w_t.index_select(0, rows)
                         h = torch.addmm(f._bias(i, b), h.to(w_t.dtype), w_t).relu_()
-                        live = _live_units(h)
-                        h = h.index_select(1, live)
+                        live = _live_units(h) if compact else None
+                        h = h if live is None else h.index_select(1, live)
                         acts.append(h)
                         lives.append(live)
-                    dist[b, s : s + h.shape[0]] = (h @ f.out_weight[lives[-1]]).float()
+                    dist[b, s : s + c] = (h.float() @ _pick(out_w32, lives[-1]))[:c]
                     # d udf / d h_last = w_out where the last ReLU is open, then down the
                     # layers, each matmul over the units live in this chunk only.
-                    g = torch.where(acts[-1] > 0, out_w[lives[-1]], 0)
+                    g = torch.where(acts[-1] > 0, _pick(out_w, lives[-1]), 0)
                     for i in range(len(back) - 1, 0, -1):
-                        w = back[i].index_select(0, lives[i]).index_select(1, lives[i - 1])
+                        w = _pick(_pick(back[i], lives[i]), lives[i - 1], dim=1)
                         g = torch.ops.aten.threshold_backward(g @ w, acts[i - 1].to(grad_dtype), 0)
-                    grad[b, s : s + h.shape[0]] = (g @ back[0].index_select(0, lives[0])).float()
+                    grad[b, s : s + c] = (g @ _pick(back[0], lives[0]))[:c].float()
             dist.add_(f.out_bias.float())
         return dist, grad
 
@@ -321,21 +326,38 @@ class FoldedDecoder:
         if min(chunk_size, n) == 0:
             return
         low = self.compute_dtype != torch.float32
+        out_w = self.out_weight.float()
         for b in range(self.batch_size):
             for s in range(0, n, chunk_size):
                 h = points[b, s : s + chunk_size]
                 c = h.shape[0]
-                rows = None  # the previous layer's live units
+                h = _pad_rows(h) if low else h
+                rows = None  # the previous layer's live units (float32 only, _live_units)
                 for i, w_t in enumerate(self.weights_t):
                     w_t = w_t if rows is None else w_t.index_select(0, rows)
                     h = torch.addmm(self._bias(i, b), h, w_t).relu_()
                     if i == 0 and low:
                         h = h.to(self.compute_dtype)
-                    rows = _live_units(h)
-                    h = h.index_select(1, rows)
+                    if not low:
+                        rows = _live_units(h)
+                        h = h.index_select(1, rows)
                 dst = out[b, s : s + c]
-                dst.copy_(h @ self.out_weight[rows])
+                # The last layer in float32: a bfloat16 matrix-vector product is unvectorised.
+                dst.copy_((h.float() @ (out_w if rows is None else out_w[rows]))[:c])
                 dst.add_(self.out_bias.float())
+
+
+def _pad_rows(points: Tensor) -> Tensor:
+    """points (C, 3) padded with zero rows to a multiple of ``ROW_BLOCK``: every new row count
+    of a bfloat16 matmul builds and caches a oneDNN kernel, and the band's chunks come in
+    every size (meshing the 12 prototypes on fresh bodies grew by 1 GB without this)."""
+    pad = -points.shape[0] % ROW_BLOCK
+    return points if pad == 0 else torch.cat([points, points.new_zeros(pad, points.shape[1])])
+
+
+def _pick(t: Tensor, index: Tensor | None, dim: int = 0) -> Tensor:
+    """``t.index_select(dim, index)``, or t itself when index is None (every unit)."""
+    return t if index is None else t.index_select(dim, index)
 
 
 def _live_units(h: Tensor) -> Tensor:
@@ -344,6 +366,8 @@ def _live_units(h: Tensor) -> Tensor:
     A third of a trained decoder's units are dead, and more are silent over a chunk of nearby
     points; the next matmul skips them (on a garment's shell, about half the multiply-adds).
     Dropping exact zeros from a sum changes no value, only, at times, the last bit through
-    the order of the remaining terms.
+    the order of the remaining terms. Float32 only: selecting the columns of a bfloat16
+    matrix runs 5x slower than of a float32 one, and each new width is a new oneDNN kernel
+    kept in its cache, so in bfloat16 the full layers are cheaper (and 1 GB smaller).
     """
     return (h.sum(dim=0) > 0).nonzero().squeeze(1)  # h >= 0: a sum is 0 only if all are
