@@ -341,8 +341,9 @@ STAGE = Stage(
     # 2: one sheet per closed shell; 3: bfloat16 band; 4: band_dilate, bfloat16 first step;
     # 5: tops over bottoms; 6: outlines onto the pixels; 7: then the body inside again;
     # 8: precision per machine (recorded in parameters); 9: tracked band, shell projection;
-    # 10: skinned GLBs; 11: vertex colours from the image
-    name="mesh_layers", version="11",
+    # 10: skinned GLBs; 11: vertex colours from the image; 12: bfloat16 band without the
+    # live-unit selection (bfloat16 meshes are not identical to 11's)
+    name="mesh_layers", version="12",
     inputs=("image", "bodies", "garment_masks", "person_masks", "garment_fits"),
     outputs={"layered_meshes": "npz", "meshes": "bundle", "parameters": "json"},
     debug_outputs={"outline_steps": "png"},
