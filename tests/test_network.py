@@ -338,7 +338,9 @@ def test_udf_grad_matches_autograd(cfg, batch, chunk, seed):
     assert_close(grad, expected_grad, atol=1e-5 * scale, rtol=1e-5)
 
     dist_bf, grad_bf = folded.udf_grad(case.points, torch.bfloat16, chunk_size=chunk)
-    assert_close(dist_bf, dist, atol=0, rtol=0)  # the field comes from the float32 forward
+    # The field comes from a float32 forward (over every unit, so only the summation order
+    # differs from the forward above).
+    assert_close(dist_bf, expected.detach(), atol=3e-6, rtol=0)
     cos = F.cosine_similarity(grad_bf, grad, dim=2)
     assert cos.median() > 0.9999 and cos.min() > 0.98
     with pytest.raises(ValueError, match="grad_dtype"):

@@ -245,7 +245,8 @@ class FoldedDecoder:
         grad_dtype: dtype of the backward matmuls (None = ``compute_dtype``). The ReLU masks
         and the field come from the forward pass in ``compute_dtype``, so bfloat16 here only
         bends the gradient's direction (on learned garments ~0.06 degrees mean), never the
-        field value.
+        field value (a float32 forward over every unit then: the same value to float32
+        rounding, and backward matmuls of one shape, which oneDNN builds once).
         Returns (B, N) float32 unsigned distance in network units and (B, N, 3) float32 its
         gradient (network units per metre); equal to autograd's in float32.
 
@@ -269,7 +270,9 @@ class FoldedDecoder:
             # (out, in) weights for the backward: dh_in = dh_out @ W.
             back = [w.T.to(grad_dtype).contiguous() for w in f.weights_t]
             out_w, out_w32 = f.out_weight.to(grad_dtype), f.out_weight.float()
-            compact = f.compute_dtype == torch.float32  # see _live_units
+            # Live units in float32 only (_live_units); a bfloat16 backward over them would
+            # build a oneDNN kernel for every width (0.6 GB over the 12 prototypes).
+            compact = f.compute_dtype == grad_dtype == torch.float32
             for b in range(self.batch_size):
                 for s in range(0, n, chunk_size):
                     h = points[b, s : s + chunk_size]
@@ -350,7 +353,7 @@ class FoldedDecoder:
 def _pad_rows(points: Tensor) -> Tensor:
     """points (C, 3) padded with zero rows to a multiple of ``ROW_BLOCK``: every new row count
     of a bfloat16 matmul builds and caches a oneDNN kernel, and the band's chunks come in
-    every size (meshing the 12 prototypes on fresh bodies grew by 1 GB without this)."""
+    every size."""
     pad = -points.shape[0] % ROW_BLOCK
     return points if pad == 0 else torch.cat([points, points.new_zeros(pad, points.shape[1])])
 
@@ -367,7 +370,7 @@ def _live_units(h: Tensor) -> Tensor:
     points; the next matmul skips them (on a garment's shell, about half the multiply-adds).
     Dropping exact zeros from a sum changes no value, only, at times, the last bit through
     the order of the remaining terms. Float32 only: selecting the columns of a bfloat16
-    matrix runs 5x slower than of a float32 one, and each new width is a new oneDNN kernel
-    kept in its cache, so in bfloat16 the full layers are cheaper (and 1 GB smaller).
+    matrix runs 5x slower than of a float32 one, so in bfloat16 the full layers are cheaper
+    (cold meshing of the 12 prototypes: 18.5 s with the selection, 10.0 s without).
     """
     return (h.sum(dim=0) > 0).nonzero().squeeze(1)  # h >= 0: a sum is 0 only if all are
