@@ -163,7 +163,8 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="fit_garments", version="4",  # 3: per-class streams, small regions unknown; 4: offsets
+    # 3: per-class streams, small regions unknown; 4: offsets; 5: bfloat16 trunk row-padded
+    name="fit_garments", version="5",
     inputs=("bodies", "garment_masks", "person_masks"),
     outputs={"garment_fits": "json"},
     debug_outputs={"fit_curves": "png", "fit_points": "png"},
