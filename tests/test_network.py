@@ -268,8 +268,10 @@ def test_bfloat16_is_close_and_inference_only():
         expected = udf_literal(case.net, case.points, *args)
         bf16 = FoldedDecoder.from_network(case.net, *args, compute_dtype=torch.bfloat16)
         got = bf16.udf(case.points)
-    assert got.dtype == torch.float32
+        ragged = bf16.udf(case.points, chunk_size=700)  # chunks of 700, 700, 600 rows, padded
+    assert got.dtype == torch.float32 and ragged.shape == got.shape
     assert_close(got, expected, atol=2e-2 * expected.abs().max().item())
+    assert_close(ragged, expected, atol=2e-2 * expected.abs().max().item())
     with pytest.raises(ValueError, match="inference-only"):
         bf16.udf(case.points.requires_grad_(True))
 
