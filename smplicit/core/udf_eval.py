@@ -32,7 +32,7 @@ DEFAULT_CHUNK = 4096
 """Points per chunk of the folded evaluation (tuned on 2 cores: 2k-8k best; activations
 ~5 MB so they stay near the L2 caches while the matmuls stay large)."""
 ROW_BLOCK = 512
-"""bfloat16 chunks are padded to a multiple of this many rows (``_pad_rows``)."""
+"""bfloat16 chunks are padded to a multiple of this many rows (``pad_rows``)."""
 LITERAL_CHUNK = 2048
 """Points per chunk of the literal reference (it materialises (3K, chunk) per body)."""
 
@@ -277,7 +277,7 @@ class FoldedDecoder:
                 for s in range(0, n, chunk_size):
                     h = points[b, s : s + chunk_size]
                     c = h.shape[0]
-                    h = h if compact else _pad_rows(h)
+                    h = h if compact else pad_rows(h)
                     acts, lives = [], []  # each layer's live units and their activations
                     for i, w_t in enumerate(f.weights_t):
                         rows = lives[-1] if lives else None
@@ -334,7 +334,7 @@ class FoldedDecoder:
             for s in range(0, n, chunk_size):
                 h = points[b, s : s + chunk_size]
                 c = h.shape[0]
-                h = _pad_rows(h) if low else h
+                h = pad_rows(h) if low else h
                 rows = None  # the previous layer's live units (float32 only, _live_units)
                 for i, w_t in enumerate(self.weights_t):
                     w_t = w_t if rows is None else w_t.index_select(0, rows)
@@ -346,16 +346,16 @@ class FoldedDecoder:
                         h = h.index_select(1, rows)
                 dst = out[b, s : s + c]
                 # The last layer in float32: a bfloat16 matrix-vector product is unvectorised.
-                dst.copy_((h.float() @ (out_w if rows is None else out_w[rows]))[:c])
+                dst.copy_((h.float() @ _pick(out_w, rows))[:c])
                 dst.add_(self.out_bias.float())
 
 
-def _pad_rows(points: Tensor) -> Tensor:
-    """points (C, 3) padded with zero rows to a multiple of ``ROW_BLOCK``: every new row count
-    of a bfloat16 matmul builds and caches a oneDNN kernel, and the band's chunks come in
-    every size."""
-    pad = -points.shape[0] % ROW_BLOCK
-    return points if pad == 0 else torch.cat([points, points.new_zeros(pad, points.shape[1])])
+def pad_rows(x: Tensor) -> Tensor:
+    """x (..., C, D) padded with zero rows to C a multiple of ``ROW_BLOCK``: every new row
+    count of a bfloat16 matmul builds and caches a oneDNN kernel, and the band's chunks (and
+    the fit's point sets) come in every size."""
+    pad = -x.shape[-2] % ROW_BLOCK
+    return x if pad == 0 else F.pad(x, (0, 0, 0, pad))
 
 
 def _pick(t: Tensor, index: Tensor | None, dim: int = 0) -> Tensor:

@@ -8,7 +8,7 @@ from typing import Any
 
 import torch
 
-from smplicit.core.udf_eval import ROW_BLOCK, FoldedDecoder, _flush_denormals
+from smplicit.core.udf_eval import FoldedDecoder, _flush_denormals, pad_rows
 
 
 def point_branch(net, cluster_verts: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -53,9 +53,8 @@ def decoder_trunk(net, cluster_verts, z_cut, z_style, features: torch.Tensor,
         layers, out_w, out_b = const["layers"], const["out_weight"], const["out_bias"]
     features = features if features.dim() == 3 else features[None]
     n = features.shape[1]
-    if compute_dtype != torch.float32:  # few row counts, few oneDNN kernels (_pad_rows)
-        pad = -n % ROW_BLOCK
-        features = torch.nn.functional.pad(features, (0, 0, 0, pad)) if pad else features
+    if compute_dtype != torch.float32:  # few row counts, few oneDNN kernels
+        features = pad_rows(features)
     h = torch.relu(features + fc0_bias[:, None, :])
     for w_t, b in layers:
         h = torch.relu(h @ w_t + b[:, None, :])
