@@ -289,6 +289,33 @@ def test_rgb_with_ground_lights_and_side_view(variant):
     assert side_px < 0.3 * front_px  # the thin slab seen edge-on
 
 
+def test_merged_meshes_shade_as_the_separate_ones(variant, monkeypatch):
+    """render_rgb draws its meshes as one smooth and one faceted Mitsuba mesh: the image is
+    the one of the meshes drawn separately (flat colours, vertex colours, faceted)."""
+    from smplicit.render import render as render_mod
+    from smplicit.render.scene import merge_for_shading
+    from smplicit.render.shapes import sphere_mesh
+
+    ball = sphere_mesh("ball", (-0.35, 0.1, 0.0), 0.3, (0.2, 0.4, 0.9))
+    painted = sphere_mesh("painted", (0.35, 0.1, 0.1), 0.25)
+    painted = RenderMesh("painted", painted.vertices, painted.faces, vertex_colors=np.clip(
+        0.5 + painted.vertices - painted.vertices.mean(0), 0.0, 1.0))
+    meshes = [ball, painted, box_mesh("box", (0.0, -0.35, 0.0), (0.9, 0.2, 0.5),
+                                      (0.8, 0.6, 0.2), 15.0),
+              box_mesh("lid", (0.0, 0.45, -0.3), (0.3, 0.1, 0.3), (0.9, 0.1, 0.1))]
+    merged = merge_for_shading(meshes)
+    assert [m.smooth for m in merged] == [True, False]
+    assert sum(len(m.faces) for m in merged) == sum(len(m.faces) for m in meshes)
+    cam = _oblique_camera()
+    settings = RenderSettings(spp=8, background=(1.0, 1.0, 1.0), variant=variant)
+    one = render_rgb(meshes, cam, settings)
+    monkeypatch.setattr(render_mod, "merge_for_shading", lambda m: m)
+    apart = render_rgb(meshes, cam, settings)
+    diff = np.abs(one.astype(int) - apart.astype(int)).max(-1)
+    assert (one != 255).any(-1).mean() > 0.1  # the scene is in the picture
+    assert (diff > 3).mean() < 1e-3, diff.max()
+
+
 def test_overlay_blends_labelled_pixels_only():
     image = np.full((4, 5, 3), 100, np.uint8)
     labels = -np.ones((4, 5), np.int32)

@@ -26,6 +26,7 @@ from smplicit.render.scene import (
     RenderSettings,
     build_mitsuba_scene,
     check_meshes,
+    merge_for_shading,
     mesh_bounds,
     studio_light_rig,
 )
@@ -200,7 +201,8 @@ def render_rgb(
     if lights is None:
         lights = studio_light_rig(mesh_bounds(meshes), camera)
     mi = get_mitsuba(settings.variant)
-    scene, _ = build_mitsuba_scene(mi, meshes, camera, lights, ground, settings)
+    scene, _ = build_mitsuba_scene(mi, merge_for_shading(meshes), camera, lights, ground,
+                                   settings)
     rgba = np.asarray(mi.render(scene, spp=settings.spp, seed=settings.seed),
                       np.float64)  # (H, W, 4)
     rgb = rgba[..., :3]

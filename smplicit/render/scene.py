@@ -173,6 +173,29 @@ def check_meshes(meshes: Any) -> list[RenderMesh]:
     return meshes
 
 
+def merge_for_shading(meshes: list[RenderMesh]) -> list[RenderMesh]:
+    """The same surfaces as at most two meshes (smooth, faceted), each colour carried per
+    vertex: one Mitsuba mesh and one BSDF instead of one per layer, so that the scene is
+    built and its kernel traced once (a demo image of 10 meshes in a fresh process: 1.6 ->
+    1.25 s). Shading is unchanged (vertices are not shared between the meshes); labels are
+    not kept, so index passes use the meshes as given."""
+    out = []
+    for smooth in (True, False):
+        group = [m for m in meshes if m.smooth == smooth]
+        if len(group) < 2:
+            out.extend(group)
+            continue
+        starts = np.cumsum([0] + [len(m.vertices) for m in group[:-1]])
+        colors = [m.vertex_colors if m.vertex_colors is not None
+                  else np.broadcast_to(np.asarray(m.color, np.float32), m.vertices.shape)
+                  for m in group]
+        out.append(RenderMesh(
+            "+".join(m.name for m in group), np.concatenate([m.vertices for m in group]),
+            np.concatenate([m.faces.astype(np.int64) + s for m, s in zip(group, starts)]),
+            smooth=smooth, vertex_colors=np.concatenate(colors)))
+    return out
+
+
 def mesh_bounds(meshes: list[RenderMesh]) -> MeshBounds:
     lo = np.min([m.vertices.min(0) for m in meshes], axis=0).astype(np.float64)
     hi = np.max([m.vertices.max(0) for m in meshes], axis=0).astype(np.float64)
