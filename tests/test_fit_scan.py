@@ -254,6 +254,27 @@ def test_the_surface_step_moves_a_mesh_onto_its_points_holes_included():
     assert np.linalg.norm(moved[top], axis=1).mean() > 0.103
 
 
+def test_the_surface_step_stretches_a_mesh_over_points_beyond_its_rim():
+    """A garment fitted 6 cm short (a closed tube, points down its wall 6 cm past its end):
+    moving along the normals cannot reach them; the stretch pulls the rim over them."""
+    from smplicit.scan.surface import SurfaceStepConfig, scan_to_mesh_mm, surface_step
+
+    tube = trimesh.creation.cylinder(radius=0.1, height=0.2, sections=64)
+    verts, faces = trimesh.remesh.subdivide_to_size(tube.vertices, tube.faces, max_edge=0.008)
+    rng = np.random.default_rng(0)
+    angle, z = rng.uniform(0, 2 * np.pi, 30000), rng.uniform(-0.1, 0.16, 30000)
+    pts = np.stack([0.1 * np.cos(angle), 0.1 * np.sin(angle), z], 1)
+    garment = garment_points(pts, None, TargetConfig())
+    normal_only = surface_step(verts, faces, garment, SurfaceStepConfig(stretch=False))
+    stretched = surface_step(verts, faces, garment, SurfaceStepConfig())
+    assert scan_to_mesh_mm(pts, normal_only, faces) > 3.0
+    assert scan_to_mesh_mm(pts, stretched, faces) < 1.0
+    assert stretched[:, 2].max() > 0.155 and normal_only[:, 2].max() < 0.14
+    wall = (np.abs(verts[:, 2]) < 0.08) & (np.linalg.norm(verts[:, :2], axis=1) > 0.099)
+    radius = np.linalg.norm(stretched[wall, :2], axis=1)  # the wall the points lie on stays
+    assert np.abs(radius - 0.1).max() < 0.002
+
+
 # -- end to end (slow) --------------------------------------------------------------------
 
 

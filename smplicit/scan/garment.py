@@ -92,6 +92,10 @@ class GarmentFitConfig:
     """Best-scored starts that run Adam side by side."""
     race_iterations: int = 20
     """Iterations of the race; then the best start goes on alone."""
+    race_by_coverage: bool = True
+    """The race's winner is the racer whose coarse mesh is nearest the garment's scan points
+    (mean scan-to-mesh distance, plus its L1), not the lowest L1 alone: the clipped L1 barely
+    tells a long skirt from a knee-length one, the points beyond the hem do."""
     always_race: tuple[str, ...] = ("coverage",)
     """Starts that race whatever their score: the one read off the scan's coverage
     (``scan.cut``; the score, an L1 clipped at 1 cm, cannot tell a hem 10 cm off from
@@ -326,9 +330,11 @@ def _stack(codes: list[GarmentCode]):
 
 
 def fit_code(garment: GarmentOnBody, fixed: QuerySet, ask, cfg: GarmentFitConfig,
-             starts: list[tuple[str, GarmentCode]]) -> GarmentCodeFit:
+             starts: list[tuple[str, GarmentCode]], uncovered=None) -> GarmentCodeFit:
     """Fit z of one garment to ``fixed`` queries (and those ``ask(code)`` returns for a code's
-    coarse mesh, a ``QuerySet`` or None), from the best of ``starts`` (``start_codes``)."""
+    coarse mesh, a ``QuerySet`` or None), from the best of ``starts`` (``start_codes``).
+    ``uncovered(code)``: mm from the scan points to the code's coarse mesh (the race's judge
+    with ``race_by_coverage``)."""
     cluster, garment_class, const = garment.cluster, garment.garment_class, garment.const
     net = garment.model.cluster(cluster).decoder
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -360,6 +366,10 @@ def fit_code(garment: GarmentOnBody, fixed: QuerySet, ask, cfg: GarmentFitConfig
                 with torch.no_grad():
                     final = (trunk_udf(net, const, z_cut, z_style, fixed.features)
                              - fixed.target).abs().mean(1)
+                if cfg.race_by_coverage and uncovered is not None:
+                    final = final / UDF_UNITS_PER_METRE * 1000 + torch.tensor(
+                        [uncovered(_code(cluster, z_cut, z_style, b, names[b]))
+                         for b in range(len(names))])
                 best = int(torch.argmin(final))
                 names = [names[best]]
                 z_style = z_style.detach()[best:best + 1].clone().requires_grad_(True)

@@ -167,7 +167,19 @@ class GarmentProblem:
         if starts is None:
             starts = start_codes(self.model, self.cluster, self.garment_class, g.draws, g.seed,
                                  self.coverage, g.coverage_draws)
-        return fit_code(self.garment, self.fixed, self.ask, g, starts)
+        return fit_code(self.garment, self.fixed, self.ask, g, starts, self.uncovered_mm)
+
+    def uncovered_mm(self, code: GarmentCode) -> float:
+        """Mean distance (mm) from the garment's canonical scan points to the vertices of a
+        coarse mesh of ``code`` (inf without surface)."""
+        from scipy.spatial import cKDTree
+
+        mesh = self.model.mesh_canonical(code, self.fit.shape, self.cfg.garment.ask_resolution,
+                                         CanonicalMeshing(project=False))
+        if len(mesh.vertices) == 0:
+            return float("inf")
+        d, _ = cKDTree(mesh.vertices).query(self.canonical_points, workers=1)
+        return float(d.mean() * 1000)
 
 
 def reassign(labels: np.ndarray, points: np.ndarray, meshes: dict[str, GarmentMesh]) -> np.ndarray:

@@ -7,7 +7,10 @@ takes the mean offset, along the normals, of the garment's scan points near it (
 offsets are smoothed over the mesh weighted by that support (so vertices without scan
 points near them, in holes or never seen, follow their neighbours), clipped to
 ``max_step`` and applied, the total clipped to ``max_total``.
-Moving along the normals only keeps the vertices' spacing.
+Moving along the normals only keeps the vertices' spacing, but cannot reach scan points
+beyond the mesh's rim (a hem fitted 5 cm short): with ``stretch`` each such point also pulls
+its nearest vertex towards it in 3D, the pulls smoothed over the mesh so that the rim and
+its neighbours move together (then the total is clipped to ``stretch_total``).
 
 Distances are always reported both ways, from the codes' mesh and after the step, so that
 one is never taken for the other (``scan.fit.GarmentResult``).
@@ -19,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
+from scipy.spatial import cKDTree
 
 from smplicit.core.meshing import vertex_adjacency
 from smplicit.geometry.layers import vertex_normals
@@ -48,6 +52,20 @@ class SurfaceStepConfig:
     """Largest move of a vertex per round, metres."""
     max_total: float = 0.03
     """Largest total move of a vertex, metres."""
+    stretch: bool = True
+    """Also pull the mesh over scan points it does not reach (a hem or a sleeve fitted too
+    short): each scan point farther than ``uncovered`` from every vertex pulls its nearest
+    vertex towards it, in 3D; those pulls are smoothed over the mesh (``stretch_smoothing``
+    passes) so that the rim's neighbours follow, and clipped to ``stretch_step`` a round."""
+    uncovered: float = 0.004
+    """Metres: a scan point this far from every vertex is not covered by the mesh (about
+    half the spacing of a 128 mesh: points between vertices pull too, evenly)."""
+    stretch_step: float = 0.01
+    """Largest stretch of a vertex per round, metres."""
+    stretch_smoothing: int = 8
+    """Smoothing passes of the stretch per round."""
+    stretch_total: float = 0.1
+    """Largest total move of a vertex when stretching, metres (``max_total`` otherwise)."""
 
 
 def _mean_operator(num_vertices: int, faces: np.ndarray) -> sparse.csr_matrix:
@@ -92,10 +110,32 @@ def surface_step(vertices: np.ndarray, faces: np.ndarray, garment: GarmentPoints
             num, den = mean @ num, mean @ den
         offset = np.where(den > 1e-9, num / np.maximum(den, 1e-9), 0.0)
         v = v + np.clip(offset, -cfg.max_step, cfg.max_step)[:, None] * n
+        if cfg.stretch:
+            v = v + _stretch(v, garment, mean, cfg)
         moved = v - v0
         length = np.linalg.norm(moved, axis=1, keepdims=True)
-        v = v0 + moved * np.minimum(1.0, cfg.max_total / np.maximum(length, 1e-12))
+        total = cfg.stretch_total if cfg.stretch else cfg.max_total
+        v = v0 + moved * np.minimum(1.0, total / np.maximum(length, 1e-12))
     return v.astype(np.float32)
+
+
+def _stretch(v: np.ndarray, garment: GarmentPoints, mean: sparse.csr_matrix,
+             cfg: SurfaceStepConfig) -> np.ndarray:
+    """(V, 3) moves of the vertices (V, 3) towards the scan points no vertex reaches."""
+    d, nearest = cKDTree(v).query(garment.points, workers=1)
+    far = d > cfg.uncovered
+    if not far.any():
+        return np.zeros_like(v)
+    pull = np.zeros_like(v)
+    np.add.at(pull, nearest[far], garment.points[far] - v[nearest[far]])
+    count = np.bincount(nearest[far], minlength=len(v)).astype(np.float64)
+    num, den = pull, np.minimum(count, 1.0)[:, None]
+    num = num / np.maximum(count, 1.0)[:, None] * den  # each pulled vertex: its points' mean
+    for _ in range(cfg.stretch_smoothing):
+        num, den = mean @ num, mean @ den
+    move = np.where(den > 1e-9, num / np.maximum(den, 1e-9), 0.0) * np.minimum(den * 4, 1.0)
+    length = np.linalg.norm(move, axis=1, keepdims=True)
+    return move * np.minimum(1.0, cfg.stretch_step / np.maximum(length, 1e-12))
 
 
 def scan_to_mesh_mm(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> float:
