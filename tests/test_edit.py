@@ -113,6 +113,26 @@ def test_moving_along_sleeve_length_lengthens_the_sleeves(model, anny_body):
         editing.move_garment(model, scene, 1, "upper", "flare", 1.0)
 
 
+def test_a_named_direction_is_computed_once_and_read_back_the_same(model, tmp_path,
+                                                                   monkeypatch):
+    from smplicit.editing import garments as garments_mod
+    from smplicit.synth import garments as synth
+
+    monkeypatch.setenv("SMPLICIT_CACHE_DIR", str(tmp_path))
+    code = model.prototype("t-shirt")
+    first = garments_mod.latent_direction(model, code, "sleeve-length")
+    assert (tmp_path / "latent_directions.json").is_file()
+
+    def no_garments(*args, **kwargs):
+        raise AssertionError("the cached direction was built again")
+
+    monkeypatch.setattr(synth, "make_garment", no_garments)
+    again = garments_mod.latent_direction(model, code, "sleeve-length")
+    assert torch.equal(first, again) and float(first.norm()) > 0
+    with pytest.raises(AssertionError, match="built again"):  # another direction: not cached
+        garments_mod.latent_direction(model, code, "length")
+
+
 def test_a_reposed_outfit_stays_outside_the_body(model, recon):
     scene = editing.load_reconstruction(recon)
     before = _vertices(scene)

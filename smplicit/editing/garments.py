@@ -90,14 +90,77 @@ def latent_direction(model: SMPLicit, code: GarmentCode, name: str) -> torch.Ten
     params, param = PROTOTYPES[nearest], names[name]
     lo, hi = type(params).RANGES[param]
     body = model.body
-    imager = OcclusionImager(body, model.spec(code.cluster))
     shape = body.default_shape(1)
+    key = _direction_key(weights.cut_encoder, body, shape, code.cluster, repr(params), param)
+    cached = _read_direction(key, len(code.z_cut))
+    if cached is not None:
+        return cached
+    imager = OcclusionImager(body, model.spec(code.cluster))
     occlusion = [imager(make_garment(body, shape, code.cluster,
                                      replace(params, **{param: x})).covered_body_vertices)
                  for x in (lo, hi)]
     with torch.no_grad():
         z = weights.cut_encoder(torch.from_numpy(np.stack(occlusion)))
-    return (z[1] - z[0]).float()
+    step = (z[1] - z[0]).float()
+    _write_direction(key, step)
+    return step
+
+
+# A direction costs two procedural garments (about 1 s, open3d's import included) and depends
+# only on the encoder, the body and the prototype: it is kept on disk, keyed by all three.
+_DIRECTIONS_FILE = "latent_directions.json"
+
+
+def _direction_key(encoder: torch.nn.Module, body, shape: torch.Tensor, cluster: str,
+                   params: str, param: str) -> str:
+    import hashlib
+
+    digest = hashlib.sha256(f"1|{type(body).__name__}|{cluster}|{params}|{param}".encode())
+    for name, tensor in sorted(encoder.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().float().contiguous().numpy().tobytes())
+    with torch.no_grad():
+        digest.update(body.rest(shape).vertices.float().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:32]
+
+
+def _directions_path():
+    from smplicit.core.precision import cache_dir
+
+    return cache_dir() / _DIRECTIONS_FILE
+
+
+def _read_direction(key: str, size: int) -> torch.Tensor | None:
+    import json
+
+    try:
+        value = json.loads(_directions_path().read_text(encoding="utf-8")).get(key)
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(value, list) or len(value) != size:
+        return None
+    return torch.tensor(value, dtype=torch.float32)
+
+
+def _write_direction(key: str, step: torch.Tensor) -> None:
+    """Best effort: a cache that cannot be written costs the next edit a second."""
+    import json
+    import os
+
+    path = _directions_path()
+    try:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            data = data if isinstance(data, dict) else {}
+        except (OSError, ValueError):
+            data = {}
+        data[key] = [float(x) for x in step]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+        tmp.write_text(json.dumps(data), encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        pass
 
 
 def move_garment(model: SMPLicit, scene: EditScene, pid: int, layer: str, name: str,
