@@ -58,8 +58,9 @@ class SurfaceStepConfig:
     vertex towards it, in 3D; those pulls are smoothed over the mesh (``stretch_smoothing``
     passes) so that the rim's neighbours follow, and clipped to ``stretch_step`` a round."""
     uncovered: float = 0.004
-    """Metres: a scan point this far from every vertex is not covered by the mesh (about
-    half the spacing of a 128 mesh: points between vertices pull too, evenly)."""
+    """Metres: a scan point this far from every vertex is not covered by the mesh. Under
+    half the edge of a 128 mesh (8.9 mm mean on a fitted top), so points between vertices
+    pull too, from all sides alike."""
     stretch_step: float = 0.01
     """Largest stretch of a vertex per round, metres."""
     stretch_smoothing: int = 8
@@ -133,6 +134,7 @@ def _stretch(v: np.ndarray, garment: GarmentPoints, mean: sparse.csr_matrix,
     num = num / np.maximum(count, 1.0)[:, None] * den  # each pulled vertex: its points' mean
     for _ in range(cfg.stretch_smoothing):
         num, den = mean @ num, mean @ den
+    # A vertex far from every pulled one (little support after smoothing) moves less.
     move = np.where(den > 1e-9, num / np.maximum(den, 1e-9), 0.0) * np.minimum(den * 4, 1.0)
     length = np.linalg.norm(move, axis=1, keepdims=True)
     return move * np.minimum(1.0, cfg.stretch_step / np.maximum(length, 1e-12))
