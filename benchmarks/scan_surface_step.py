@@ -4,7 +4,7 @@
     python benchmarks/scan_surface_step.py sweep CACHE [--set FIELD=VALUE[,FIELD=VALUE]] ...
 
 ``fit`` (``--set FIELD=VALUE`` of ``ScanFitConfig`` as ``scan_fitting.py``, ``--only
-SEED ...``) fits synthetic scans (``benchmarks/scan_fitting.py``'s pairs and seeds rule: tune on
+SEED ...``, ``--unlabelled``) fits synthetic scans (``benchmarks/scan_fitting.py``'s pairs and seeds rule: tune on
 seeds < 1000) with the surface step off and keeps, per garment, the codes' posed mesh, the
 points the step pulls towards, all of the garment's scan points, their noise-free copies and
 the true garment (``CACHE/seed<S>.npz``). ``sweep`` runs ``scan.surface.surface_step`` on
@@ -31,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from scan_fitting import PAIRS  # noqa: E402
 
 
-def fit(cache: Path, scans: int, first_seed: int, sets: list[str], only: list[int]) -> None:
+def fit(cache: Path, scans: int, first_seed: int, sets: list[str], only: list[int],
+        unlabelled: bool = False) -> None:
     import torch
 
     from smplicit.body import build_body_model
@@ -68,11 +69,14 @@ def fit(cache: Path, scans: int, first_seed: int, sets: list[str], only: list[in
         scan = make_scan(body, first_seed + i, *pair)
         captured.clear()
         t = time.perf_counter()
-        result = fit_scan(model, Scan(scan.points, scan.labels), cfg)
+        result = fit_scan(model, Scan(scan.points, None if unlabelled else scan.labels), cfg)
         arrays = {}
         for g in result.garments:
             c = g.garment_class
-            truth = next(x for x in scan.garments if x.garment_class == c)
+            truth = next((x for x in scan.garments if x.garment_class == c), None)
+            if truth is None:  # unlabelled: a class the scan does not wear
+                print(f"seed {scan.seed}: {c} fitted, not worn (left out)")
+                continue
             mask = scan.labels == SCAN_LABELS.index(c)
             gp_points, gp_normals, spacing = captured[c]
             arrays |= {f"{c}/kind": np.array(truth.kind), f"{c}/vertices": g.model_mesh.vertices,
@@ -153,11 +157,14 @@ def main() -> int:
                     help="fit: a ScanFitConfig field (as scan_fitting.py); sweep: a variant "
                          "of SurfaceStepConfig")
     ap.add_argument("--only", type=int, nargs="*", default=[], help="fit: only these seeds")
+    ap.add_argument("--unlabelled", action="store_true",
+                    help="fit: without the scans' labels (the fit assigns them; the scores "
+                         "still use the true garments' points)")
     args = ap.parse_args()
     if args.command == "fit":
         if args.first_seed >= 1000:
             ap.error("--first-seed: tune on seeds < 1000")
-        fit(args.cache, args.scans, args.first_seed, args.set, args.only)
+        fit(args.cache, args.scans, args.first_seed, args.set, args.only, args.unlabelled)
     else:
         sweep(args.cache, args.set)
     return 0
