@@ -4,8 +4,9 @@
 
 RECON_DIR is one image's pipeline output (e.g. ``out/demo/demo_0100`` after the Quickstart).
 Each edit runs in a fresh process (imports, model load, the edit, the GLBs and one render
-included); the table gives the wall time of the whole command and the parts ``edit.json``
-reports. The edits are chosen from what the reconstruction holds (the first person's
+included); the table gives the wall time of the whole command, the parts ``edit.json``
+reports, and the start-up before them (the imports: the wall time less ``edit.json``'s total,
+which also holds loading the reconstruction and the body model). The edits are chosen from what the reconstruction holds (the first person's
 garments).
 """
 
@@ -51,7 +52,8 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=2, help="runs per edit (the best is kept)")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_edit-"))
-    print(f"{'edit':<28} {'wall s':>7} {'edit s':>7} {'write s':>8} {'render s':>9}")
+    print(f"{'edit':<28} {'wall s':>7} {'start s':>8} {'edit s':>7} {'write s':>8} "
+          f"{'render s':>9}")
     for name, cli in edits_for(args.recon):
         best = None
         for k in range(args.repeat):
@@ -61,10 +63,12 @@ def main() -> int:
                             str(target), *cli], check=True, capture_output=True)
             wall = time.perf_counter() - t0
             report = json.loads((target / "edit.json").read_text())
-            row = (wall, sum(e["seconds"] for e in report["edits"]),
+            row = (wall, wall - report["seconds"]["total"],
+                   sum(e["seconds"] for e in report["edits"]),
                    report["seconds"]["write"], report["seconds"]["render"])
             best = row if best is None or row[0] < best[0] else best
-        print(f"{name:<28} {best[0]:7.2f} {best[1]:7.2f} {best[2]:8.2f} {best[3]:9.2f}")
+        print(f"{name:<28} {best[0]:7.2f} {best[1]:8.2f} {best[2]:7.2f} {best[3]:8.2f} "
+              f"{best[4]:9.2f}")
     print(f"outputs in {out}")
     return 0
 
