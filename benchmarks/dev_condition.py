@@ -1,12 +1,15 @@
 """One condition of the held-out benchmark, on development seeds: for tuning, never reporting.
 
     python benchmarks/dev_condition.py OUT [--condition asreal] [--start 600] [--images 4]
-        [--set STAGE.KEY=VALUE ...]
+        [--layout native] [--set STAGE.KEY=VALUE ...]
 
 Builds the condition's scenes exactly as the benchmark does (layout, corruption, repeats,
 instance-map variants, small photos), but from seeds ``start`` .. ``start + 99``, which must
 lie below 1000 (development seeds), runs the pipeline with the standard suite's overrides
 plus ``--set``, scores it as the benchmark does, and prints the metrics and what was missed.
+``--layout native`` gives the pipeline the same scenes with native body estimates instead of
+the condition's FrankMocap files, instance maps as drawn and PNG images (the native folder is
+the scenes' own): the as-real condition's time against the native layout.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ def main() -> None:
     ap.add_argument("--start", type=int, default=600)
     ap.add_argument("--images", type=int, default=4)
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE")
+    ap.add_argument("--layout", choices=("native", "frankmocap"), default=None,
+                    help="the body inputs' layout (default: the condition's)")
     args = ap.parse_args()
     if not 0 <= args.start <= DEV_SEED_END - 100:
         ap.error(f"--start must leave its 100 seeds below {DEV_SEED_END} (development seeds)")
@@ -42,6 +47,12 @@ def main() -> None:
     suite = SUITES["standard"]
     suite = replace(suite, overrides=(*suite.overrides, *args.set))
     spec = replace(suite.condition(args.condition), images=args.images)
+    if args.layout == "native":
+        # the native folder is the truth's own: no repeats, instance maps as drawn, PNG
+        spec = replace(spec, layout="native", repeats=False, instance_variants=False,
+                       jpeg_quality=0)
+    elif args.layout:
+        spec = replace(spec, layout=args.layout)
     entry = conditions.run_condition(suite, spec, args.out, build_body_model(), threads=0)
     metrics = {k: round(v, 4) for k, v in entry.get("metrics", {}).items()
                if isinstance(v, float)}
