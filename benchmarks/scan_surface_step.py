@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from scan_fitting import PAIRS  # noqa: E402
+from scan_fitting import PAIRS
 
 
 def fit(cache: Path, scans: int, first_seed: int, sets: list[str], only: list[int],
