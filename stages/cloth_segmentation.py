@@ -27,9 +27,9 @@ their names: editing a scheme file in place reruns this stage and what follows.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
-import logging
 from typing import Any
 
 import numpy as np
