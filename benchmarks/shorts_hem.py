@@ -73,7 +73,7 @@ def main() -> int:
             if not shorts:
                 continue
             ev = evaluate_item(data, run, item, body, spec.alignment, samples=2000)
-            truth = {p.id: p for p in _truth(data, item, body)}
+            truth = ev.truth.people
             for p in shorts:
                 pid = int(p["id"])
                 shape = torch.tensor([p["shape"]], dtype=torch.float32)
@@ -100,11 +100,6 @@ def main() -> int:
                   f"{sum(h <= 3.0 for h in hems)}/{len(rows)} within 3 cm")
     return 0
 
-
-def _truth(data: Path, item: str, body):
-    from smplicit.evaluation.scenes.truth import load_truth
-
-    return load_truth(data, item, body).people.values()
 
 
 if __name__ == "__main__":

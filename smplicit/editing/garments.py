@@ -3,6 +3,8 @@ a named latent direction of the cut encoder."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 from dataclasses import replace
 from typing import Any
 
@@ -14,6 +16,7 @@ from smplicit.core.dressing import code_record, garment_code, mesh_person
 from smplicit.core.model import GarmentCode, SMPLicit
 from smplicit.editing.layering import carry_colors, fit_among, posed_person
 from smplicit.editing.scene import EditScene, in_layer_order
+from smplicit.formats.fileio import atomic_write_bytes
 
 NAMED_DIRECTIONS: dict[str, dict[str, str]] = {
     "upper": {"sleeve-length": "sleeve_length", "length": "torso_length",
@@ -113,8 +116,6 @@ _DIRECTIONS_FILE = "latent_directions.json"
 
 def _direction_key(encoder: torch.nn.Module, body, shape: torch.Tensor, cluster: str,
                    params: str, param: str) -> str:
-    import hashlib
-
     digest = hashlib.sha256(f"1|{type(body).__name__}|{cluster}|{params}|{param}".encode())
     for name, tensor in sorted(encoder.state_dict().items()):
         digest.update(name.encode())
@@ -131,8 +132,6 @@ def _directions_path():
 
 
 def _read_direction(key: str, size: int) -> torch.Tensor | None:
-    import json
-
     try:
         value = json.loads(_directions_path().read_text(encoding="utf-8")).get(key)
     except (OSError, ValueError, AttributeError):
@@ -144,9 +143,6 @@ def _read_direction(key: str, size: int) -> torch.Tensor | None:
 
 def _write_direction(key: str, step: torch.Tensor) -> None:
     """Best effort: a cache that cannot be written costs the next edit a second."""
-    import json
-    import os
-
     path = _directions_path()
     try:
         try:
@@ -156,9 +152,7 @@ def _write_direction(key: str, step: torch.Tensor) -> None:
             data = {}
         data[key] = [float(x) for x in step]
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-        tmp.write_text(json.dumps(data), encoding="utf-8")
-        os.replace(tmp, path)
+        atomic_write_bytes(path, json.dumps(data).encode("utf-8"))
     except OSError:
         pass
 
