@@ -163,6 +163,27 @@ def test_part_labels_and_clusters(anny_body):
         anny_body.region_mask("tail")
 
 
+@pytest.mark.parametrize("model", ["anny", "smpl"])
+def test_posing_a_vertex_subset_gives_those_vertices_of_the_whole_body(
+        model, anny_body, synthetic_smpl_path):
+    """``vertex_index`` poses only some vertices (registration compares 2000): the same
+    vertices, joints and transforms as the whole body, and gradients to shape and pose."""
+    body = anny_body if model == "anny" else build_body_model(
+        BodyConfig(model="smpl", smpl_path=str(synthetic_smpl_path)))
+    shape = (torch.rand(2, body.num_shape_params) if model == "anny"
+             else 0.5 * torch.randn(2, body.num_shape_params)).requires_grad_(True)
+    pose, transl = realistic_pose(2), torch.randn(2, 3)
+    index = torch.randperm(body.num_vertices, generator=torch.Generator().manual_seed(0))[:500]
+    whole = body(shape, pose, transl)
+    part = body(shape, pose, transl, vertex_index=index)
+    assert part.vertices.shape == (2, 500, 3)
+    assert_close(part.vertices, whole.vertices[:, index], atol=1e-5)
+    assert_close(part.joints, whole.joints, atol=1e-6)
+    assert_close(part.transforms, whole.transforms, atol=1e-6)
+    part.vertices.sum().backward()
+    assert shape.grad is not None and shape.grad.abs().sum() > 0
+
+
 def test_synthetic_smpl_file_loads_and_poses(synthetic_smpl_path):
     body = build_body_model(BodyConfig(model="smpl", smpl_path=str(synthetic_smpl_path)))
     assert body.num_vertices == 6890 and body.num_shape_params == 10

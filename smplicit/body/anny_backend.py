@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import itertools
 import logging
 import os
 import tempfile
@@ -146,15 +147,21 @@ class AnnyBody(BodyModel):
     def default_shape(self, batch_size: int = 1) -> torch.Tensor:
         return torch.full((batch_size, self.num_shape_params), 0.5)
 
-    def _anny_rest(self, shape: torch.Tensor) -> RestBody:
-        """Anny's own rest pose (arms down), in the canonical frame, pelvis at PELVIS_CANONICAL."""
+    def _anny_rest(self, shape: torch.Tensor,
+                   vertex_index: torch.Tensor | None = None) -> RestBody:
+        """Anny's own rest pose (arms down), in the canonical frame, pelvis at PELVIS_CANONICAL;
+        of the vertices ``vertex_index`` (K,) only, if given."""
         from anny.skinning import skinning as anny_skinning
 
         model = self._anny[0]
         B = shape.shape[0]
         empty = shape.new_zeros(B, 0)
         coeffs = model._get_phenotype_blendshape_coefficients(shape, empty, empty)
-        verts = model.get_rest_vertices(coeffs)  # (B, V, 3) Anny frame
+        if vertex_index is None:
+            verts = model.get_rest_vertices(coeffs)  # (B, V, 3) Anny frame
+        else:
+            verts = anny_skinning.apply_linear_blendshape(
+                *self._subset_blendshapes(vertex_index), coeffs)  # (B, K, 3)
         heads = anny_skinning.apply_linear_blendshape(
             model.template_bone_heads, model.bone_heads_blendshapes, coeffs
         )  # (B, 104, 3)
@@ -162,6 +169,18 @@ class AnnyBody(BodyModel):
         joints = heads[:, self._head_bone] @ self._to_canonical.T  # (B, 24, 3)
         offset = joints.new_tensor(PELVIS_CANONICAL) - joints[:, :1]
         return RestBody(verts + offset, joints + offset)
+
+    def _subset_blendshapes(self, vertex_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Anny's template (K, 3) and blendshapes (C, K, 3) of the vertices ``vertex_index``,
+        gathered once per index set (an optimisation asks for the same subset every step)."""
+        key = vertex_index.cpu().numpy().tobytes()
+        cached = self.__dict__.get("_subset_cache")
+        if cached is None or cached[0] != key:
+            model = self._anny[0]
+            cached = (key, model.template_vertices[vertex_index],
+                      model.blendshapes[:, vertex_index].contiguous())
+            self.__dict__["_subset_cache"] = cached
+        return cached[1], cached[2]
 
     def t_pose_rotations(self, rest: RestBody) -> torch.Tensor:
         """Local rotations (B, 24, 3, 3) that bring Anny's arms-down rest pose to a T-pose."""
@@ -172,7 +191,7 @@ class AnnyBody(BodyModel):
             target = J.new_tensor([sign, 0.0, 0.0]).expand(B, 3)
             chain = [f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist", f"{side}_hand"]
             world = torch.eye(3, dtype=J.dtype, device=J.device).expand(B, 3, 3)
-            for joint, child in zip(chain[:-1], chain[1:]):
+            for joint, child in itertools.pairwise(chain):
                 bone = J[:, JOINT[child]] - J[:, JOINT[joint]]
                 posed_bone = (world @ bone[..., None])[..., 0]
                 new_world = rotation_between(posed_bone, target) @ world
@@ -181,12 +200,19 @@ class AnnyBody(BodyModel):
         return rot
 
     def rest(self, shape: torch.Tensor) -> RestBody:
+        return self._t_pose(shape, None)
+
+    def rest_subset(self, shape: torch.Tensor, vertex_index: torch.Tensor) -> RestBody:
+        return self._t_pose(shape, vertex_index)
+
+    def _t_pose(self, shape: torch.Tensor, vertex_index: torch.Tensor | None) -> RestBody:
         shape = self.check_shape(shape).to(self.weights.dtype)
-        anny_rest = self._anny_rest(shape)
+        anny_rest = self._anny_rest(shape, vertex_index)
+        weights = self.weights if vertex_index is None else self.weights[vertex_index]
         verts, joints, _ = linear_blend_skinning(
             anny_rest.vertices,
             anny_rest.joints,
-            self.weights,
+            weights,
             self.t_pose_rotations(anny_rest),
             list(self.parents),
         )

@@ -119,6 +119,12 @@ class BodyModel(torch.nn.Module):
         """Optional per-vertex offsets (B, V, 3) added before skinning (SMPL pose blendshapes)."""
         return None
 
+    def rest_subset(self, shape: torch.Tensor, vertex_index: torch.Tensor) -> RestBody:
+        """``rest`` of the vertices ``vertex_index`` (K,) only: vertices (B, K, 3), all joints.
+        Backends that can compute just those vertices override it (Anny)."""
+        rest = self.rest(shape)
+        return RestBody(rest.vertices[:, vertex_index], rest.joints)
+
     # -- shared ----------------------------------------------------------------------------
     @property
     def num_vertices(self) -> int:
@@ -137,6 +143,7 @@ class BodyModel(torch.nn.Module):
         shape: torch.Tensor,
         pose: torch.Tensor | None = None,
         transl: torch.Tensor | None = None,
+        vertex_index: torch.Tensor | None = None,
     ) -> BodyOutput:
         """Pose the body.
 
@@ -145,8 +152,11 @@ class BodyModel(torch.nn.Module):
             pose: (B, 24, 3) axis-angle, SMPL layout, joint 0 = global orientation about the
                 pelvis; None = T-pose.
             transl: (B, 3) metres, added after the global rotation; None = zero.
+            vertex_index: (K,) int64, pose only these vertices (cheaper where the backend
+                computes only them: an objective over a vertex subset); None = all.
         Returns:
-            BodyOutput in the posed frame.
+            BodyOutput in the posed frame; with ``vertex_index`` its vertices are (B, K, 3)
+            and its faces still the whole mesh's.
         """
         shape = self.check_shape(shape)
         B = shape.shape[0]
@@ -154,16 +164,16 @@ class BodyModel(torch.nn.Module):
             pose = shape.new_zeros(B, NUM_JOINTS, 3)
         if pose.shape != (B, NUM_JOINTS, 3):
             raise ValueError(f"pose must be ({B}, {NUM_JOINTS}, 3), got {tuple(pose.shape)}")
-        rest = self.rest(shape)
         rotmats = axis_angle_to_matrix(pose)
+        if vertex_index is None:
+            rest, weights = self.rest(shape), self.weights
+            offsets = self.pose_correctives(rest, rotmats)
+        else:
+            rest, weights = self.rest_subset(shape, vertex_index), self.weights[vertex_index]
+            offsets = self.pose_correctives(rest, rotmats)
+            offsets = None if offsets is None else offsets[:, vertex_index]
         vertices, joints, transforms = linear_blend_skinning(
-            rest.vertices,
-            rest.joints,
-            self.weights,
-            rotmats,
-            list(self.parents),
-            self.pose_correctives(rest, rotmats),
-        )
+            rest.vertices, rest.joints, weights, rotmats, list(self.parents), offsets)
         if transl is not None:
             if transl.shape != (B, 3):
                 raise ValueError(f"transl must be ({B}, 3), got {tuple(transl.shape)}")
@@ -213,6 +223,17 @@ class BodyModel(torch.nn.Module):
         """(V,) bool mask of the vertices of a region (part names or aliases)."""
         parts = torch.tensor([PART[p] for p in resolve_parts(region)])
         return torch.isin(self.part_labels, parts)
+
+    def spread_vertices(self, k: int) -> torch.Tensor:
+        """(k,) int64 vertices spread evenly over the average rest body (farthest-point
+        sampling; Anny's face alone holds a third of its vertices, so a random subset would
+        crowd there). Cached per body model: objectives over a vertex subset reuse it."""
+        cache = self.__dict__.setdefault("_spread_cache", {})
+        if k not in cache:
+            with torch.no_grad():
+                rest = self.rest(self.default_shape(1)).vertices[0].cpu().numpy()
+            cache[k] = torch.from_numpy(farthest_point_sampling(rest, min(k, len(rest))))
+        return cache[k]
 
     def vertex_clusters(self, region, k: int) -> torch.Tensor:
         """K vertex indices spread uniformly over a region of the average T-pose body.

@@ -23,7 +23,6 @@ every iteration (KD-trees; indices carry no gradient, distances do):
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +30,6 @@ import torch
 from scipy.spatial import cKDTree
 
 from smplicit.body import BodyModel
-from smplicit.body.base import farthest_point_sampling
 from smplicit.geometry.layers import vertex_normals
 from smplicit.scan.search import ARM_STARTS, search_body
 
@@ -168,21 +166,6 @@ def limit_penalty(pose: torch.Tensor) -> torch.Tensor:
     return (torch.relu(pose - hi) ** 2 + torch.relu(lo - pose) ** 2)[:, 1:].sum((1, 2))
 
 
-_FPS_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def spread_vertices(body: BodyModel, k: int) -> torch.Tensor:
-    """(k,) int64 body vertices spread evenly over the average rest body (farthest-point
-    sampling; Anny's face alone holds a third of its vertices, so a random subset would
-    crowd there). Cached per body model."""
-    cache = _FPS_CACHE.setdefault(body, {})
-    if k not in cache:
-        with torch.no_grad():
-            rest = body.rest(body.default_shape(1)).vertices[0].numpy()
-        cache[k] = torch.from_numpy(farthest_point_sampling(rest, min(k, len(rest))))
-    return cache[k]
-
-
 def _robust(d: torch.Tensor, scale: float) -> torch.Tensor:
     """scale * log(1 + d / scale) of distances d >= 0: d near 0, slowly growing beyond."""
     return scale * torch.log1p(d / scale)
@@ -216,7 +199,7 @@ class BodyObjective:
 
         bare = [PART[p] for p in ("head", "left_hand", "right_hand", "left_foot", "right_foot")]
         self.bare_part = torch.isin(body.part_labels, torch.tensor(bare))  # (V,) bool
-        self.cover_idx = spread_vertices(body, cfg.coverage_vertices)
+        self.cover_idx = body.spread_vertices(cfg.coverage_vertices)
         self.faces = body.faces.numpy()
         self.joint_t = self.joint_mask = None
         if joints is not None:

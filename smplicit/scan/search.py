@@ -124,11 +124,11 @@ def search_body(body: BodyModel, points: np.ndarray, cfg: BodyFitConfig,
     scan = torch.from_numpy(points[rng.choice(len(points), min(cfg.search_points, len(points)),
                                               replace=False)].astype(np.float32))
     tree = cKDTree(scan.numpy())
-    from smplicit.scan.body import limit_penalty, spread_vertices
+    from smplicit.scan.body import limit_penalty
 
     with torch.no_grad():
         rest = body.rest(shape)
-    idx = spread_vertices(body, cfg.search_vertices)
+    idx = body.spread_vertices(cfg.search_vertices)
     weights = body.weights[idx]
 
     def posed(pose, transl):
