@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from smplicit.body.base import BodyModel, farthest_point_sampling
+from smplicit.body.base import BodyModel
 from smplicit.geometry.surfaces import point_to_surface_mm
 
 __all__ = ["Registration", "RegistrationConfig", "RegistrationTarget", "register_bodies"]
@@ -147,10 +147,9 @@ class _PersonTerms:
         model: (M, 3) model vertices; joints: (24, 3) model joints, metres."""
         jw = 1.0
         if self.surface_sample is not None:
-            _, nn = self.tree.query(model.detach().numpy(), workers=-1)
+            _, nn = self.tree.query(model.detach().numpy())
             d_mt = (model - self.surface[torch.from_numpy(nn)]).norm(dim=-1).mean()
-            _, nn2 = cKDTree(model.detach().numpy()).query(self.surface_sample.numpy(),
-                                                          workers=-1)
+            _, nn2 = cKDTree(model.detach().numpy()).query(self.surface_sample.numpy())
             d_tm = (self.surface_sample - model[torch.from_numpy(nn2)]).norm(dim=-1).mean()
             loss = loss + d_mt + d_tm
             jw = joint_weight
@@ -207,7 +206,6 @@ def register_bodies(body: BodyModel, targets: list[RegistrationTarget],
     if not targets:
         return []
     B = len(targets)
-    rng = np.random.default_rng(cfg.seed)
     to_shape, from_shape = _shape_parametrisation(body)
     shape0 = _start_shape(body, B)
     pose0 = torch.tensor(np.stack([t.init_pose for t in targets]), dtype=torch.float32)
@@ -219,11 +217,11 @@ def register_bodies(body: BodyModel, targets: list[RegistrationTarget],
                          shape0, pose0, to_shape)
 
     # Fixed subsets: model vertices by farthest-point sampling (even coverage), target points
-    # at random; target trees are built once.
-    with torch.no_grad():
-        rest = body(shape0[:1]).vertices[0].numpy()
-    model_idx = torch.as_tensor(farthest_point_sampling(rest, min(cfg.model_points, len(rest))))
-    people = [_PersonTerms.build(t, rng, cfg.target_points) for t in targets]
+    # at random, each person's from its own stream (no person's fit depends on who else is in
+    # the batch); target trees are built once.
+    model_idx = body.spread_vertices(cfg.model_points)
+    people = [_PersonTerms.build(t, np.random.default_rng(cfg.seed), cfg.target_points)
+              for t in targets]
     _optimise(body, unknowns, model_idx, people, cfg)
     return _registrations(body, unknowns, targets, people)
 
@@ -241,13 +239,15 @@ def _optimise(body: BodyModel, x: _Unknowns, model_idx: torch.Tensor,
         rigid = it < cfg.rigid_iterations
         opt.zero_grad()
         shape = x.to_shape(x.u)
-        out = body(shape, x.pose, x.transl)
-        model = out.vertices[:, model_idx]  # (B, M, 3)
+        out = body(shape, x.pose, x.transl, vertex_index=model_idx)
+        model = out.vertices  # (B, M, 3): only the compared vertices are posed
         loss = 0.0
         for b in range(B):
             loss = people[b].add_to(loss, model[b], out.joints[b], cfg.joint_weight)
-        loss = loss + cfg.pose_prior * ((x.pose - x.pose0) ** 2).sum() / B
-        loss = loss + cfg.shape_prior * ((shape - x.shape0) ** 2).sum() / B
+        # A sum of per-person objectives: each person's fit is the one it would get alone
+        # (Adam steps each parameter on its own gradient).
+        loss = loss + cfg.pose_prior * ((x.pose - x.pose0) ** 2).sum()
+        loss = loss + cfg.shape_prior * ((shape - x.shape0) ** 2).sum()
         loss.backward()
         if rigid:  # only the global orientation and the translation move
             x.u.grad = None
