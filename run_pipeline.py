@@ -31,8 +31,9 @@ from pipeline.config import ConfigError, load_configs
 from pipeline.runner import LOGGED_PACKAGES
 
 _TABLE_MAX_ITEMS = 50  # larger runs print counts; the report and results.csv have the rest
-SHARED = ("body", "garments")
-"""Config sections several stages have: ``body.X=V`` / ``garments.X=V`` set all of them."""
+SHARED = ("body", "garments", "ownership")
+"""Config sections several stages have: ``body.X=V`` / ``garments.X=V`` / ``ownership.X=V``
+set all of them."""
 
 
 def expand_shared_overrides(graph, overrides: list[str]) -> list[str]:

@@ -15,12 +15,16 @@ side, at the origin) and then
 A person whose residual exceeds ``max_surface_residual_mm`` / ``max_joint_residual_mm`` is
 dropped with the reason; the rest go on.
 
-A FrankMocap detection whose image-space points land mostly off the parse's labels
-(``min_labelled_fraction``: a spectator the parse did not label) is dropped before
-registration, so that it costs nothing.
+Detections ``person_masks`` would leave out are left out first, so that they cost nothing
+(``screen``): its rules (``ownership``: instance matching, derived masks, the share of the
+silhouette on labels) are applied to the detections' silhouettes splatted from their lifted
+image vertices (``smplicit.render.splat``), nearer ones hiding farther ones. A spectator
+with no labels under it, or standing behind a labelled person whose instance another
+detection won, is not registered. A detection without vertices is screened by the share of
+its image joints on labelled pixels (``min_labelled_fraction``).
 
 Inputs: ``body_predictions`` (json, ``stages.body_input``), ``image_vertices`` (npz),
-``garment_masks`` (npz, ``stages.cloth_segmentation``).
+``garment_masks`` (npz, ``stages.cloth_segmentation``), ``instances`` (npz, the same).
 
 Output ``estimated_bodies`` (json, format ``smplicit-bodies/1``; ``stages.body_refinement``
 then refines them into ``bodies``): as ``body_predictions`` for native input;
@@ -33,6 +37,7 @@ then refines them into ``bodies``): as ``body_predictions`` for native input;
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,8 +50,17 @@ from smplicit.body.joints import JOINT
 from smplicit.body.registration import RegistrationConfig, RegistrationTarget, register_bodies
 from smplicit.formats.frankmocap import LSP_JOINTS, assumed_camera, image_points_to_camera
 from smplicit.formats.label_maps import GarmentMasks
+from smplicit.render.splat import splat_index
+from stages.person_masks import (
+    OwnershipConfig,
+    assign_pixels,
+    instances_or_regions,
+    left_out_reasons,
+)
 
 __all__ = ["STAGE", "BodyRegistrationConfig", "run"]
+
+log = logging.getLogger(__name__)
 
 _LSP_ROWS = sorted(LSP_JOINTS)
 _LSP_SMPL = np.array([JOINT[LSP_JOINTS[i]] for i in _LSP_ROWS])
@@ -69,11 +83,15 @@ class BodyRegistrationConfig:
     dropped."""
     fit: RegistrationConfig = field(default_factory=RegistrationConfig)
     """The Anny fit (iterations, learning rate, weights of the terms)."""
+    screen: bool = True
+    """Leave out, before registration, the detections ``person_masks`` would leave out."""
+    ownership: OwnershipConfig = field(default_factory=OwnershipConfig)
+    """The rules of the screen: ``person_masks``'s own (keep the two alike)."""
+    splat_radius_m: float = 0.015
+    """Screen: each image vertex covers a disc of this radius (about SMPL's vertex spacing)."""
     min_labelled_fraction: float = 0.1
-    """Share of a detection's image points that must lie on labelled pixels. A FrankMocap
-    detection with fewer of its image-space vertices (or joints) on labelled pixels than this
-    is left out before registration: a spectator the parse did not label costs nothing.
-    (Those over someone's labels go on; ``person_masks`` decides.)"""
+    """Screen of a detection without vertices: the share of its image joints that must lie
+    on labelled pixels."""
 
 
 def labelled_fraction(points_img: np.ndarray, labelled: np.ndarray,
@@ -135,9 +153,61 @@ def _register_fit(body, people, vertices, joints, cfg: BodyRegistrationConfig) -
             for r, t in zip(results, targets, strict=True)]
 
 
+def _screen(people: list[dict], lifted: dict[int, np.ndarray], masks: dict | None,
+            instances: dict | None, camera, cfg: BodyRegistrationConfig
+            ) -> tuple[list[dict], list[dict]]:
+    """The detections to register, and those left out before registration (with reasons).
+
+    Args:
+        people: the predictions' people.
+        lifted: person id -> (6890, 3) lifted image vertices, for those that have them.
+        masks: the ``garment_masks`` artifact, or None (nothing to screen against).
+        instances: the ``instances`` artifact, or None (as an image without a map).
+        camera: the assumed camera, in the image's own frame.
+    """
+    if masks is None or not cfg.screen:
+        return list(people), []
+    labelled = ~GarmentMasks.from_npz(masks).background
+    h, w = labelled.shape
+    reasons: dict[int, str] = {}
+    splatted = [p for p in people if int(p["id"]) in lifted]
+    if splatted:
+        view = camera if (w, h) == (camera.width, camera.height) else camera.resized(w, h)
+        clouds = [lifted[int(p["id"])] for p in splatted]
+        index = splat_index(clouds, view, cfg.splat_radius_m).mesh_index
+        given = instances is not None and bool(instances["present"])
+        instance_map, instance_ids = instances_or_regions(
+            instances if given else {"present": False}, labelled)
+
+        def silhouette(c: int) -> np.ndarray:
+            return splat_index([clouds[c]], view, cfg.splat_radius_m).mesh_index >= 0
+
+        own = assign_pixels(index + 1, len(clouds), labelled, instance_map, instance_ids,
+                            silhouette, cfg.ownership, derive_unmatched=given)
+        names = [f"detection {p['detection_index']}" for p in splatted]
+        verdicts = left_out_reasons(own, labelled, given, names, cfg.ownership)
+        for p, reason in zip(splatted, verdicts, strict=True):
+            if reason is not None:
+                reasons[int(p["id"])] = f"{reason} (on its image vertices): not registered"
+    size = (camera.width, camera.height)
+    for p in people:
+        if int(p["id"]) in lifted:
+            continue
+        share = labelled_fraction(np.asarray(p["joints_img"], np.float64), labelled, size)
+        if share < cfg.min_labelled_fraction:
+            reasons[int(p["id"])] = (f"no labelled pixels under it ({share:.0%} of its image "
+                                     "joints on labels): not registered")
+    kept = [p for p in people if int(p["id"]) not in reasons]
+    screened = [{"id": p["id"], "detection_index": p["detection_index"],
+                 "reason": reasons[int(p["id"])]} for p in people if int(p["id"]) in reasons]
+    for record in screened:
+        log.info("detection %s left out: %s", record["detection_index"], record["reason"])
+    return kept, screened
+
+
 def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
     """inputs: ``body_predictions`` (json), ``image_vertices`` (npz), ``garment_masks``
-    (npz); see the module doc."""
+    (npz), ``instances`` (npz); see the module doc."""
     predictions = inputs["body_predictions"]
     if not predictions.get("registration_required"):
         return {"estimated_bodies": predictions}
@@ -145,24 +215,11 @@ def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
     camera = assumed_camera((width, height), cfg.focal_factor)
     stored = inputs["image_vertices"]
     by_id = {int(i): v for i, v in zip(stored["ids"], stored["vertices"], strict=True)}
-    masks = inputs.get("garment_masks")  # None (a caller without a parse): no screening
-    labelled = None if masks is None else ~GarmentMasks.from_npz(masks).background
-    people, screened = [], []
-    for p in predictions["people"]:
-        if labelled is None:
-            people.append(p)
-            continue
-        points = by_id.get(int(p["id"]))
-        points = np.asarray(p["joints_img"], np.float64) if points is None else points
-        share = labelled_fraction(np.asarray(points), labelled, (width, height))
-        if share >= cfg.min_labelled_fraction:
-            people.append(p)
-        else:
-            screened.append({"id": p["id"], "detection_index": p["detection_index"],
-                             "reason": f"no labelled pixels under it ({share:.0%} of its image "
-                                       "points on labels): not registered"})
-    vertices = [None if int(p["id"]) not in by_id else _lifted(p, by_id[int(p["id"])], camera)
-                for p in people]
+    lifted = {int(p["id"]): _lifted(p, by_id[int(p["id"])], camera)
+              for p in predictions["people"] if int(p["id"]) in by_id}
+    people, screened = _screen(predictions["people"], lifted, inputs.get("garment_masks"),
+                               inputs.get("instances"), camera, cfg)
+    vertices = [lifted.get(int(p["id"])) for p in people]
     joints = [_lifted(p, np.asarray(p["joints_img"], np.float64)[_LSP_ROWS], camera)
               for p in people]
     body = build_body_model(cfg.body)
@@ -202,8 +259,8 @@ def run(inputs: dict[str, Any], cfg: BodyRegistrationConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="body_registration", version="2",  # 2: spectators screened out first
-    inputs=("body_predictions", "image_vertices", "garment_masks"),
+    name="body_registration", version="3",  # 3: person_masks' rules before registering
+    inputs=("body_predictions", "image_vertices", "garment_masks", "instances"),
     outputs={"estimated_bodies": "json"},
     config_cls=BodyRegistrationConfig, run=run,
     description="express every person as a metric body of the pipeline's body model "

@@ -3,6 +3,7 @@ bodies refined on their silhouettes -> fitting -> layered meshes -> re-rendering
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from pipeline import ConfigError, Graph
@@ -34,8 +35,17 @@ def check_configs(configs: dict[str, Any]) -> None:
     Raises:
         ConfigError: ``fit_garments.fit.mesh_resolution`` differs from
             ``mesh_layers.resolution``: fitting sets the level its objective hinges at from
-            the grid the meshes will be made on, so the two must name the same grid.
+            the grid the meshes will be made on, so the two must name the same grid. Or
+            ``body_registration.ownership`` differs from ``person_masks.ownership``: the
+            registration leaves out first whom the masks would leave out, by the same rules.
     """
+    screen, masks = configs.get("body_registration"), configs.get("person_masks")
+    if screen is not None and masks is not None and screen.ownership != masks.ownership:
+        differ = [f.name for f in dataclasses.fields(masks.ownership)
+                  if getattr(masks.ownership, f.name) != getattr(screen.ownership, f.name)]
+        raise ConfigError(
+            f"body_registration.ownership and person_masks.ownership differ in {differ}: set "
+            f"both alike, e.g. ownership.{differ[0]}=VALUE on the command line")
     fit, mesh = configs.get("fit_garments"), configs.get("mesh_layers")
     if fit is not None and mesh is not None and fit.fit.mesh_resolution != mesh.resolution:
         raise ConfigError(

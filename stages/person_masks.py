@@ -57,18 +57,19 @@ from smplicit.formats.label_maps import GarmentMasks
 from smplicit.geometry.camera import image_camera
 from stages.common import person_bodies
 
-__all__ = ["STAGE", "Ownership", "PersonMasksConfig", "assign_pixels", "find_repeats",
-           "match_instances", "run"]
+__all__ = ["STAGE", "Ownership", "OwnershipConfig", "PersonMasksConfig", "assign_pixels",
+           "find_repeats", "instances_or_regions", "left_out_reasons", "match_instances",
+           "run"]
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class PersonMasksConfig:
-    """Configures the ``person_masks`` stage."""
+class OwnershipConfig:
+    """Who owns which pixels, and who is left out (steps 3-5 of the module doc). Shared with
+    ``body_registration``, which applies the same rules to detections before registering them:
+    set both stages' ``ownership`` alike (``ownership.KEY=VALUE`` on the command line does)."""
 
-    body: BodyConfig = field(default_factory=BodyConfig)
-    """Body model the estimates are posed with."""
     min_match_iou: float = 0.1
     """A body whose best instance overlaps it less than this (IoU) gets a derived mask."""
     assign_radius_px: float = 30.0
@@ -80,14 +81,24 @@ class PersonMasksConfig:
     """With an instance map, a body no instance matches keeps its derived mask only if
     labelled pixels cover this share of its visible silhouette: a person the map missed is
     labelled all over, a spectator under parse noise (speckle, bleeding) is not."""
-    repeat_mm: float = 60.0
-    """Two bodies whose posed vertices are closer than this on average are one detection."""
     share_coverage: float = 0.5
     """Merged instances: an unmatched body with at least this fraction of its visible
     silhouette inside an instance another body won ..."""
     share_ratio: float = 0.3
     """... and with at least this many pixels there outside the winner's whole silhouette
     per pixel inside it, shares it."""
+
+
+@dataclass(frozen=True)
+class PersonMasksConfig:
+    """Configures the ``person_masks`` stage."""
+
+    body: BodyConfig = field(default_factory=BodyConfig)
+    """Body model the estimates are posed with."""
+    ownership: OwnershipConfig = field(default_factory=OwnershipConfig)
+    """Instance matching, derived masks and who is left out."""
+    repeat_mm: float = 60.0
+    """Two bodies whose posed vertices are closer than this on average are one detection."""
 
 
 def match_instances(
@@ -178,7 +189,7 @@ class Ownership:
 
 def assign_pixels(body_owner: np.ndarray, num_bodies: int, labelled: np.ndarray,
                   instance_map: np.ndarray | None, instance_ids: np.ndarray,
-                  silhouette: Callable[[int], np.ndarray], cfg: PersonMasksConfig,
+                  silhouette: Callable[[int], np.ndarray], cfg: OwnershipConfig,
                   derive_unmatched: bool = True) -> Ownership:
     """Steps 3 and 4 of the module doc.
 
@@ -210,7 +221,7 @@ def assign_pixels(body_owner: np.ndarray, num_bodies: int, labelled: np.ndarray,
 
 def _claim_instances(own: Ownership, body_owner: np.ndarray, instance_map: np.ndarray,
                      instance_ids: np.ndarray, silhouette: Callable[[int], np.ndarray],
-                     cfg: PersonMasksConfig) -> np.ndarray:
+                     cfg: OwnershipConfig) -> np.ndarray:
     """Step 3 on ``own`` (updated in place): bodies match instances, neighbours the parser
     merged share them. Returns (H, W) bool, the pixels of every claimed instance."""
     found, found_iou = match_instances(own.visible, instance_map, instance_ids)
@@ -242,7 +253,7 @@ def _claim_instances(own: Ownership, body_owner: np.ndarray, instance_map: np.nd
 
 def _find_sharers(own: Ownership, inst: dict[int, np.ndarray], winner: dict[int, int],
                   silhouette: Callable[[int], np.ndarray],
-                  cfg: PersonMasksConfig) -> dict[int, list[int]]:
+                  cfg: OwnershipConfig) -> dict[int, list[int]]:
     """Instance id -> the bodies that own it: its winner, then the unmatched bodies that lie
     mostly inside it and explain pixels the winner cannot (``own`` updated in place; a body
     whose best instance went to another is noted in ``lost_to``)."""
@@ -299,6 +310,54 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum()) / union if union else 0.0
 
 
+def instances_or_regions(instances: dict, labelled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image's instance map and its ids, or without one (``instances["present"]`` false)
+    each connected labelled region as an instance (merged where people touch).
+
+    Args:
+        instances: the ``instances`` artifact (``stages.cloth_segmentation``).
+        labelled: (H, W) bool pixels with any non-background label.
+    Returns:
+        (H, W) int instance map (0 background), (K,) ids.
+    """
+    if bool(instances["present"]):
+        return np.asarray(instances["instance_map"]), np.asarray(instances["ids"])
+    regions, count = label(labelled, structure=np.ones((3, 3), bool))
+    return regions, np.arange(1, count + 1, dtype=np.int32)
+
+
+def left_out_reasons(own: Ownership, labelled: np.ndarray, instance_map_given: bool,
+                     names: list[str], cfg: OwnershipConfig) -> list[str | None]:
+    """Step 5 of the module doc: why each body of ``own`` is left out, None for one kept.
+
+    Args:
+        own: the bodies' ownership (``assign_pixels``).
+        labelled: (H, W) bool pixels with any non-background label.
+        instance_map_given: the image came with an instance map (only then is a derived mask
+            that is mostly unlabelled a spectator under parse noise).
+        names: what each body is called in a reason ("person 3").
+    """
+    reasons: list[str | None] = []
+    for c in range(len(own.region)):
+        count = int((own.owned[c] & labelled).sum())
+        share = count / max(int(own.visible[c].sum()), 1)
+        noise = own.region[c] == "derived" and instance_map_given and share < cfg.min_derived_share
+        if count >= cfg.min_person_pixels and not noise:
+            reasons.append(None)
+        elif c in own.lost_to:
+            inst, winner = own.lost_to[c]
+            reasons.append(f"its instance {inst} went to {names[winner]}")
+        elif count >= cfg.min_person_pixels:
+            reasons.append(f"no instance under it, and labels cover only {share:.0%} of its "
+                           f"silhouette (at least {cfg.min_derived_share:.0%} are needed)")
+        elif count:
+            reasons.append(f"no labelled pixels under it (only {count}; at least "
+                           f"{cfg.min_person_pixels} are needed)")
+        else:
+            reasons.append("no labelled pixels under it")
+    return reasons
+
+
 def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     from smplicit.render.render import render_index
     from smplicit.render.scene import RenderMesh
@@ -327,34 +386,15 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     def silhouette(c: int) -> np.ndarray:
         return render_index([meshes[c]], camera).mesh_index >= 0
 
-    if bool(instances["present"]):
-        instance_map = np.asarray(instances["instance_map"])
-        instance_ids = np.asarray(instances["ids"])
-    else:  # each connected labelled region stands for an instance (merged where people touch)
-        instance_map, count = label(labelled, structure=np.ones((3, 3), bool))
-        instance_ids = np.arange(1, count + 1, dtype=np.int32)
+    instance_map, instance_ids = instances_or_regions(instances, labelled)
     own = assign_pixels(body_owner, len(candidates), labelled, instance_map, instance_ids,
-                        silhouette, cfg, derive_unmatched=bool(instances["present"]))
-    kept = []
-    for c, k in enumerate(candidates):
-        count = int((own.owned[c] & labelled).sum())
-        share = count / max(int(own.visible[c].sum()), 1)
-        noise = (own.region[c] == "derived" and bool(instances["present"])
-                 and share < cfg.min_derived_share)
-        if count >= cfg.min_person_pixels and not noise:
-            kept.append(c)
-            continue
-        if c in own.lost_to:
-            inst, winner = own.lost_to[c]
-            reason = f"its instance {inst} went to person {people[candidates[winner]].id}"
-        elif count >= cfg.min_person_pixels:
-            reason = (f"no instance under it, and labels cover only {share:.0%} of its "
-                      f"silhouette (at least {cfg.min_derived_share:.0%} are needed)")
-        else:
-            reason = "no labelled pixels under it"
-            if count:
-                reason += f" (only {count}; at least {cfg.min_person_pixels} are needed)"
-        left_out[people[k].id] = reason
+                        silhouette, cfg.ownership, derive_unmatched=bool(instances["present"]))
+    names = [f"person {people[k].id}" for k in candidates]
+    verdicts = left_out_reasons(own, labelled, bool(instances["present"]), names, cfg.ownership)
+    kept = [c for c, reason in enumerate(verdicts) if reason is None]
+    for c, reason in enumerate(verdicts):
+        if reason is not None:
+            left_out[people[candidates[c]].id] = reason
     for pid, reason in left_out.items():
         log.info("person %d left out: %s", pid, reason)
     owned, body_visible = own.owned[kept], own.visible[kept]
@@ -382,7 +422,7 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="person_masks", version="2",  # 2: people left out
+    name="person_masks", version="3",  # 3: the rules in OwnershipConfig
     inputs=("estimated_bodies", "garment_masks", "instances"),
     outputs={"person_masks": "npz"},
     debug_outputs={"person_masks_preview": "png"},

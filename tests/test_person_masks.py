@@ -10,7 +10,7 @@ import pytest
 from conftest import FAST
 
 from pipeline.artifacts import read_artifact
-from stages.person_masks import PersonMasksConfig, assign_pixels, run
+from stages.person_masks import OwnershipConfig, PersonMasksConfig, assign_pixels, run
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +127,7 @@ def test_assign_pixels_splits_only_what_the_winner_cannot_explain():
     merged = np.where(labelled, 7, 0)
     whole = [owner == 1, owner == 2]
     own = assign_pixels(owner, 2, labelled, merged, np.array([7]), lambda i: whole[i],
-                        PersonMasksConfig())
+                        OwnershipConfig())
     assert own.region == ["shared instance", "shared instance"]
     assert (own.owned[0] == (owner == 1)).all() and (own.owned[1] == (owner == 2)).all()
     # The same map, but body 1 is a ghost lying inside body 0's whole silhouette: body 0
@@ -138,7 +138,7 @@ def test_assign_pixels_splits_only_what_the_winner_cannot_explain():
     instance = np.where(ghost > 0, 7, 0)
     whole = [ghost > 0, ghost == 2]
     own = assign_pixels(ghost, 2, ghost > 0, instance, np.array([7]), lambda i: whole[i],
-                        PersonMasksConfig())
+                        OwnershipConfig())
     assert own.region == ["instance", "derived"]
     assert own.owned[0].sum() == (ghost > 0).sum() and not own.owned[1].any()
     assert own.lost_to == {1: (7, 0)}

@@ -107,6 +107,28 @@ def test_anny_registration_recovers_a_known_body(anny_body, one_thread, with_ver
     assert registration["joint_residual_mm"] < 20.0
 
 
+def test_a_persons_registration_does_not_depend_on_who_else_is_registered(anny_body, one_thread):
+    """Registered beside another person or alone, a body comes out the same (the screen
+    changes who is registered with whom)."""
+    from smplicit.body.registration import RegistrationConfig, RegistrationTarget, register_bodies
+
+    targets = []
+    for seed in (1, 2):
+        shape, pose, transl, rng = _known_body(anny_body, seed)
+        with torch.no_grad():
+            out = anny_body(shape, pose, transl)
+        noisy = pose[0].numpy() + rng.normal(0, np.radians(5), (24, 3))
+        targets.append(RegistrationTarget(joints=out.joints[0].numpy()[:14],
+                                          joint_index=np.arange(14), init_pose=noisy,
+                                          vertices=out.vertices[0].numpy()))
+    cfg = RegistrationConfig(iterations=12, rigid_iterations=4)
+    both = register_bodies(anny_body, targets, cfg)
+    alone = register_bodies(anny_body, targets[1:], cfg)
+    assert np.abs(np.asarray(both[1].pose) - np.asarray(alone[0].pose)).max() < 2e-3  # float32
+    assert np.abs(np.asarray(both[1].shape) - np.asarray(alone[0].shape)).max() < 2e-3
+    assert np.abs(np.asarray(both[1].pose) - targets[1].init_pose).max() > 1e-3  # it moved
+
+
 def test_failed_registration_drops_the_person_with_a_reason(anny_body, one_thread):
     shape, pose, transl, rng = _known_body(anny_body, 2)
     verts, joints, pose_cam = camera_frame_body(anny_body, shape[0], pose[0], transl[0], CAMERA)
@@ -150,6 +172,72 @@ def test_a_detection_over_no_labels_is_left_out_before_registration(anny_body, o
     [dropped] = bodies["dropped"]
     assert dropped["id"] == 2 and dropped["reason"].startswith("no labelled pixels under it")
     assert "not registered" in dropped["reason"] and "registration" not in dropped
+
+
+def _scene_entries(anny_body, offsets):
+    """FrankMocap entries (and boxes) of one known body placed at each camera-frame offset,
+    with each body's own silhouette (exact index pass of its mesh, alone)."""
+    from smplicit.render.render import render_index
+    from smplicit.render.scene import RenderMesh
+
+    shape, pose, transl, _ = _known_body(anny_body, 3)
+    at_origin = Camera(fx=CAMERA.fx, fy=CAMERA.fy, cx=CAMERA.cx, cy=CAMERA.cy,
+                       width=CAMERA.width, height=CAMERA.height,
+                       R=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), t=(0, 0, 0))
+    entries, boxes, meshes = [], [], []
+    for offset in offsets:
+        verts, joints, pose_cam = camera_frame_body(anny_body, shape[0], pose[0], transl[0],
+                                                    CAMERA)
+        verts, joints = verts + offset, joints + offset
+        entry, box = frankmocap_entry(verts, joints, pose_cam, CAMERA)
+        entries.append(entry)
+        boxes.append(box)
+        meshes.append(RenderMesh(f"b{len(meshes)}", verts, anny_body.faces.numpy()))
+    index = render_index(meshes, at_origin).mesh_index
+    return entries, boxes, index
+
+
+def _screened(entries, boxes, labels, instance_map):
+    from smplicit.formats.label_maps import garment_masks, load_scheme
+
+    image = np.zeros((CAMERA.height, CAMERA.width, 3), np.uint8)
+    read = body_input.run({"body_estimates": _prediction_pickle(entries, boxes),
+                           "image": image}, body_input.BodyInputConfig())
+    masks = garment_masks(labels, load_scheme("cihp"), 0).to_npz()
+    instances = {"present": np.array(instance_map is not None),
+                 "instance_map": (np.zeros(labels.shape, np.int32) if instance_map is None
+                                  else instance_map),
+                 "ids": np.unique(instance_map[instance_map > 0]) if instance_map is not None
+                 else np.zeros(0, np.int32)}
+    config = body_registration.BodyRegistrationConfig(  # the screen judged, not the fit
+        fit=body_registration.RegistrationConfig(iterations=5), max_surface_residual_mm=1e3,
+        max_joint_residual_mm=1e3)
+    bodies = body_registration.run({**read, "garment_masks": masks, "instances": instances},
+                                   config)["estimated_bodies"]
+    return [p["id"] for p in bodies["people"]], {d["id"]: d["reason"] for d in bodies["dropped"]}
+
+
+def test_a_spectator_behind_a_labelled_person_is_left_out_before_registration(
+        anny_body, one_thread):
+    """A spectator 2 m behind a labelled person, a little to the side, has many of its image
+    points on that person's labels; the screen (person_masks' rules on the splatted image
+    vertices) still leaves it out unregistered, with or without the instance map. Two
+    labelled people the parser merged into one instance are both registered."""
+    entries, boxes, index = _scene_entries(
+        anny_body, [np.zeros(3), np.array([0.35, 0.0, 2.0])])
+    labels = np.where(index == 0, 5, 0).astype(np.uint8)  # the front person's "upper clothes"
+    points = entries[1]["pred_vertices_img"]
+    share = body_registration.labelled_fraction(points, labels > 0, (CAMERA.width, CAMERA.height))
+    assert share > 0.1  # the old screen, points on labels, would have registered it
+    for instance_map in ((labels > 0).astype(np.int32), None):
+        kept, dropped = _screened(entries, boxes, labels, instance_map)
+        assert kept == [1], (instance_map is None, dropped)
+        assert dropped[2].endswith("(on its image vertices): not registered"), dropped
+
+    entries, boxes, index = _scene_entries(anny_body, [np.zeros(3), np.array([0.45, 0, 0.1])])
+    labels = np.where(index >= 0, 5, 0).astype(np.uint8)
+    kept, dropped = _screened(entries, boxes, labels, (labels > 0).astype(np.int32))
+    assert kept == [1, 2] and not dropped
 
 
 def test_smpl_model_uses_frankmocap_parameters(synthetic_smpl_path):
@@ -222,7 +310,8 @@ def test_original_layout_with_18_detections_runs_end_to_end(anny_body, tmp_path)
     summary = json.loads((out / "summary.json").read_text())
     left = {p["detection_index"]: p["reason"].split(":")[0] for p in summary["people_left_out"]}
     assert left.pop(16) == "FrankMocap gave no prediction for this detection (entry is empty)"
-    assert left.pop(17) == "registration failed"
+    # the cloud lost the labelled person's instance to detection 0: left out unregistered
+    assert left.pop(17) == "no labelled pixels under it (on its image vertices)"
     assert sorted(left) == list(range(4, 16))  # the spectators, with the reason of each
     assert all(r.startswith("no labelled pixels under it") for r in left.values()), left
     assert summary["num_images_checked"] == 1 and summary["num_garments"] >= 3

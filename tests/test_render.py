@@ -168,6 +168,30 @@ def test_nearer_mesh_wins_and_depth_is_exact(index_backend):
     assert np.abs(idx.depth[far_px] - 2.9).max() < 1e-3
 
 
+def test_splatted_points_cover_the_mesh_and_the_nearer_cloud_wins():
+    """Points of two spheres, splatted with discs about their spacing, give each sphere's
+    ray-cast silhouette (an offset sphere half behind the other), nearer points in front;
+    a cloud partly off the picture still covers its pixels inside it."""
+    from smplicit.render.shapes import sphere_mesh
+    from smplicit.render.splat import splat_index
+
+    cam = Camera(fx=120.0, fy=120.0, cx=W / 2, cy=H / 2, width=W, height=H, R=np.eye(3),
+                 t=(0.0, 0.0, 0.0))
+    near = sphere_mesh("near", (-0.1, 0.0, 2.0), 0.3, rings=48, segments=96)
+    far = sphere_mesh("far", (0.25, 0.05, 2.6), 0.35, rings=48, segments=96)
+    edge = sphere_mesh("edge", (1.3, 0.0, 2.0), 0.3, rings=48, segments=96)
+    exact = render_index([near, far, edge], cam)
+    splat = splat_index([m.vertices for m in (near, far, edge)], cam, radius_m=0.03)
+    assert splat.mesh_index.shape == (H, W) and splat.backend == "splat"
+    for i in range(3):
+        a, b = exact.mesh_index == i, splat.mesh_index == i
+        assert a.sum() > 100
+        assert (a & b).sum() / (a | b).sum() >= 0.85, i
+    agree = (exact.mesh_index >= 0) & (splat.mesh_index == exact.mesh_index)
+    assert np.median(np.abs(splat.depth[agree] - exact.depth[agree])) < 0.05  # nearest in a disc
+    assert splat_index([near.vertices + (0, 0, -5.0)], cam).mesh_index.max() == -1  # behind
+
+
 def test_a_window_casts_only_its_pixels(index_backend):
     """``window=`` gives the full pass's labels and depths inside it, background outside."""
     cam = Camera(fx=120.0, fy=120.0, cx=W / 2, cy=H / 2, width=W, height=H, R=np.eye(3),
