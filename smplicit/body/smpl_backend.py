@@ -37,7 +37,8 @@ def read_smpl_file(path: str | Path) -> dict:
     else:
         data = load_pickle(path)
     if not isinstance(data, dict):
-        raise ValueError(f"{path}: an SMPL model file holds a dict, got {type(data).__name__}")
+        # ValueError, as every other unusable model file: callers report those by name
+        raise ValueError(f"{path}: an SMPL model file holds a dict, got {type(data).__name__}")  # noqa: TRY004
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise ValueError(f"{path}: SMPL model file lacks {missing}")
