@@ -1,7 +1,7 @@
 """One condition of the held-out benchmark, on development seeds: for tuning, never reporting.
 
     python benchmarks/dev_condition.py OUT [--condition asreal] [--start 600] [--images 4]
-        [--layout native] [--set STAGE.KEY=VALUE ...]
+        [--layout native] [--time-native] [--set STAGE.KEY=VALUE ...]
 
 Builds the condition's scenes exactly as the benchmark does (layout, corruption, repeats,
 instance-map variants, small photos), but from seeds ``start`` .. ``start + 99``, which must
@@ -9,7 +9,8 @@ lie below 1000 (development seeds), runs the pipeline with the standard suite's 
 plus ``--set``, scores it as the benchmark does, and prints the metrics and what was missed.
 ``--layout native`` gives the pipeline the same scenes with native body estimates instead of
 the condition's FrankMocap files, instance maps as drawn and PNG images (the native folder is
-the scenes' own): the as-real condition's time against the native layout.
+the scenes' own): the as-real condition's time against the native layout, which
+``--time-native`` measures in the same command (as the benchmark's as-real condition does).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def main() -> None:
     ap.add_argument("--start", type=int, default=600)
     ap.add_argument("--images", type=int, default=4)
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE")
+    ap.add_argument("--time-native", action="store_true",
+                    help="also run the scenes in the native layout, for the time against it")
     ap.add_argument("--layout", choices=("native", "frankmocap"), default=None,
                     help="the body inputs' layout (default: the condition's)")
     args = ap.parse_args()
@@ -46,11 +49,10 @@ def main() -> None:
     benchmark_data.seed_block = lambda suite, name: range(args.start, args.start + 100)
     suite = SUITES["standard"]
     suite = replace(suite, overrides=(*suite.overrides, *args.set))
-    spec = replace(suite.condition(args.condition), images=args.images)
+    spec = replace(suite.condition(args.condition), images=args.images,
+                   time_native=args.time_native)
     if args.layout == "native":
-        # the native folder is the truth's own: no repeats, instance maps as drawn, PNG
-        spec = replace(spec, layout="native", repeats=False, instance_variants=False,
-                       jpeg_quality=0)
+        spec = conditions.native_twin(spec)
     elif args.layout:
         spec = replace(spec, layout=args.layout)
     entry = conditions.run_condition(suite, spec, args.out, build_body_model(), threads=0)

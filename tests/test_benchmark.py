@@ -327,6 +327,42 @@ def test_the_as_real_condition_writes_inputs_as_users_bring_them(tmp_path, anny_
     assert [p["id"] for p in index["people"]] == [1, 2] and index["spectators"] == [3]
 
 
+def test_the_native_twin_is_the_same_scenes_with_native_inputs(tmp_path, anny_body,
+                                                                monkeypatch):
+    """What the as-real time is measured against: the same scenes and (corrupted) parses, with
+    native body estimates, the instance maps as drawn and PNG images."""
+    from PIL import Image
+
+    from smplicit.benchmark import data as bench_data
+    from smplicit.benchmark.conditions import native_twin
+    from smplicit.benchmark.suites import ConditionSpec
+    from smplicit.synth.scenes import SceneConfig
+
+    monkeypatch.setattr(bench_data, "seed_block", lambda suite, name: range(700, 800))
+    cfg = SceneConfig(width=192, height=144, min_people=2, max_people=2, max_garments=1,
+                      spp=1, coat_probability=0.0, spectators=1)
+    spec = ConditionSpec("asreal", 2, cfg, layout="frankmocap", corrupt=True, repeats=True,
+                         jpeg_quality=80, instance_variants=True, time_native=True)
+    twin = native_twin(spec)
+    assert not twin.time_native and twin.corrupt and twin.layout == "native"
+    real = bench_data.generate_condition(SUITES["smoke"], spec, tmp_path / "real", anny_body)
+    native = bench_data.generate_condition(SUITES["smoke"], twin, tmp_path / "native",
+                                           anny_body)
+    assert native.seeds == real.seeds
+    names = [f"asreal_{seed}" for seed in real.seeds]
+    assert sorted(p.name for p in (native.input / "images").iterdir()) == sorted(
+        f"{n}.png" for n in names)
+    for n in names:
+        labels = [np.asarray(Image.open(d.input / "cloth_segmentation" / f"{n}.png"))
+                  for d in (real, native)]
+        assert np.array_equal(*labels)  # the same corrupted parse
+        drawn = np.asarray(Image.open(native.input / "instance_segmentation" / f"{n}.png"))
+        truth = np.asarray(Image.open(real.truth / "instance_segmentation" / f"{n}.png"))
+        assert np.array_equal(drawn, truth)
+        assert json.loads((native.input / "body_estimates" / f"{n}.json").read_text())[
+            "format"].startswith("smplicit-body-estimates/")
+
+
 # -- tables ------------------------------------------------------------------------------------
 
 

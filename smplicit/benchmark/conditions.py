@@ -9,6 +9,7 @@ import json
 import logging
 import time
 import traceback
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,19 +19,24 @@ from smplicit.benchmark.run import fit_seconds_per_person, run_pipeline
 from smplicit.benchmark.score import Scoring, score_condition
 from smplicit.benchmark.suites import ConditionSpec, Suite
 
-__all__ = ["RESULTS_FORMAT", "account_detections", "check_bars", "run_condition"]
+__all__ = ["RESULTS_FORMAT", "account_detections", "check_bars", "native_twin", "run_condition"]
 
 RESULTS_FORMAT = "smplicit-benchmark/1"
 log = logging.getLogger("smplicit.benchmark")
+
+
+def _stage_seconds(run_dir: Path) -> float:
+    """All stages' seconds of a run, every image (its summary.json)."""
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    return sum((summary.get("timings") or {}).get("stage_seconds_total", {}).values())
 
 
 def _timings(run_dir: Path, pipeline, metrics: dict) -> None:
     fits = fit_seconds_per_person(run_dir)
     metrics["fit_seconds_per_person"] = float(np.mean(fits)) if fits else None
     metrics["fit_seconds_per_person_max"] = max(fits) if fits else None
-    summary_path = run_dir / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    total = sum((summary.get("timings") or {}).get("stage_seconds_total", {}).values())
+    total = _stage_seconds(run_dir)
     people = metrics.get("num_people") or 0
     metrics["stage_seconds_per_person"] = total / people if people and total else None
     metrics["pipeline_seconds"] = pipeline.seconds
@@ -119,6 +125,8 @@ def run_condition(suite: Suite, spec: ConditionSpec, root: Path, body, threads: 
         if data.corruption:
             score.metrics["parse_changed_fraction"] = float(np.mean(
                 [c["changed_fraction"] for c in data.corruption.values()]))
+        if spec.time_native:
+            _time_native(suite, spec, root / "native", body, threads, max_images, score.metrics)
         entry.update(metrics=score.metrics, missing=score.missing, extra=score.extra,
                      unmeshed=score.unmeshed, garments=score.garments, views=score.views,
                      alignment=score.alignment, corruption=data.corruption,
@@ -130,6 +138,31 @@ def run_condition(suite: Suite, spec: ConditionSpec, root: Path, body, threads: 
         log.error("%s failed: %s", spec.name, entry["traceback"])
     entry["seconds"] = time.perf_counter() - t0
     return entry
+
+
+def native_twin(spec: ConditionSpec) -> ConditionSpec:
+    """The same scenes in the native layout: native body estimates (no repeats), instance
+    maps as drawn, PNG images; parses and sizes as ``spec`` makes them."""
+    return replace(spec, layout="native", repeats=False, instance_variants=False,
+                   jpeg_quality=0, time_native=False)
+
+
+def _time_native(suite: Suite, spec: ConditionSpec, root: Path, body, threads: int,
+                 max_images: int | None, metrics: dict) -> None:
+    """The condition's scenes again in the native layout (native body estimates, instance
+    maps as drawn, PNG; the same parses), run but not scored: ``metrics`` gains their time
+    per person and the condition's against it."""
+    data = generate_condition(suite, native_twin(spec), root / "data", body, max_images)
+    pipeline = run_pipeline(data.input / "images", root / "run", suite.overrides,
+                            root / "pipeline.log", threads)
+    people = metrics.get("num_people") or 0
+    total = _stage_seconds(root / "run")
+    native = total / people if people and total and pipeline.returncode == 0 else None
+    metrics["native_stage_seconds_per_person"] = native
+    own = metrics.get("stage_seconds_per_person")
+    metrics["stage_seconds_vs_native"] = own / native if own and native else None
+    log.info("%s: the same scenes in the native layout: %s s a person", spec.name,
+             "?" if native is None else f"{native:.1f}")
 
 
 def check_bars(suite: Suite, conditions: dict) -> list[dict]:

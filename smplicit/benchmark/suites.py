@@ -73,6 +73,9 @@ class ConditionSpec:
     into one id, or none at all."""
     small_every: int = 0
     """> 0: every this-many-th scene is drawn at a third of the size (a small photo)."""
+    time_native: bool = False
+    """Also run the same scenes in the native layout (unscored) and report the time per
+    person against it: what the inputs' layout costs."""
 
 
 @dataclass(frozen=True)
@@ -140,7 +143,7 @@ def _conditions(images: dict[str, int], max_people: int) -> tuple[ConditionSpec,
             ConditionSpec("crowd", images["crowd"], _CROWD),
             ConditionSpec("asreal", images["asreal"], _AS_REAL, layout="frankmocap",
                           corrupt=True, alignment="similarity", repeats=True, jpeg_quality=85,
-                          instance_variants=True, small_every=3))
+                          instance_variants=True, small_every=3, time_native=True))
 
 
 _SMOKE_SCENE = replace(_SCENE, max_people=2, max_garments=3)
