@@ -188,7 +188,7 @@ def _screen(people: list[dict], lifted: dict[int, np.ndarray], masks: dict | Non
         verdicts = left_out_reasons(own, labelled, given, names, cfg.ownership)
         for p, reason in zip(splatted, verdicts, strict=True):
             if reason is not None:
-                reasons[int(p["id"])] = f"{reason} (on its image vertices): not registered"
+                reasons[int(p["id"])] = f"{reason}; judged on its image vertices: not registered"
     size = (camera.width, camera.height)
     for p in people:
         if int(p["id"]) in lifted:

@@ -232,7 +232,7 @@ def test_a_spectator_behind_a_labelled_person_is_left_out_before_registration(
     for instance_map in ((labels > 0).astype(np.int32), None):
         kept, dropped = _screened(entries, boxes, labels, instance_map)
         assert kept == [1], (instance_map is None, dropped)
-        assert dropped[2].endswith("(on its image vertices): not registered"), dropped
+        assert dropped[2].endswith("; judged on its image vertices: not registered"), dropped
 
     entries, boxes, index = _scene_entries(anny_body, [np.zeros(3), np.array([0.45, 0, 0.1])])
     labels = np.where(index >= 0, 5, 0).astype(np.uint8)
@@ -311,7 +311,7 @@ def test_original_layout_with_18_detections_runs_end_to_end(anny_body, tmp_path)
     left = {p["detection_index"]: p["reason"].split(":")[0] for p in summary["people_left_out"]}
     assert left.pop(16) == "FrankMocap gave no prediction for this detection (entry is empty)"
     # the cloud lost the labelled person's instance to detection 0: left out unregistered
-    assert left.pop(17) == "no labelled pixels under it (on its image vertices)"
+    assert left.pop(17) == "no labelled pixels under it; judged on its image vertices"
     assert sorted(left) == list(range(4, 16))  # the spectators, with the reason of each
     assert all(r.startswith("no labelled pixels under it") for r in left.values()), left
     assert summary["num_images_checked"] == 1 and summary["num_garments"] >= 3
