@@ -167,11 +167,11 @@ class BodyModel(torch.nn.Module):
         rotmats = axis_angle_to_matrix(pose)
         if vertex_index is None:
             rest, weights = self.rest(shape), self.weights
-            offsets = self.pose_correctives(rest, rotmats)
         else:
             rest, weights = self.rest_subset(shape, vertex_index), self.weights[vertex_index]
-            offsets = self.pose_correctives(rest, rotmats)
-            offsets = None if offsets is None else offsets[:, vertex_index]
+        offsets = self.pose_correctives(rest, rotmats)  # (B, V, 3): every vertex's, or None
+        if offsets is not None and vertex_index is not None:
+            offsets = offsets[:, vertex_index]
         vertices, joints, transforms = linear_blend_skinning(
             rest.vertices, rest.joints, weights, rotmats, list(self.parents), offsets)
         if transl is not None:
