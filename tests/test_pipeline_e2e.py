@@ -248,3 +248,11 @@ def test_cross_stage_rule_is_checked_before_the_run(tiny_dataset, tmp_path, caps
     assert code == 2 and statuses == {}  # the tests' overrides fit at 64
     assert "fit_garments.fit.mesh_resolution (64) must equal mesh_layers.resolution (128)" \
         in capsys.readouterr().err
+    # The registration's screen and person_masks leave people out by one set of rules.
+    code, statuses = run(tiny_dataset, tmp_path / "out2",
+                         "person_masks.ownership.min_derived_share=0.2")
+    assert code == 2 and statuses == {}
+    assert "body_registration.ownership and person_masks.ownership differ in " \
+        "['min_derived_share']" in capsys.readouterr().err
+    assert run(tiny_dataset, tmp_path / "out3", "ownership.min_derived_share=0.2",
+               "--until", "body_input")[0] == 0  # the shared form sets both
