@@ -176,8 +176,7 @@ def _screen(people: list[dict], lifted: dict[int, np.ndarray], masks: dict | Non
         clouds = [lifted[int(p["id"])] for p in splatted]
         index = splat_index(clouds, view, cfg.splat_radius_m).mesh_index
         given = instances is not None and bool(instances["present"])
-        instance_map, instance_ids = instances_or_regions(
-            instances if given else {"present": False}, labelled)
+        instance_map, instance_ids = instances_or_regions(instances, labelled)
 
         def silhouette(c: int) -> np.ndarray:
             return splat_index([clouds[c]], view, cfg.splat_radius_m).mesh_index >= 0

@@ -310,17 +310,18 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum()) / union if union else 0.0
 
 
-def instances_or_regions(instances: dict, labelled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The image's instance map and its ids, or without one (``instances["present"]`` false)
-    each connected labelled region as an instance (merged where people touch).
+def instances_or_regions(instances: dict | None,
+                         labelled: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image's instance map and its ids, or without one (``instances["present"]`` false,
+    or no artifact) each connected labelled region as an instance (merged where people touch).
 
     Args:
-        instances: the ``instances`` artifact (``stages.cloth_segmentation``).
+        instances: the ``instances`` artifact (``stages.cloth_segmentation``), or None.
         labelled: (H, W) bool pixels with any non-background label.
     Returns:
         (H, W) int instance map (0 background), (K,) ids.
     """
-    if bool(instances["present"]):
+    if instances is not None and bool(instances["present"]):
         return np.asarray(instances["instance_map"]), np.asarray(instances["ids"])
     regions, count = label(labelled, structure=np.ones((3, 3), bool))
     return regions, np.arange(1, count + 1, dtype=np.int32)

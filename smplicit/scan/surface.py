@@ -130,8 +130,8 @@ def _stretch(v: np.ndarray, garment: GarmentPoints, mean: sparse.csr_matrix,
     pull = np.zeros_like(v)
     np.add.at(pull, nearest[far], garment.points[far] - v[nearest[far]])
     count = np.bincount(nearest[far], minlength=len(v)).astype(np.float64)
-    num, den = pull, np.minimum(count, 1.0)[:, None]
-    num = num / np.maximum(count, 1.0)[:, None] * den  # each pulled vertex: its points' mean
+    num = pull / np.maximum(count, 1.0)[:, None]  # each pulled vertex: its points' mean
+    den = np.minimum(count, 1.0)[:, None]
     for _ in range(cfg.stretch_smoothing):
         num, den = mean @ num, mean @ den
     # A vertex far from every pulled one (little support after smoothing) moves less.
