@@ -237,19 +237,23 @@ def test_restricted_unpickler(tmp_path):
         load_pickle(junk)
 
 
-def test_building_anny_prints_no_warp_notice_without_a_cuda_driver():
-    """warp (which Anny imports) announces itself and warns of the missing CUDA driver on
-    stderr; on a machine without a driver the first lines a user reads are the project's."""
+def test_building_anny_imports_neither_warp_nor_dynamo_and_dynamo_still_works():
+    """Anny imports roma, which imports TorchDynamo to wrap two functions (1.7 s), and its
+    default skinning imports warp (0.5 s, and a CUDA notice on stderr). A fresh process that
+    builds and poses the body loads neither, prints nothing of theirs, and can still import
+    the real Dynamo afterwards."""
     import subprocess
     import sys
 
-    from smplicit.body.anny_backend import has_cuda_driver
-
-    if has_cuda_driver():
-        pytest.skip("this machine has a CUDA driver: warp's own start-up is left alone")
-    code = ("import sys; from smplicit.body import build_body_model; build_body_model(); "
-            "print('built', file=sys.stderr)")
+    code = ("import sys, torch; from smplicit.body import build_body_model; "
+            "body = build_body_model(); "
+            "out = body(torch.full((1, 6), 0.5), torch.zeros(1, 24, 3)); "
+            "print('posed', out.vertices.shape[1], file=sys.stderr); "
+            "print('loaded', 'torch._dynamo' in sys.modules, 'warp' in sys.modules); "
+            "import torch._dynamo; print('dynamo', callable(torch._dynamo.optimize))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True, cwd=Path(__file__).resolve().parents[1])
-    assert "built" in done.stderr
+    assert "posed" in done.stderr
     assert "Warp" not in done.stderr and "Warp" not in done.stdout, done.stderr
+    assert "loaded False False" in done.stdout, done.stdout
+    assert "dynamo True" in done.stdout, done.stdout

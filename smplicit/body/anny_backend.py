@@ -14,12 +14,11 @@ top of it exactly as in SMPL.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import itertools
 import logging
-import os
-import tempfile
+import sys
 import time
+import types
 from pathlib import Path
 
 import torch
@@ -36,43 +35,6 @@ PELVIS_CANONICAL = (0.0, -0.22, 0.0)
 _ANNY_TO_CANONICAL = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 _ANNY_CACHE: dict[str, object] = {}
-_WARP_NOTICES = ("Warp CUDA warning: Could not find or load the NVIDIA CUDA driver",
-                 "available.")
-
-
-def has_cuda_driver() -> bool:
-    for name in ("libcuda.so.1", "libcuda.so", "nvcuda.dll"):
-        try:
-            ctypes.CDLL(name)
-            return True
-        except OSError:
-            pass
-    return False
-
-
-def init_warp_quietly() -> None:
-    """Initialise warp (Anny imports it) without its notices on a machine without a CUDA
-    driver: its banner goes through its logger, its "no CUDA driver" warning straight to file
-    descriptor 2 from native code, so stderr is caught while ``warp.init`` runs and every
-    other line is passed on. With a driver, warp starts as it always does."""
-    import warp
-
-    if has_cuda_driver():
-        return
-    warp.config.log_level = logging.WARNING
-    with tempfile.TemporaryFile() as caught:
-        saved = os.dup(2)
-        try:
-            os.dup2(caught.fileno(), 2)
-            warp.init()
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        caught.seek(0)
-        for line in caught.read().decode("utf-8", "replace").splitlines():
-            if line.strip() and not line.strip().startswith(_WARP_NOTICES):
-                os.write(2, (line + "\n").encode())
-    log.debug("warp initialised without a CUDA driver (CPU only)")
 
 
 def load_anny(**kwargs):
@@ -85,16 +47,44 @@ def load_anny(**kwargs):
     """
     key = repr(sorted(kwargs.items()))
     if key not in _ANNY_CACHE:
-        init_warp_quietly()
-        import anny
+        with _without_dynamo_import():
+            import anny
         from anny.paths import get_anny_cache_path
 
         log.info("building the Anny model (the first build on a machine takes about a minute)")
         t0 = time.perf_counter()
         with _cache_lock(Path(get_anny_cache_path())):
-            _ANNY_CACHE[key] = anny.Anny(**kwargs).to(dtype=torch.float32).eval()
+            # Anny's own skinning is never called (poses go through lbs.py); "lbs" keeps it
+            # from importing warp (0.5 s and a CUDA notice on stderr).
+            model = anny.Anny(**{"skinning_method": "lbs", **kwargs})
+            _ANNY_CACHE[key] = model.to(dtype=torch.float32).eval()
         log.info("Anny model built in %.1f s", time.perf_counter() - t0)
     return _ANNY_CACHE[key]
+
+
+@contextlib.contextmanager
+def _without_dynamo_import():
+    """Import Anny without importing TorchDynamo (about 1.7 s on 2 cores).
+
+    Anny's rotation library, roma, wraps two functions in ``torch._dynamo.disable`` when it is
+    imported; those wrappers only matter under ``torch.compile``, which nothing here uses. For
+    the import, a stand-in ``torch._dynamo`` whose ``disable`` returns the function unchanged
+    is installed, then removed, so a later real use of Dynamo imports the real one. A process
+    that has already imported Dynamo, or roma, imports as usual.
+    """
+    if "torch._dynamo" in sys.modules or "roma" in sys.modules:
+        yield
+        return
+    shim = types.ModuleType("torch._dynamo")
+    shim.disable = lambda fn=None, recursive=True, **_: fn if fn is not None else (lambda f: f)
+    sys.modules["torch._dynamo"] = shim
+    torch._dynamo = shim
+    try:
+        yield
+    finally:
+        sys.modules.pop("torch._dynamo", None)
+        if getattr(torch, "_dynamo", None) is shim:
+            del torch._dynamo
 
 
 @contextlib.contextmanager
