@@ -283,7 +283,7 @@ def run(inputs: dict[str, Any], cfg: MeshLayersConfig) -> dict[str, Any]:
         "body_model": body.name, "body": asdict(cfg.body),
         "meshing": {"resolution": cfg.resolution, "clearance_mm": cfg.clearance_mm,
                     "smooth_iterations": cfg.smooth_iterations, "outline": asdict(cfg.outline),
-                    "precision": cfg.cache_content(),
+                    **cfg.dress().precision_record(),
                     "garments": asdict(cfg.garments)},
         "weights_sha256": {c: hashes.get(c) for c in used},
         "people": people_out,

@@ -67,6 +67,32 @@ def test_a_saved_reconstruction_loads_with_its_people_codes_and_layers(recon):
     assert scene.dress.resolution == 64
 
 
+def test_edits_mesh_in_the_precision_as_configured_not_as_the_fitting_cpu_resolved_it(
+        recon, tmp_path):
+    """A reconstruction fitted where bfloat16 is native, edited on a CPU that emulates it
+    (50x slower), must not re-mesh in bfloat16 because ``auto`` meant that there."""
+    params = json.loads((recon / "mesh_layers" / "parameters.json").read_text())
+    assert params["meshing"]["precision"] == {"band_dtype": "float32",
+                                              "projection_grad_dtype": "float32"}
+    assert params["meshing"]["precision_resolved"] == params["meshing"]["precision"]
+    assert editing.load_reconstruction(recon).dress.band_dtype == "float32"
+    for resolved, expected in ((None, "auto"), ({"band_dtype": "bfloat16"}, "auto")):
+        copy = tmp_path / f"copy-{expected}-{resolved is None}" / "mesh_layers"
+        copy.mkdir(parents=True)
+        (copy / "layered_meshes.npz").write_bytes(
+            (recon / "mesh_layers" / "layered_meshes.npz").read_bytes())
+        meshing = {**params["meshing"], "precision": {"band_dtype": "bfloat16",
+                                                      "projection_grad_dtype": "bfloat16"}}
+        if resolved is None:  # written before the configured knob was recorded
+            del meshing["precision_resolved"]
+        else:  # configured auto, resolved to bfloat16 on the fitting CPU
+            meshing["precision"] = {"band_dtype": "auto", "projection_grad_dtype": "auto"}
+            meshing["precision_resolved"] = resolved
+        (copy / "parameters.json").write_text(json.dumps({**params, "meshing": meshing}))
+        dress = editing.load_reconstruction(copy.parent).dress
+        assert (dress.band_dtype, dress.projection_grad_dtype) == (expected, expected)
+
+
 def test_removing_the_coat_leaves_every_other_vertex_identical(recon):
     scene = editing.load_reconstruction(recon)
     before = _vertices(scene)

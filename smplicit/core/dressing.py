@@ -34,6 +34,7 @@ from smplicit.core.clusters import GARMENT_MODELS
 from smplicit.core.meshing import MeshResult, laplacian_smooth, mirror_x
 from smplicit.core.model import CanonicalMeshing, GarmentCode, GarmentMesh, SMPLicit
 from smplicit.core.network import DecoderConfig
+from smplicit.core.precision import resolved_name
 from smplicit.geometry.layers import (
     BOTTOM_LAYERS,
     INNER_LAYERS,
@@ -72,6 +73,14 @@ class DressConfig:
     """Precision of the meshing's narrow-band evaluation (``smplicit.core.precision``)."""
     projection_grad_dtype: str = "auto"
     """Precision of the surface projection's backward pass."""
+
+    def precision_record(self) -> dict[str, dict[str, str]]:
+        """``parameters.json``'s precision entries: the knobs as configured (what an edit
+        meshes with, so ``auto`` means the editing machine's pick, not the fitting one's), and
+        what they resolved to where this mesh was made."""
+        knobs = {"band_dtype": self.band_dtype, "projection_grad_dtype": self.projection_grad_dtype}
+        return {"precision": knobs,
+                "precision_resolved": {k: resolved_name(v) for k, v in knobs.items()}}
 
 
 @dataclass

@@ -50,7 +50,10 @@ def load_reconstruction(folder: str | Path) -> EditScene:
         arrays = {k: data[k] for k in data.files}
     layered, colors = layered_from_npz(arrays), colors_from_npz(arrays)
     meshing = params.get("meshing", {})
-    precision = meshing.get("precision", {})
+    # Files without "precision_resolved" recorded the resolved names under "precision": a
+    # bfloat16 there was usually the fitting CPU's auto pick, which another CPU may emulate
+    # 50x slower, so their edits mesh in this machine's auto.
+    precision = meshing.get("precision", {}) if "precision_resolved" in meshing else {}
     dress = DressConfig(int(meshing.get("resolution", 128)),
                         float(meshing.get("clearance_mm", 3.0)),
                         int(meshing.get("smooth_iterations", 0)),
@@ -99,8 +102,7 @@ def new_scene(model: SMPLicit, camera: Camera, people: list[NewPerson],
               "body": asdict(body_config),
               "meshing": {"resolution": dress.resolution, "clearance_mm": dress.clearance_mm,
                           "smooth_iterations": dress.smooth_iterations,
-                          "precision": {"band_dtype": dress.band_dtype,
-                                        "projection_grad_dtype": dress.projection_grad_dtype},
+                          **dress.precision_record(),
                           "garments": asdict(garment_config)},
               "people": [], "empty_layers": []}
     scene = EditScene(params, {}, dress, body_config, garment_config)
