@@ -102,3 +102,43 @@ def test_a_body_whose_chest_slab_holds_no_vertex_still_dresses(anny_body):
     scene = generate_scene("chest", 500, SceneConfig(max_people=3, spp=1, width=64, height=48),
                            anny_body)
     assert scene.people
+
+
+def _height_above_floor(anny_body, person, joint: str, reach: float) -> float:
+    """Lowest point of the posed body within ``reach`` m of a joint, above the floor (y = 0)."""
+    import torch
+
+    from smplicit.body.joints import JOINT
+
+    with torch.no_grad():
+        out = anny_body(person.shape, person.pose, person.transl)
+    v, j = out.vertices[0].numpy(), out.joints[0].numpy()
+    return float(v[np.linalg.norm(v - j[JOINT[joint]], axis=1) < reach, 1].min())
+
+
+def test_the_as_real_set_holds_shorts_running_jumping_and_kneeling(anny_body):
+    """``action_shorts``: each image's first person wears shorts, in the action its seed
+    picks; a jump is off the floor, a kneel has a knee on it, a run has one foot up."""
+    from smplicit.synth.poses import ACTION_LEG_STYLES
+    from smplicit.synth.scenes import _draw_people
+
+    cfg = SceneConfig(max_people=2, action_shorts=True)
+    seen = {}
+    for seed in (300, 301, 302):
+        people, _ = _draw_people(anny_body, np.random.default_rng(seed), cfg, seed)
+        first = people[0]
+        kinds = {slot: g.kind for slot, g, _ in first.garments}
+        assert kinds.get("pants") == "shorts" and "skirt" not in kinds, kinds
+        feet = sorted(_height_above_floor(anny_body, first, f"{s}_ankle", 0.2)
+                      for s in ("left", "right"))
+        knees = sorted(_height_above_floor(anny_body, first, f"{s}_knee", 0.09)
+                       for s in ("left", "right"))
+        seen[ACTION_LEG_STYLES[seed % 3]] = (feet, knees)
+    assert sorted(seen) == sorted(ACTION_LEG_STYLES)
+    assert seen["jump"][0][0] > 0.04, seen["jump"]  # both feet off the floor
+    assert seen["kneel"][1][0] < 0.08, seen["kneel"]  # a knee on the floor
+    assert seen["run"][0][0] < 0.02 < 0.15 < seen["run"][0][1], seen["run"]  # one foot up
+    # Without the option the first person stands, a foot on the floor.
+    plain, _ = _draw_people(anny_body, np.random.default_rng(301), SceneConfig(max_people=2), 301)
+    assert _height_above_floor(anny_body, plain[0], "left_ankle", 0.2) < 0.02 or \
+        _height_above_floor(anny_body, plain[0], "right_ankle", 0.2) < 0.02

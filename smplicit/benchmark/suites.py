@@ -35,8 +35,9 @@ _EXACT = replace(_SCENE, pose_noise_deg=0.0, shape_noise=0.0, transl_noise=0.0)
 # neighbours overlap in the image.
 _CROWD = replace(_SCENE, min_people=5, max_people=6)
 # As users bring them: FrankMocap files with repeated entries, corrupted parses, spectators
-# with no labels, instance maps binary, merged or missing, JPEG, some photos small.
-_AS_REAL = replace(_SCENE, spectators=3)
+# with no labels, instance maps binary, merged or missing, JPEG, some photos small; in each
+# image one person in shorts running, jumping or kneeling.
+_AS_REAL = replace(_SCENE, spectators=3, action_shorts=True)
 
 FAST_OVERRIDES: tuple[str, ...] = (
     "fit_garments.fit.iterations=6", "fit_garments.fit.positive_rays=60",

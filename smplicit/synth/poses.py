@@ -71,15 +71,24 @@ def clamp_to_limits(pose: torch.Tensor) -> torch.Tensor:
 
 ARM_STYLES = ("down", "raised", "bent", "akimbo")
 LEG_STYLES = ("stand", "walk", "step")
+"""Leg styles drawn at random."""
+ACTION_LEG_STYLES = ("run", "jump", "kneel")
+"""Leg styles given only by name (``leg_style=``), never drawn: the as-real set poses its
+people in shorts in them (``SceneConfig.action_shorts``), where a hem is hardest to place."""
 
 
 def sample_pose(rng: np.random.Generator, arm_style: str | None = None,
                 leg_style: str | None = None, turn: float | None = None) -> torch.Tensor:
     """A random plausible pose (1, 24, 3).
 
-    arm_style: one of ARM_STYLES per arm (random when None); leg_style: one of LEG_STYLES;
-    turn: rotation of the whole body about the vertical axis, radians (random in +-0.8).
+    arm_style: one of ARM_STYLES per arm (random when None); leg_style: one of LEG_STYLES
+    or ACTION_LEG_STYLES (random among LEG_STYLES when None); turn: rotation of the whole body
+    about the vertical axis, radians (random in +-0.8). A jump's feet are not lowered to the
+    floor here: the caller decides how high it is (``jump_height``).
     """
+    if leg_style is not None and leg_style not in LEG_STYLES + ACTION_LEG_STYLES:
+        raise ValueError(f"leg_style must be one of {LEG_STYLES + ACTION_LEG_STYLES}, "
+                         f"got {leg_style!r}")
     pose = np.zeros((NUM_JOINTS, 3))
     for side, sign in (("left", 1.0), ("right", -1.0)):
         style = arm_style or ARM_STYLES[rng.integers(len(ARM_STYLES))]
@@ -106,6 +115,48 @@ def sample_pose(rng: np.random.Generator, arm_style: str | None = None,
     elif style == "step":
         pose[JOINT["left_hip"], 2] = rng.uniform(0.0, 0.3)
         pose[JOINT["right_hip"], 2] = -rng.uniform(0.0, 0.3)
+    pitch, beyond = _action_legs(pose, style, rng) if style in ACTION_LEG_STYLES else (0.0, {})
     pose[1:] += rng.normal(0.0, 0.04, (NUM_JOINTS - 1, 3))
-    pose[0] = (0.0, rng.uniform(-0.8, 0.8) if turn is None else turn, 0.0)
-    return clamp_to_limits(torch.from_numpy(pose).float()[None])
+    yaw = rng.uniform(-0.8, 0.8) if turn is None else turn
+    pose[0] = (0.0, yaw, 0.0)
+    if pitch:  # the body pitched forward about its own x axis, then turned
+        from scipy.spatial.transform import Rotation
+
+        pose[0] = (Rotation.from_rotvec([0.0, yaw, 0.0])
+                   * Rotation.from_rotvec([pitch, 0.0, 0.0])).as_rotvec()
+    pose = clamp_to_limits(torch.from_numpy(pose).float()[None])
+    for (joint, axis), value in beyond.items():
+        pose[0, joint, axis] = value
+    return pose
+
+
+def _action_legs(pose: np.ndarray, style: str, rng: np.random.Generator,
+                 ) -> tuple[float, dict[tuple[int, int], float]]:
+    """Legs (and for a run, the torso) of a running stride, a tuck jump or a kneel, in place
+    in ``pose`` (24, 3); which leg leads is drawn. Returns the whole body's pitch about its x
+    axis (radians) and the ``{(joint, axis): angle}`` set after clamping, past the effortless
+    limits. A kneel's hips lean back (the torso straightened by the spine) so that the lead
+    thigh is level, past the hips' 1.3 rad, and the back thigh upright; its back knee bends
+    past the knees' 1.6 rad, toes pointed, so that the knee and the lead foot reach the
+    floor (within a few cm) rather than the back foot's toes alone."""
+    lead, back = (("left", "right"), ("right", "left"))[rng.integers(2)]
+    hip, knee = "{}_hip", "{}_knee"
+    if style == "run":  # lead thigh forward, back leg pushed off behind, bent high
+        pose[JOINT[hip.format(lead)], 0] = -rng.uniform(0.7, 1.1)
+        pose[JOINT[knee.format(lead)], 0] = rng.uniform(0.5, 1.0)
+        pose[JOINT[hip.format(back)], 0] = rng.uniform(0.3, 0.55)
+        pose[JOINT[knee.format(back)], 0] = rng.uniform(1.1, 1.6)
+        pose[JOINT["spine1"], 0] = rng.uniform(0.1, 0.3)  # leaning into the stride
+    elif style == "jump":  # both thighs up, knees tucked
+        for side in (lead, back):
+            pose[JOINT[hip.format(side)], 0] = -rng.uniform(0.6, 1.1)
+            pose[JOINT[knee.format(side)], 0] = rng.uniform(0.9, 1.5)
+    else:  # kneel: the back knee on the floor, shin behind; the lead foot flat in front
+        lean = rng.uniform(0.22, 0.3)
+        pose[JOINT[hip.format(back)], 0] = lean  # upright once the hips lean back
+        pose[JOINT[hip.format(lead)], 0] = -1.3
+        pose[JOINT[knee.format(lead)], 0] = rng.uniform(1.45, 1.6)
+        pose[JOINT["spine1"], 0] = lean
+        return -float(lean), {(JOINT[knee.format(back)], 0): float(rng.uniform(1.75, 1.85)),
+                              (JOINT[f"{back}_ankle"], 0): 0.4}
+    return 0.0, {}

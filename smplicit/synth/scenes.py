@@ -25,7 +25,7 @@ from smplicit.body import BodyModel, build_body_model, random_shape
 from smplicit.formats.body_estimates import BodyEstimates, PersonEstimate
 from smplicit.geometry.camera import Camera, project_points
 from smplicit.synth.garment_params import params_dict
-from smplicit.synth.poses import sample_pose
+from smplicit.synth.poses import ACTION_LEG_STYLES, sample_pose
 
 # CIHP/LIP labels written for each garment cluster and body part.
 GARMENT_LABEL = {"upper": 5, "coat": 7, "pants": 9, "skirt": 12, "hair": 2}
@@ -75,6 +75,11 @@ class SceneConfig:
     """People behind the row that the parse does not label (as in a crowd photo): rendered,
     given body estimates (ids after the labelled people's), never in the label or instance
     maps, and not part of the truth to reconstruct."""
+    action_shorts: bool = False
+    """The first person of every image wears shorts (pants over 20-45 % of the leg) and runs,
+    jumps (feet 5-20 cm off the floor) or kneels, the three in turn by seed
+    (``ACTION_LEG_STYLES[seed % 3]``): the as-real set's people in shorts, on the poses where
+    a hem is hardest to place."""
 
 
 @dataclass
@@ -181,7 +186,7 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
 
     body = body or build_body_model()
     rng = np.random.default_rng(seed)
-    people, xs = _draw_people(body, rng, cfg)
+    people, xs = _draw_people(body, rng, cfg, seed)
     camera = _frame_row(rng, cfg, xs)
     spectators = _spectators(body, cfg, seed, len(people), camera)
     meshes, labels, owners = _scene_meshes(body, people, spectators, rng)
@@ -199,10 +204,11 @@ def generate_scene(name: str, seed: int, cfg: SceneConfig = SceneConfig(),
     return Scene(name, image, cloth, inst, estimates, camera, people, spectators)
 
 
-def _draw_people(body: BodyModel, rng: np.random.Generator,
-                 cfg: SceneConfig) -> tuple[list[PersonTruth], np.ndarray]:
+def _draw_people(body: BodyModel, rng: np.random.Generator, cfg: SceneConfig,
+                 seed: int) -> tuple[list[PersonTruth], np.ndarray]:
     """The labelled people, dressed and standing in a row: (people, their x positions (P,))."""
-    from smplicit.synth.garments import garment_to_posed
+    from smplicit.synth.garment_params import PantsParams
+    from smplicit.synth.garments import garment_to_posed, make_garment
 
     n_people = int(rng.integers(cfg.min_people, cfg.max_people + 1))
     # People stand on a floor in a loose row, spaced so that neighbours sometimes overlap
@@ -213,17 +219,39 @@ def _draw_people(body: BodyModel, rng: np.random.Generator,
     people: list[PersonTruth] = []
     for i in range(n_people):
         shape = _random_shape(body, rng)
-        pose = sample_pose(rng)
+        action = ACTION_LEG_STYLES[seed % 3] if cfg.action_shorts and i == 0 else None
+        pose = sample_pose(rng, leg_style=action)
         transl = _person_transl(body, shape, pose, float(xs[i]), float(zs[i]))
+        if action == "jump":
+            transl[0, 1] += float(rng.uniform(0.05, 0.2))
         person = PersonTruth(i + 1, shape, pose, transl)
+        outfit = sample_outfit(rng, cfg)
+        if action:
+            outfit = _with_pants(outfit)
         with torch.no_grad():
-            for slot in sample_outfit(rng, cfg):
+            for slot in outfit:
                 under = next((g for s, g, _ in person.garments if s == "upper"), None)
-                g = _garment(body, shape, slot, rng, under)
+                if action and slot == "pants":
+                    g = make_garment(body, shape, "pants", PantsParams(
+                        length=float(rng.uniform(0.2, 0.45)),
+                        looseness=float(rng.uniform(0.0, 1.0))))
+                else:
+                    g = _garment(body, shape, slot, rng, under)
                 posed = garment_to_posed(body, g, shape, pose, transl)
                 person.garments.append((slot, g, np.asarray(posed, dtype=np.float32)))
         people.append(person)
     return people, xs
+
+
+def _with_pants(outfit: list[str]) -> list[str]:
+    """The outfit with pants as its lower garment (a skirt replaced, or pants added after the
+    upper garments)."""
+    if "pants" in outfit:
+        return outfit
+    if "skirt" in outfit:
+        return ["pants" if slot == "skirt" else slot for slot in outfit]
+    after = max((k + 1 for k, slot in enumerate(outfit) if slot in ("upper", "coat")), default=0)
+    return outfit[:after] + ["pants"] + outfit[after:]
 
 
 def _frame_row(rng: np.random.Generator, cfg: SceneConfig, xs: np.ndarray) -> Camera:
