@@ -2,7 +2,8 @@
 
     python benchmarks/shorts_hem.py BENCH_OUT [--suite standard] [--condition asreal ...]
 
-BENCH_OUT is ``python -m smplicit.cli.benchmark``'s ``--out`` after a run. For every true
+BENCH_OUT is ``python -m smplicit.cli.benchmark``'s ``--out`` after a run, or a
+``benchmarks/dev_condition.py`` OUT (its one condition). For every true
 person whose pants are shorts (``synth.garment_params.garment_kind``), in each condition
 asked: the pants IoU from the input camera against the true garments (the run's
 ``results.json``, the benchmark's own figure) and the hem error. A hem is read per leg on
@@ -58,10 +59,19 @@ def main() -> int:
 
     body = build_body_model()
     legs = body.region_mask(("legs",)).numpy()
-    results = json.loads((args.bench / "results.json").read_text())
+    from smplicit.synth.poses import ACTION_LEG_STYLES
+
+    dev = (args.bench / "entry.json").exists()
+    if dev:  # a dev_condition.py output: one condition, its entry at the top
+        entry = json.loads((args.bench / "entry.json").read_text())
+        args.condition = args.condition[:1]
+        results = {"conditions": {args.condition[0]: entry}}
+    else:
+        results = json.loads((args.bench / "results.json").read_text())
     for cond in args.condition:
         spec = SUITES[args.suite].condition(cond)
-        data, run = args.bench / cond / "data" / "truth", args.bench / cond / "run"
+        root = args.bench if dev else args.bench / cond
+        data, run = root / "data" / "truth", root / "run"
         iou = {(v["item"], v["person"]): v["iou"]
                for v in results["conditions"][cond]["views"]["input_truth"]
                if v["group"] == "pants"}
@@ -86,10 +96,12 @@ def main() -> int:
                     moved = ev.aligned(pid)
                     h_fit = hem_heights(moved["pants"][0], moved["body"][0], rest, legs)
                     hem = float(np.nanmean(np.abs(np.subtract(h_fit, h_true)))) * 100
-                rows.append((item, pid, iou.get((item, pid)), hem))
+                action = (ACTION_LEG_STYLES[int(item.rsplit("_", 1)[1]) % 3]
+                          if spec.scene.action_shorts and pid == 1 else "")
+                rows.append((item, pid, iou.get((item, pid)), hem, action))
         print(f"{cond}: {len(rows)} people in shorts")
-        for item, pid, i, hem in rows:
-            print(f"  {item} person {pid}: pants IoU "
+        for item, pid, i, hem, action in rows:
+            print(f"  {item} person {pid}{f' ({action})' if action else ''}: pants IoU "
                   f"{'-' if i is None else f'{i:.3f}'}, hem "
                   f"{'missing' if hem is None else f'{hem:.1f} cm off'}")
         if rows:
