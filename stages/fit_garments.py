@@ -9,6 +9,8 @@ Per person and garment class c (upper, coat, pants, skirt, hair, shoes) with at 
   evidence of no hair);
 - negative: everything else of the person, and the background
 (``GarmentMasks.target_pixels``; ``mesh_layers`` moves the outlines onto the same pixels).
+A stray skirt on a person in pants that ``person_masks`` dropped (``lower_dropped``) is not
+fitted, and its pixels are unknown for the pants.
 Then ``smplicit.fitting.fit_person`` runs the paper's Eq. 2 for all of the person's garments
 at once. A coat uses the upper-body model and starts from the open-jacket prototype. Upper
 garments and pants start from their start regressor's code (``fit.start: regress``; the
@@ -42,6 +44,7 @@ from smplicit.fitting import FitConfig, GarmentTarget, fit_person
 from smplicit.formats.label_maps import GarmentMasks
 from smplicit.geometry.camera import image_camera
 from stages.common import garment_model, person_bodies
+from stages.person_masks import masks_for_person
 
 __all__ = ["STAGE", "FitGarmentsConfig", "garment_targets", "run"]
 
@@ -129,7 +132,7 @@ def run(inputs: dict[str, Any], cfg: FitGarmentsConfig) -> dict[str, Any]:
     for k, person in enumerate(people):
         t0 = time.perf_counter()
         idx = ids.index(person.id)
-        targets = garment_targets(masks, owned, idx, cfg.fit)
+        targets = garment_targets(masks_for_person(masks, pm, idx), owned, idx, cfg.fit)
         no_weights = [t for t in targets if t.cluster not in available]
         targets = [t for t in targets if t.cluster in available]
         visible = nearest == k

@@ -93,6 +93,7 @@ from smplicit.render.vertex_colors import (
 from stages.common import PersonBody, garment_model, person_bodies
 from stages.fit_garments import FITS_FORMAT
 from stages.mesh_export import LAYER_CLASS, export_bundle, layered_to_npz
+from stages.person_masks import masks_for_person
 
 __all__ = ["PARAMETERS_FORMAT", "SPREAD_EDGES", "STAGE", "MeshLayersConfig",
            "PersonLayers", "garment_model", "mesh_person", "run"]
@@ -212,7 +213,9 @@ def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
             target = None
             garment = LAYER_CLASS.get(layer)
             if garment in masks.classes and person in ids:
-                target = OutlineTarget(*masks.target_pixels(garment, owned, ids.index(person)))
+                k = ids.index(person)
+                target = OutlineTarget(*masks_for_person(masks, inputs["person_masks"], k)
+                                       .target_pixels(garment, owned, k))
             meshes.append(mesh)
             targets.append(target)
             owners.append((person, layer))

@@ -35,8 +35,11 @@ Inputs: ``estimated_bodies`` (json, ``stages.body_registration``), ``garment_mas
 Outputs: ``person_masks`` (npz) of the P people kept: ``ids`` (P,) int32, ``owned``
 (P, H, W) bool, ``body_visible`` (P, H, W) bool, ``matched_instance`` (P,) int32 (0:
 derived), ``match_iou`` (P,) float32, ``region`` (P,) str ("instance", "shared instance",
-"derived"); and of the L people left out: ``left_out_ids`` (L,) int32, ``left_out_reasons``
-(L,) str. Debug ``person_masks_preview`` (png).
+"derived"), ``lower_dropped`` (P,) str (``"skirt->pants"``: that person's skirt is not
+fitted and its pixels are unknown for the pants, in the fit and the outline step,
+``lower_share``; ``""``: none); and of the L
+people left out: ``left_out_ids`` (L,) int32, ``left_out_reasons`` (L,) str. Debug
+``person_masks_preview`` (png).
 """
 
 from __future__ import annotations
@@ -58,8 +61,8 @@ from smplicit.geometry.camera import image_camera
 from stages.common import person_bodies
 
 __all__ = ["STAGE", "Ownership", "OwnershipConfig", "PersonMasksConfig", "assign_pixels",
-           "find_repeats", "instances_or_regions", "left_out_reasons", "match_instances",
-           "run"]
+           "find_repeats", "instances_or_regions", "left_out_reasons", "lower_drop",
+           "masks_for_person", "match_instances", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +102,32 @@ class PersonMasksConfig:
     """Instance matching, derived masks and who is left out."""
     repeat_mm: float = 60.0
     """Two bodies whose posed vertices are closer than this on average are one detection."""
+    lower_share: float = 0.35
+    """A person owning pants pixels and skirt pixels under this share of them wears the pants
+    alone: the skirt is not fitted, and its pixels on that person are unknown for the pants
+    (``lower_dropped``). A parser confuses the two neighbouring classes in blobs, and a
+    neighbour's skirt bleeds into a person in shorts; fitted, such a skirt lies over the pants
+    and hides them. The other way round is left alone: a few pants pixels under a skirt lie
+    behind it (a blob there, or leggings). A short skirt over pants that show more than this
+    share of it is lost. 0: off."""
+
+
+def lower_drop(masks: GarmentMasks, mine: np.ndarray, share: float) -> str:
+    """``"skirt->pants"`` or ``""``: whether the person owning ``mine`` (H, W) bool wears
+    pants alone where the parse also shows a lesser skirt (``lower_share``)."""
+    if share <= 0 or not {"pants", "skirt"} <= set(masks.classes):
+        return ""
+    pants, skirt = (int((masks.mask(c) & mine).sum()) for c in ("pants", "skirt"))
+    return "skirt->pants" if 0 < skirt < share * pants else ""
+
+
+def masks_for_person(masks: GarmentMasks, person_masks: dict[str, Any],
+                     index: int) -> GarmentMasks:
+    """The garment masks as person ``index`` (into ``ids``) is fitted and outlined: with
+    their ``lower_dropped`` entry applied (absent from artifacts of version 3 and before)."""
+    dropped = person_masks.get("lower_dropped")
+    drop = str(dropped[index]) if dropped is not None and len(dropped) > index else ""
+    return masks.dropped_for(np.asarray(person_masks["owned"][index], bool), drop)
 
 
 def match_instances(
@@ -399,6 +428,15 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     for pid, reason in left_out.items():
         log.info("person %d left out: %s", pid, reason)
     owned, body_visible = own.owned[kept], own.visible[kept]
+    ids = [people[candidates[c]].id for c in kept]
+    dropped = [lower_drop(masks, owned[i], cfg.lower_share) for i in range(len(kept))]
+    for pid, drop, mine in zip(ids, dropped, owned, strict=True):
+        if drop:
+            src, dst = drop.split("->")
+            log.info("person %d: %d %s pixels not fitted, unknown for the %s (under "
+                     "lower_share %.2f of its %d pixels)", pid,
+                     int((masks.mask(src) & mine).sum()), src, dst, cfg.lower_share,
+                     int((masks.mask(dst) & mine).sum()))
     preview = np.zeros((H, W, 3), np.uint8)
     palette = np.array([[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48],
                         [145, 30, 180], [70, 240, 240], [240, 50, 230], [210, 245, 60]])
@@ -409,12 +447,13 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
     order = [pid for pid in (p.id for p in people) if pid in left_out]
     return {
         "person_masks": {
-            "ids": np.array([people[candidates[c]].id for c in kept], np.int32),
+            "ids": np.array(ids, np.int32),
             "owned": owned,
             "body_visible": body_visible,
             "matched_instance": own.matched[kept].astype(np.int32),
             "match_iou": own.iou[kept].astype(np.float32),
             "region": np.array([own.region[c] for c in kept], dtype=np.str_),
+            "lower_dropped": np.array(dropped, dtype=np.str_),
             "left_out_ids": np.array(order, np.int32),
             "left_out_reasons": np.array([left_out[pid] for pid in order], dtype=np.str_),
         },
@@ -423,7 +462,7 @@ def run(inputs: dict[str, Any], cfg: PersonMasksConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="person_masks", version="3",  # 3: the rules in OwnershipConfig
+    name="person_masks", version="4",  # 3: the rules in OwnershipConfig; 4: lower_dropped
     inputs=("estimated_bodies", "garment_masks", "instances"),
     outputs={"person_masks": "npz"},
     debug_outputs={"person_masks_preview": "png"},

@@ -226,3 +226,73 @@ def test_a_tiny_jpeg_photo_from_frankmocap_is_fitted(anny_body, tmp_path):
     [person] = check["people"]
     assert person["id"] == 1 and len(person["garments"]) >= 2
     assert person["mean_iou"] > 0.5, person
+
+
+@pytest.mark.parametrize("skirt_share", [0.2, 0.6])
+def test_a_stray_skirt_on_a_person_in_pants_is_not_fitted(crowd, skirt_share):
+    """``lower_share``: a person whose parse shows pants and a lesser skirt (a parser's blob,
+    a neighbour's skirt bleeding in) is fitted with pants alone, the skirt's pixels unknown
+    for them (neither pants nor not); a skirt of a comparable size is kept as its own."""
+    from smplicit.fitting import FitConfig
+    from smplicit.formats.label_maps import GarmentMasks
+    from stages.fit_garments import garment_targets
+    from stages.person_masks import masks_for_person
+
+    inputs, _ = crowd
+    first = run(inputs, PersonMasksConfig())["person_masks"]
+    mine = first["owned"][0]
+    rows = np.nonzero(mine.any(1))[0]
+    data = {k: np.array(v) for k, v in inputs["garment_masks"].items()}
+    classes = [str(c) for c in data["classes"]]
+    pants, skirt = classes.index("pants"), classes.index("skirt")
+    lower = mine & (np.arange(mine.shape[0])[:, None] >= np.median(rows))
+    cut = np.quantile(np.nonzero(lower)[0], 1 - skirt_share / (1 + skirt_share))
+    data["masks"][:, lower] = False
+    data["masks"][pants, lower] = True
+    stray = lower & (np.arange(mine.shape[0])[:, None] >= cut)
+    data["masks"][pants, stray] = False
+    data["masks"][skirt, stray] = True
+    share = stray.sum() / (lower & ~stray).sum()
+    assert abs(share - skirt_share) < 0.1
+    result = run({**inputs, "garment_masks": data},
+                 PersonMasksConfig())["person_masks"]
+    assert result["ids"].tolist() == first["ids"].tolist()
+    masks = GarmentMasks.from_npz(data)
+    targets = {t.garment_class: t for t in garment_targets(
+        masks_for_person(masks, result, 0), result["owned"], 0, FitConfig())}
+    if skirt_share < 0.35:
+        assert result["lower_dropped"][0] == "skirt->pants"
+        assert "skirt" not in targets
+        mine_stray = stray & result["owned"][0]
+        assert not targets["pants"].positive[mine_stray].any()
+        assert not targets["pants"].negative[mine_stray].any()
+        assert targets["pants"].positive[lower & ~stray & result["owned"][0]].all()
+    else:
+        assert result["lower_dropped"][0] == ""
+        assert {"pants", "skirt"} <= set(targets)
+    assert all(m == "" for m in result["lower_dropped"][1:])
+
+
+def test_a_few_pants_pixels_under_a_skirt_are_kept(crowd):
+    """The rule drops a stray skirt only: pants pixels under a skirt lie behind it (a blob,
+    leggings), and fitted they stay hidden there."""
+    from smplicit.formats.label_maps import GarmentMasks
+    from stages.person_masks import lower_drop
+
+    inputs, _ = crowd
+    mine = run(inputs, PersonMasksConfig())["person_masks"]["owned"][0]
+    data = {k: np.array(v) for k, v in inputs["garment_masks"].items()}
+    classes = [str(c) for c in data["classes"]]
+    rows = np.arange(mine.shape[0])[:, None]
+    lower = mine & (rows >= np.median(np.nonzero(mine.any(1))[0]))
+    few = lower & (rows >= np.quantile(np.nonzero(lower)[0], 0.85))
+    data["masks"][:, lower] = False
+    data["masks"][classes.index("skirt"), lower & ~few] = True
+    data["masks"][classes.index("pants"), few] = True
+    masks = GarmentMasks.from_npz(data)
+    assert lower_drop(masks, mine, 0.35) == ""
+    data["masks"][:, lower] = False  # the other way round: the skirt is the stray one
+    data["masks"][classes.index("pants"), lower & ~few] = True
+    data["masks"][classes.index("skirt"), few] = True
+    assert lower_drop(GarmentMasks.from_npz(data), mine, 0.35) == "skirt->pants"
+    assert lower_drop(GarmentMasks.from_npz(data), mine, 0.0) == ""

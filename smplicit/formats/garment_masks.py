@@ -3,6 +3,7 @@ marked unknown (what the fitting stages read of a cloth segmentation)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -105,6 +106,24 @@ class GarmentMasks:
         positive = self.masks[k] & mine
         negative = ((mine & ~self.masks[k]) | self.background) & ~unknown
         return positive, negative
+
+    def dropped_for(self, person_pixels: np.ndarray, drop: str) -> GarmentMasks:
+        """These masks with one person's pixels of a class left out of the fit.
+
+        person_pixels: (H, W) bool; drop: ``"DROPPED->KEPT"`` (``person_masks``'
+        ``lower_dropped`` entry of that person, e.g. ``"skirt->pants"``) or ``""`` (the masks
+        themselves). The person's ``DROPPED`` pixels are no longer that class (so it is not
+        fitted) and are unknown for ``KEPT``: they say neither that it is there (a stray blob
+        on skin would stretch it) nor that it is not (a blob inside it).
+        """
+        if not drop:
+            return self
+        src, dst = (self.classes.index(c) for c in drop.split("->"))
+        moved = self.masks[src] & person_pixels
+        masks, occluded = self.masks.copy(), self.occluded.copy()
+        masks[src] &= ~person_pixels
+        occluded[dst] |= moved
+        return dataclasses.replace(self, masks=masks, occluded=occluded)
 
     def skin_part(self, part: str) -> np.ndarray:
         """(H, W) bool skin of one body part (``SKIN_PARTS``)."""
