@@ -37,9 +37,8 @@ Outputs: ``person_masks`` (npz) of the P people kept: ``ids`` (P,) int32, ``owne
 derived), ``match_iou`` (P,) float32, ``region`` (P,) str ("instance", "shared instance",
 "derived"), ``lower_dropped`` (P,) str (``"skirt->pants"``: that person's skirt is not
 fitted and its pixels are unknown for the pants, in the fit and the outline step,
-``lower_share``; ``""``: none); and of the L
-people left out: ``left_out_ids`` (L,) int32, ``left_out_reasons`` (L,) str. Debug
-``person_masks_preview`` (png).
+``lower_share``; ``""``: none); and of the L people left out: ``left_out_ids`` (L,) int32,
+``left_out_reasons`` (L,) str. Debug ``person_masks_preview`` (png).
 """
 
 from __future__ import annotations

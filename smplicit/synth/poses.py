@@ -83,8 +83,8 @@ def sample_pose(rng: np.random.Generator, arm_style: str | None = None,
 
     arm_style: one of ARM_STYLES per arm (random when None); leg_style: one of LEG_STYLES
     or ACTION_LEG_STYLES (random among LEG_STYLES when None); turn: rotation of the whole body
-    about the vertical axis, radians (random in +-0.8). A jump's feet are not lowered to the
-    floor here: the caller decides how high it is (``jump_height``).
+    about the vertical axis, radians (random in +-0.8). A jump is not lifted off the floor
+    here: the caller places the body (``SceneConfig.action_shorts`` lifts it 5-20 cm).
     """
     if leg_style is not None and leg_style not in LEG_STYLES + ACTION_LEG_STYLES:
         raise ValueError(f"leg_style must be one of {LEG_STYLES + ACTION_LEG_STYLES}, "
@@ -119,7 +119,7 @@ def sample_pose(rng: np.random.Generator, arm_style: str | None = None,
     pose[1:] += rng.normal(0.0, 0.04, (NUM_JOINTS - 1, 3))
     yaw = rng.uniform(-0.8, 0.8) if turn is None else turn
     pose[0] = (0.0, yaw, 0.0)
-    if pitch:  # the body pitched forward about its own x axis, then turned
+    if pitch:  # the body pitched about its own x axis, then turned
         from scipy.spatial.transform import Rotation
 
         pose[0] = (Rotation.from_rotvec([0.0, yaw, 0.0])
