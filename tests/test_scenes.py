@@ -137,7 +137,8 @@ def test_the_as_real_set_holds_shorts_running_jumping_and_kneeling(anny_body):
     assert sorted(seen) == sorted(ACTION_LEG_STYLES)
     assert seen["jump"][0][0] > 0.04, seen["jump"]  # both feet off the floor
     assert seen["kneel"][1][0] < 0.08, seen["kneel"]  # a knee on the floor
-    assert seen["run"][0][0] < 0.02 < 0.15 < seen["run"][0][1], seen["run"]  # one foot up
+    low, high = seen["run"][0]
+    assert low < 0.02 and high > 0.15, seen["run"]  # one foot on the floor, the other up
     # Without the option the first person stands, a foot on the floor.
     plain, _ = _draw_people(anny_body, np.random.default_rng(301), SceneConfig(max_people=2), 301)
     assert _height_above_floor(anny_body, plain[0], "left_ankle", 0.2) < 0.02 or \
