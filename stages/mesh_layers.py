@@ -80,7 +80,7 @@ from smplicit.core.dressing import (
 )
 from smplicit.core.dressing import mesh_person as dress_person
 from smplicit.core.model import GarmentModelConfig, SMPLicit
-from smplicit.core.precision import check_dtype_name, resolved_name
+from smplicit.core.precision import check_dtype_name
 from smplicit.fitting.outline_refine import OutlineConfig, OutlineTarget, refine_outlines
 from smplicit.formats.label_maps import GarmentMasks
 from smplicit.geometry.camera import image_camera
@@ -144,8 +144,7 @@ class MeshLayersConfig:
 
     def cache_content(self) -> dict[str, str]:
         """What ``auto`` precisions mean on this machine, for the pipeline's cache keys."""
-        return {name: resolved_name(getattr(self, name))
-                for name in ("band_dtype", "projection_grad_dtype")}
+        return self.dress().precision_record()["precision_resolved"]
 
     def dress(self) -> DressConfig:
         """The meshing and layering settings of steps 1-4 (``smplicit.core.dressing``)."""
@@ -209,13 +208,13 @@ def _outlines(layered: dict[int, dict[str, tuple[np.ndarray, np.ndarray]]],
     owned = np.asarray(inputs["person_masks"]["owned"], bool)
     meshes, targets, owners = [], [], []
     for person in sorted(layered):
+        k = ids.index(person) if person in ids else None
+        mine = None if k is None else masks_for_person(masks, inputs["person_masks"], k)
         for layer, mesh in layered[person].items():
             target = None
             garment = LAYER_CLASS.get(layer)
-            if garment in masks.classes and person in ids:
-                k = ids.index(person)
-                target = OutlineTarget(*masks_for_person(masks, inputs["person_masks"], k)
-                                       .target_pixels(garment, owned, k))
+            if garment in masks.classes and mine is not None:
+                target = OutlineTarget(*mine.target_pixels(garment, owned, k))
             meshes.append(mesh)
             targets.append(target)
             owners.append((person, layer))
