@@ -289,7 +289,9 @@ def test_per_class_values_fit_each_class_with_its_own(anny_body):
     short = fit(replace(base, per_class={"coat": {"iterations": 3}}), [coat, target])
     assert short["upper"].z_style == alone.z_style and short["upper"].z_cut == alone.z_cut
     assert (short["upper"].iterations, short["coat"].iterations) == (12, 3)
-    still = fit(replace(base, per_class={"coat": {"iterations": 0}}), [target, coat])["coat"]
+    # The jacket's starts alone (no regressed ones), so that the start is known.
+    still = fit(replace(base, per_class={"coat": {"iterations": 0, "coat_regress": False}}),
+                [target, coat])["coat"]
     jacket = model.prototype("open-jacket")  # or one of its sleeve variants, same z_style
     assert still.init.startswith("open-jacket") and np.allclose(still.z_style,
                                                                 jacket.z_style.numpy())
@@ -308,7 +310,7 @@ def test_a_coat_without_sleeves_is_reached_from_the_sleeve_starts(anny_body):
     coat = GarmentTarget("coat", "upper", target.positive, target.negative)
     ious = {}
     for name, starts in (("jacket only", ()), ("sleeve starts", (-3.0, -1.5, 1.5, 3.0))):
-        cfg = FitConfig(coat_sleeve_starts=starts)
+        cfg = FitConfig(coat_sleeve_starts=starts, coat_regress=False)  # the jacket's alone
         fit = fit_person(model, shape, posed, [coat], camera, depth, visible, cfg)[0][0]
         code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
         ious[name] = iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
@@ -317,6 +319,27 @@ def test_a_coat_without_sleeves_is_reached_from_the_sleeve_starts(anny_body):
     # Measured: 0.73 from the jacket alone, 0.90 with the sleeve starts.
     assert ious["sleeve starts"] >= 0.85 and ious["sleeve starts"] > ious["jacket only"] + 0.1, ious
 
+
+
+@pytest.mark.slow
+def test_a_cropped_jacket_worn_as_a_coat_is_reached_from_the_regressed_start(anny_body):
+    """A cropped open jacket labelled coat: the open jacket's starts all keep its long torso,
+    and Adam does not shorten it; ``coat_regress`` also ranks the start regressor's code for
+    the coat's mask, and the race finds the cut."""
+    model = SMPLicit(anny_body)
+    truth = model.pca_edit(model.prototype("open-jacket"), 1, 3.0)  # the torso shortened
+    shape, pose, camera, garment, visible, depth, posed, target = _upper_case(
+        model, anny_body, truth)
+    coat = GarmentTarget("coat", "upper", target.positive, target.negative)
+    ious = {}
+    for regress in (False, True):
+        fit = fit_person(model, shape, posed, [coat], camera, depth, visible,
+                         FitConfig(coat_regress=regress))[0][0]
+        code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
+        ious[regress] = iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
+        assert fit.init.startswith("regressed") == regress, fit.init
+    # Measured: 0.62 from the jacket's starts, 0.92 with the regressed ones.
+    assert ious[True] >= 0.85 and ious[True] > ious[False] + 0.15, ious
 
 def _hair_case(model, anny_body, truth, offset):
     """Hair ``truth`` moved by ``offset`` (3,) metres in its canonical frame, seen from in

@@ -75,6 +75,11 @@ class FitConfig:
     (the sleeve length) by these many standard deviations; the starts race as the searched
     ones do. () keeps the open jacket alone. From the long-sleeved jacket alone, Adam kept
     the sleeves on a sleeveless open shirt."""
+    coat_regress: bool = True
+    """Rank the upper garments' start regressor's code for a coat's mask too (and
+    ``regress_draws`` around it), with the open jacket and its sleeve starts (``start:
+    regress``): the jacket's starts keep its long torso and sleeves, and Adam does not reach
+    a cropped jacket or a vest from them. False: the jacket's starts alone."""
     start: str = "regress"
     """How the starts of ``search_clusters`` are found: ``regress`` reads one code off the
     garment's mask with the cluster's start regressor (``smplicit.core.start_regressor``, trained

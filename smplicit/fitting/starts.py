@@ -19,28 +19,28 @@ from smplicit.geometry.camera import Camera
 
 def start_candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, seed: int,
                      regressed: GarmentCode | None = None) -> tuple[list[GarmentCode], bool]:
-    """Starting codes of one garment: the open jacket (and its ``coat_sleeve_starts``) for a
-    coat; otherwise the mean, the prototypes and, for ``cfg.search_clusters``, the
+    """Starting codes of one garment: the open jacket, its ``coat_sleeve_starts`` and the
+    ``regressed`` code with draws around it (``cfg.coat_regress``) for a coat; otherwise the
+    mean, the prototypes and, for ``cfg.search_clusters``, the
     ``regressed`` code where there is one (``cfg.start: regress``), else ``cfg.search_codes``
     draws from the latent statistics (seeded). Also whether there is more than one start
     worth racing (sleeve variants, draws, the regressed code, or ``cfg.race_prototypes``)."""
     weights = model.cluster(target.cluster)
     if target.garment_class == "coat" and "open-jacket" in weights.prototypes:
         jacket = model.prototype("open-jacket")
-        if not cfg.coat_sleeve_starts or "z_cut_pca" not in weights.latents:
-            return [jacket], False
-        # Its sleeves shortened and lengthened (the first z_cut direction moves the sleeves):
-        # from long sleeves alone Adam never reaches a sleeveless open shirt.
-        return [jacket] + [model.pca_edit(jacket, 0, a) for a in cfg.coat_sleeve_starts], True
+        cands = [jacket]
+        if cfg.coat_sleeve_starts and "z_cut_pca" in weights.latents:
+            # Its sleeves shortened and lengthened (the first z_cut direction moves the
+            # sleeves): from long sleeves alone Adam never reaches a sleeveless open shirt.
+            cands += [model.pca_edit(jacket, 0, a) for a in cfg.coat_sleeve_starts]
+        if regressed is not None:  # cfg.coat_regress: the cut read off the coat's mask too
+            cands += [regressed] + _draws_around(model, regressed, cfg, seed)
+        return cands, len(cands) > 1
     cands = [model.mean_code(target.cluster)]
     if cfg.init_from_prototypes:
         cands += [model.prototype(n) for n in weights.prototypes]
     if regressed is not None:
-        gen = torch.Generator().manual_seed(seed)
-        for i in range(cfg.regress_draws):
-            code = model.sample(target.cluster, gen, cfg.regress_spread, around=regressed)
-            cands.append(GarmentCode(code.cluster, code.z_cut, code.z_style, f"regressed~{i}"))
-        return [regressed] + cands, True
+        return [regressed] + cands + _draws_around(model, regressed, cfg, seed), True
     if (cfg.search_codes > 0 and target.cluster in cfg.search_clusters
             and "z_style_std" in weights.latents):
         gen = torch.Generator().manual_seed(seed)
@@ -51,12 +51,24 @@ def start_candidates(model: SMPLicit, target: GarmentTarget, cfg: FitConfig, see
     return cands, cfg.race_prototypes and len(cands) > 1
 
 
+def _draws_around(model: SMPLicit, regressed: GarmentCode, cfg: FitConfig,
+                  seed: int) -> list[GarmentCode]:
+    """``cfg.regress_draws`` codes drawn ``cfg.regress_spread`` standard deviations around the
+    regressed one (seeded)."""
+    gen = torch.Generator().manual_seed(seed)
+    draws = []
+    for i in range(cfg.regress_draws):
+        code = model.sample(regressed.cluster, gen, cfg.regress_spread, around=regressed)
+        draws.append(GarmentCode(code.cluster, code.z_cut, code.z_style, f"regressed~{i}"))
+    return draws
+
+
 def regressed_starts(model: SMPLicit, shape, posed: BodyOutput, camera: Camera,
                      target: GarmentTarget, cfg: FitConfig) -> GarmentCode | None:
     """The start regressor's code for a garment, where ``cfg.start`` asks for one and the
-    cluster has a regressor (not for coats: they start from the open jacket)."""
+    cluster has a regressor (for a coat only with ``cfg.coat_regress``)."""
     if (cfg.start != "regress" or target.cluster not in cfg.search_clusters
-            or target.garment_class == "coat"):
+            or (target.garment_class == "coat" and not cfg.coat_regress)):
         return None
     start = model.cluster(target.cluster).start
     if start is None:
