@@ -299,26 +299,32 @@ def test_per_class_values_fit_each_class_with_its_own(anny_body):
         FitConfig(per_class={"coat": {"colour": 1}})
 
 
+def _fit_coat(model, case, cfg):
+    """``_upper_case``'s garment fitted as a coat: (the fit, the IoU of its silhouette with the
+    garment's)."""
+    shape, pose, camera, garment, visible, depth, posed, target = case
+    coat = GarmentTarget("coat", "upper", target.positive, target.negative)
+    fit = fit_person(model, shape, posed, [coat], camera, depth, visible, cfg)[0][0]
+    code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
+    return fit, iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
+
+
 @pytest.mark.slow
 def test_a_coat_without_sleeves_is_reached_from_the_sleeve_starts(anny_body):
     """A sleeveless open shirt worn as a coat: from the long-sleeved open jacket alone Adam
     keeps sleeves on it; with the jacket's sleeve variants as starts the race finds it."""
     model = SMPLicit(anny_body)
     truth = model.pca_edit(model.prototype("open-jacket"), 0, 2.5)  # between two starts
-    shape, pose, camera, garment, visible, depth, posed, target = _upper_case(
-        model, anny_body, truth)
-    coat = GarmentTarget("coat", "upper", target.positive, target.negative)
+    case = _upper_case(model, anny_body, truth)
     ious = {}
     for name, starts in (("jacket only", ()), ("sleeve starts", (-3.0, -1.5, 1.5, 3.0))):
-        cfg = FitConfig(coat_sleeve_starts=starts, coat_regress=False)  # the jacket's alone
-        fit = fit_person(model, shape, posed, [coat], camera, depth, visible, cfg)[0][0]
-        code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
-        ious[name] = iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
+        # The jacket's own starts, without the regressed ones.
+        fit, ious[name] = _fit_coat(model, case, FitConfig(coat_sleeve_starts=starts,
+                                                           coat_regress=False))
         if name == "sleeve starts":
             assert fit.init.startswith("open-jacket+pc0"), fit.init  # a variant won the race
     # Measured: 0.73 from the jacket alone, 0.90 with the sleeve starts.
     assert ious["sleeve starts"] >= 0.85 and ious["sleeve starts"] > ious["jacket only"] + 0.1, ious
-
 
 
 @pytest.mark.slow
@@ -328,15 +334,10 @@ def test_a_cropped_jacket_worn_as_a_coat_is_reached_from_the_regressed_start(ann
     the coat's mask, and the race finds the cut."""
     model = SMPLicit(anny_body)
     truth = model.pca_edit(model.prototype("open-jacket"), 1, 3.0)  # the torso shortened
-    shape, pose, camera, garment, visible, depth, posed, target = _upper_case(
-        model, anny_body, truth)
-    coat = GarmentTarget("coat", "upper", target.positive, target.negative)
+    case = _upper_case(model, anny_body, truth)
     ious = {}
     for regress in (False, True):
-        fit = fit_person(model, shape, posed, [coat], camera, depth, visible,
-                         FitConfig(coat_regress=regress))[0][0]
-        code = GarmentCode("upper", torch.tensor(fit.z_cut), torch.tensor(fit.z_style))
-        ious[regress] = iou(silhouettes(model, shape, pose, [code], camera)[0], garment)
+        fit, ious[regress] = _fit_coat(model, case, FitConfig(coat_regress=regress))
         assert fit.init.startswith("regressed") == regress, fit.init
     # Measured: 0.62 from the jacket's starts, 0.92 with the regressed ones.
     assert ious[True] >= 0.85 and ious[True] > ious[False] + 0.15, ious
