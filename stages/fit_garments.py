@@ -12,7 +12,8 @@ Per person and garment class c (upper, coat, pants, skirt, hair, shoes) with at 
 A stray skirt on a person in pants that ``person_masks`` dropped (``lower_dropped``) is not
 fitted, and its pixels are unknown for the pants.
 Then ``smplicit.fitting.fit_person`` runs the paper's Eq. 2 for all of the person's garments
-at once. A coat uses the upper-body model and starts from the open-jacket prototype. Upper
+at once. A coat uses the upper-body model and starts from the open-jacket prototype, its
+sleeve variants and the upper start regressor's code (``fit.coat_regress``). Upper
 garments and pants start from their start regressor's code (``fit.start: regress``; the
 regressors ship beside the weights as ``start_<cluster>.pt``, and their content is in the
 cache key with the weights'); skirts are searched.
