@@ -6,7 +6,8 @@ garment classes (``upper``, ``coat``, ``pants``, ``skirt``, ``hair``, ``shoes``)
 ``skin``, ``other``, ``background``. Two cleanups come first: a small island of one garment
 label wholly inside another label's region (a parser's wrong-class blob: a patch of a skirt
 read as pants) takes the labels around it (``smplicit.formats.label_islands``; each is
-logged), and small noisy regions are dropped per class.
+logged), and small noisy regions are dropped per class (not a strand of hair near the rest of
+the hair).
 
 Outputs:
 - ``garment_masks`` (npz, ``GarmentMasks.to_npz``): ``classes`` (C,) str, ``masks``,
@@ -37,6 +38,7 @@ import numpy as np
 from pipeline import Stage
 from smplicit.formats.label_islands import absorb_islands
 from smplicit.formats.label_maps import (
+    DEFAULT_FRAGMENT_REACH,
     DEFAULT_MIN_AREA,
     LabelMapError,
     check_label_values,
@@ -65,6 +67,11 @@ class ClothSegmentationConfig:
     min_region_area: int = DEFAULT_MIN_AREA
     """Regions of a class under this many pixels are dropped; 0 keeps all. They are noise:
     unknown for fitting that class and left out of its render-check IoU."""
+    fragment_reach: float = DEFAULT_FRAGMENT_REACH
+    """A hair region under ``min_region_area`` is kept when it lies within this many
+    bounding-box diagonals of a larger hair region: a strand beside the face and neck, cut off
+    the cap by the face, and the view's one sign of the hair's length (dropped, it left long
+    hair unseen); 0 drops it as noise."""
     island_share: float = 0.25
     """A garment region of at least ``min_region_area`` pixels inside one other region
     (``island_enclosure`` of its ring of neighbouring pixels) and at most this share of its
@@ -147,13 +154,14 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
         log.info("cloth_segmentation: a %s island of %d px at %s (%.0f %% of the %s around it) "
                  "takes that region's labels", "/".join(island.target), island.pixels,
                  island.centre, 100 * island.share, "/".join(island.into))
-    masks = garment_masks(labels, scheme, cfg.min_region_area, where="cloth_segmentation")
+    masks = garment_masks(labels, scheme, cfg.min_region_area, where="cloth_segmentation",
+                          fragment_reach=cfg.fragment_reach)
     return {"garment_masks": masks.to_npz(), "instances": instances_npz(instance_map),
             "labels_preview": colorize_labels(labels, scheme)}
 
 
 STAGE = Stage(
-    name="cloth_segmentation", version="6",  # 4: islands; 5: of min_region_area up; 6: LAYERED
+    name="cloth_segmentation", version="7",  # 4: islands; 5: min_region_area; 6: LAYERED; 7: strands
     inputs=("cloth_segmentation", "image", "instance_segmentation"),
     outputs={"garment_masks": "npz", "instances": "npz"},
     debug_outputs={"labels_preview": "png"},

@@ -254,6 +254,34 @@ def test_small_regions_are_dropped_per_class():
     assert npz.classes == GARMENT_CLASSES and npz.min_area == 5
 
 
+def test_a_strand_of_hair_beside_the_face_is_kept_a_speck_far_from_the_hair_is_not():
+    """Hair hanging beside the face is cut off the cap by the face, in strands smaller than
+    the noise floor: near the cap they are kept (the view's sign of the hair's length); a
+    hair speck far from it, and a speck of another class near its own garment, are dropped."""
+    labels = np.zeros((80, 60), np.uint8)
+    labels[10:20, 20:40] = 2  # the cap: 200 pixels of hair
+    labels[20:34, 22:38] = 13  # the face below it
+    labels[22:34, 19:21] = labels[22:34, 39:41] = 2  # two strands of 24 pixels beside it
+    labels[34:70, 15:45] = 5  # upper clothes
+    labels[60:63, 25:28] = 2  # a hair speck of 9 pixels on the shirt
+    labels[5:8, 46:50] = 5  # a speck of upper clothes, 12 pixels off the shirt's corner
+    scheme = load_scheme("cihp")
+    hair, upper = GARMENT_CLASSES.index("hair"), GARMENT_CLASSES.index("upper")
+    masks = garment_masks(labels, scheme, min_area=50)
+    assert masks.masks[hair][22:34, 19:21].all() and masks.masks[hair][22:34, 39:41].all()
+    assert masks.masks[hair].sum() == 200 + 48
+    assert masks.dropped[hair][60:63, 25:28].all() and masks.dropped[hair].sum() == 9
+    assert masks.dropped[upper][5:8, 46:50].all()
+    strict = garment_masks(labels, scheme, min_area=50, fragment_reach=0.0)
+    assert strict.masks[hair].sum() == 200 and strict.dropped[hair].sum() == 48 + 9
+    # Reach counts in the cap's own size: the strands lie 3.2 px from it, and its box's
+    # diagonal is 22 px; a fifth of that reaches them, a twentieth does not.
+    kept, dropped = remove_small_regions(labels == 2, 50, reach=0.2)
+    assert kept.sum() == 248 and dropped.sum() == 9
+    kept, dropped = remove_small_regions(labels == 2, 50, reach=0.05)
+    assert kept.sum() == 200 and dropped.sum() == 57
+
+
 def test_skin_labels_say_which_body_part_they_show():
     """CIHP's face, arm, leg and torso-skin labels give per-part skin masks (both sides in
     one); a scheme without body_part gives empty ones; body_part is for skin labels only."""
@@ -711,7 +739,7 @@ def test_editing_a_label_scheme_in_place_changes_the_cache_key(tmp_path):
 
 def test_garment_targets_leave_dropped_regions_unknown():
     """A region of a class too small to trust (cleaned away as noise) is neither positive nor
-    negative for that class: a thin strand of hair is not evidence of no hair."""
+    negative for that class: a speck of a shirt is not evidence of no shirt."""
     from smplicit.fitting import FitConfig
     from smplicit.formats.label_maps import garment_masks, load_scheme
     from stages.fit_garments import garment_targets

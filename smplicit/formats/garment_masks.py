@@ -13,15 +13,29 @@ from smplicit.core.clusters import GARMENT_CLASSES
 from smplicit.formats.label_images import check_label_values
 from smplicit.formats.label_schemes import GROUPS, SKIN_PARTS, LabelMapError, LabelScheme
 
-__all__ = ["DEFAULT_MIN_AREA", "GarmentMasks", "garment_masks", "remove_small_regions"]
+__all__ = ["DEFAULT_FRAGMENT_REACH", "DEFAULT_MIN_AREA", "FRAGMENT_CLASSES", "GarmentMasks",
+           "garment_masks", "remove_small_regions"]
 
 DEFAULT_MIN_AREA = 50
 """Pixels below which a connected region of one garment class counts as parser noise."""
 
 
-def remove_small_regions(mask: np.ndarray, min_area: int) -> tuple[np.ndarray, np.ndarray]:
+DEFAULT_FRAGMENT_REACH = 1.0
+"""``fragment_reach`` of ``garment_masks``: a small region of a fragment class is kept within
+this many bounding-box diagonals of a large region of its class."""
+
+FRAGMENT_CLASSES = ("hair",)
+"""Classes whose small regions near a large one are fragments of it, not noise: hair that
+hangs beside the face and neck is cut off the cap by the face, in strands of 5-100 pixels,
+and those strands are the view's one sign of the hair's length."""
+
+
+def remove_small_regions(mask: np.ndarray, min_area: int,
+                         reach: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Split ``mask`` (H, W) bool into (kept, dropped): 8-connected regions of fewer than
-    ``min_area`` pixels are dropped (``min_area <= 1`` keeps everything)."""
+    ``min_area`` pixels are dropped (``min_area <= 1`` keeps everything), unless one lies
+    within ``reach`` times the bounding-box diagonal of a region that is kept for its size
+    (0: no region is kept that way)."""
     mask = np.asarray(mask, dtype=bool)
     if min_area <= 1 or not mask.any():
         return mask.copy(), np.zeros_like(mask)
@@ -31,6 +45,22 @@ def remove_small_regions(mask: np.ndarray, min_area: int) -> tuple[np.ndarray, n
     small = np.bincount(regions.ravel()) < min_area
     small[0] = False  # region 0 is outside the mask
     dropped = small[regions]
+    if reach > 0 and dropped.any() and not small[1:].all():
+        height, width = mask.shape
+        for index, window in enumerate(ndimage.find_objects(regions), start=1):
+            if window is None or small[index]:
+                continue
+            rows, cols = window
+            r = int(np.ceil(reach * np.hypot(rows.stop - rows.start, cols.stop - cols.start)))
+            near = (slice(max(rows.start - r, 0), min(rows.stop + r, height)),
+                    slice(max(cols.start - r, 0), min(cols.stop + r, width)))
+            local = dropped[near]
+            if not local.any():
+                continue
+            within = ndimage.distance_transform_edt(regions[near] != index) <= r
+            reached = np.unique(regions[near][local & within])
+            if reached.size:  # the whole region, also where it leaves the window
+                dropped &= ~np.isin(regions, reached)
     return mask & ~dropped, dropped
 
 
@@ -94,8 +124,8 @@ class GarmentMasks:
         owned: (P, H, W) bool pixels of each person (``person_masks``); person: index into it.
         Positive: the class, owned by the person. Unknown: owned by another person, labelled
         but owned by nobody, covered by a class that may lie over it (``occluded``: a coat
-        over a T-shirt), or a region of the class too small to trust (``dropped``: a thin
-        strand of hair is not evidence of no hair). Negative: the rest of the person's pixels,
+        over a T-shirt), or a region of the class too small to trust (``dropped``: a speck of
+        a class is not evidence that the class is absent there). Negative: the rest of the person's pixels,
         and the background.
         """
         k = self.classes.index(garment)
@@ -164,7 +194,8 @@ def _lut_mask(label_map: np.ndarray, indices: np.ndarray, size: int) -> np.ndarr
 
 
 def garment_masks(label_map: np.ndarray, scheme: LabelScheme, min_area: int = DEFAULT_MIN_AREA,
-                  where: str = "label map") -> GarmentMasks:
+                  where: str = "label map", fragment_reach: float = DEFAULT_FRAGMENT_REACH,
+                  fragment_classes: tuple[str, ...] = FRAGMENT_CLASSES) -> GarmentMasks:
     """Garment-class masks of a label map.
 
     Args:
@@ -173,6 +204,10 @@ def garment_masks(label_map: np.ndarray, scheme: LabelScheme, min_area: int = DE
         min_area: connected regions of one class with fewer pixels are dropped as noise
             (listed in ``dropped``); 0 keeps all.
         where: what to call the map in errors.
+        fragment_reach: a small region of a class in ``fragment_classes`` is kept when it
+            lies within this many bounding-box diagonals of a region of its class that is
+            large enough (``remove_small_regions``); 0 drops every small region.
+        fragment_classes: the classes whose small regions may be fragments.
 
     Raises:
         LabelMapError: values the scheme does not define, or not a 2-D integer map.
@@ -186,7 +221,8 @@ def garment_masks(label_map: np.ndarray, scheme: LabelScheme, min_area: int = DE
     kept, dropped = {}, {}
     for garment in GARMENT_CLASSES:
         raw = _lut_mask(label_map, scheme.indices(garment), size)
-        kept[garment], dropped[garment] = remove_small_regions(raw, min_area)
+        reach = fragment_reach if garment in fragment_classes else 0.0
+        kept[garment], dropped[garment] = remove_small_regions(raw, min_area, reach)
     groups = {g: _lut_mask(label_map, scheme.indices(g), size) for g in GROUPS}
 
     def named(name: str) -> np.ndarray:  # classes and groups before label names

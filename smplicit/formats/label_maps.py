@@ -16,6 +16,7 @@ models, in ``smplicit.core.clusters``.
 from __future__ import annotations
 
 from smplicit.formats.garment_masks import (
+    DEFAULT_FRAGMENT_REACH,
     DEFAULT_MIN_AREA,
     GarmentMasks,
     garment_masks,
@@ -34,6 +35,7 @@ from smplicit.formats.label_schemes import (
 )
 
 __all__ = [
+    "DEFAULT_FRAGMENT_REACH",
     "DEFAULT_MIN_AREA",
     "GROUPS",
     "SCHEME_DIR",
