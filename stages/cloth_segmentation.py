@@ -161,7 +161,8 @@ def run(inputs: dict[str, Any], cfg: ClothSegmentationConfig) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="cloth_segmentation", version="7",  # 4: islands; 5: min_region_area; 6: LAYERED; 7: strands
+    # 4: islands; 5: min_region_area; 6: LAYERED; 7: hair strands
+    name="cloth_segmentation", version="7",
     inputs=("cloth_segmentation", "image", "instance_segmentation"),
     outputs={"garment_masks": "npz", "instances": "npz"},
     debug_outputs={"labels_preview": "png"},

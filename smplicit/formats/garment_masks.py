@@ -125,8 +125,8 @@ class GarmentMasks:
         Positive: the class, owned by the person. Unknown: owned by another person, labelled
         but owned by nobody, covered by a class that may lie over it (``occluded``: a coat
         over a T-shirt), or a region of the class too small to trust (``dropped``: a speck of
-        a class is not evidence that the class is absent there). Negative: the rest of the person's pixels,
-        and the background.
+        a class is not evidence that the class is absent there). Negative: the rest of the
+        person's pixels, and the background.
         """
         k = self.classes.index(garment)
         mine = owned[person]
