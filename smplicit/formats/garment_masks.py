@@ -194,8 +194,8 @@ def _lut_mask(label_map: np.ndarray, indices: np.ndarray, size: int) -> np.ndarr
 
 
 def garment_masks(label_map: np.ndarray, scheme: LabelScheme, min_area: int = DEFAULT_MIN_AREA,
-                  where: str = "label map", fragment_reach: float = DEFAULT_FRAGMENT_REACH,
-                  fragment_classes: tuple[str, ...] = FRAGMENT_CLASSES) -> GarmentMasks:
+                  where: str = "label map",
+                  fragment_reach: float = DEFAULT_FRAGMENT_REACH) -> GarmentMasks:
     """Garment-class masks of a label map.
 
     Args:
@@ -204,10 +204,9 @@ def garment_masks(label_map: np.ndarray, scheme: LabelScheme, min_area: int = DE
         min_area: connected regions of one class with fewer pixels are dropped as noise
             (listed in ``dropped``); 0 keeps all.
         where: what to call the map in errors.
-        fragment_reach: a small region of a class in ``fragment_classes`` is kept when it
+        fragment_reach: a small region of a class in ``FRAGMENT_CLASSES`` is kept when it
             lies within this many bounding-box diagonals of a region of its class that is
             large enough (``remove_small_regions``); 0 drops every small region.
-        fragment_classes: the classes whose small regions may be fragments.
 
     Raises:
         LabelMapError: values the scheme does not define, or not a 2-D integer map.
@@ -221,7 +220,7 @@ def garment_masks(label_map: np.ndarray, scheme: LabelScheme, min_area: int = DE
     kept, dropped = {}, {}
     for garment in GARMENT_CLASSES:
         raw = _lut_mask(label_map, scheme.indices(garment), size)
-        reach = fragment_reach if garment in fragment_classes else 0.0
+        reach = fragment_reach if garment in FRAGMENT_CLASSES else 0.0
         kept[garment], dropped[garment] = remove_small_regions(raw, min_area, reach)
     groups = {g: _lut_mask(label_map, scheme.indices(g), size) for g in GROUPS}
 
